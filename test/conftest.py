@@ -1,0 +1,24 @@
+"""Shared fixtures. DDS stays on loopback; every test that touches ROS gets its own
+domain id so parallel runs never cross-talk."""
+import itertools
+import os
+
+import pytest
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+_ids = itertools.count()
+
+
+@pytest.fixture
+def ros_domain(monkeypatch):
+    """A ROS_DOMAIN_ID (1…100) for this test, exported to subprocesses too.
+
+    Spread by process id so that concurrent pytest runs on one host pick different ids.
+    """
+    base = int(os.environ.get('SOFT_ARM_TEST_DOMAIN_BASE', str(os.getpid() * 7)))
+    domain = 1 + (base + next(_ids)) % 100
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    return domain
