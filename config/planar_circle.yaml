@@ -3,6 +3,9 @@
 /**:
   ros__parameters:
     arm_file: arm_planar.yaml   # the arm this experiment runs on (layered first)
+    synergy:                    # shared: the controller computes sigma, the simulator applies tau = S sigma
+      family: jacobian          # identity | jacobian | ramp | cosine | matrix
+      q_bar: [0.07853981633974483]  # rad, pi/40 on every joint: S = J(q_bar)^T
 simulator:
   ros__parameters:
     sim:
@@ -12,9 +15,6 @@ simulator:
       initial_q: [0.0]          # rad: straight rest pose (a kinematic singularity of the tip)
 controller:
   ros__parameters:
-    synergy:
-      family: jacobian          # identity | jacobian | ramp | cosine | matrix
-      q_bar: [0.07853981633974483]  # rad, pi/40 on every joint: S = J(q_bar)^T
     gains:
       kp: [1.0]                 # K_p = I, 1/s^2 (Sec. IV)
       kd: [1.4142135623730951]  # K_d = sqrt(2) I, 1/s
@@ -26,6 +26,8 @@ controller:
       blend_m: 0.02             # m, width of the C2 saturation (identity below R - 0.02 m)
     limits:
       sigma_max: 0.0            # |sigma_i| limit; 0: none
+    sampling:
+      hold_s: 0.001             # s, sigma is held for one control period (1/publish_rate_hz); 0: continuous law
 trajectory:
   ros__parameters:
     trajectory:

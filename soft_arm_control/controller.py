@@ -19,6 +19,21 @@ conditioned and grows smoothly as it becomes singular (Nakamura & Hanafusa, Maci
 λ² = (λ_max s_max)² (1 − (ρ/ρ_0)²) for ρ = s_min/s_max < ρ_0, else 0. σ stays bounded
 through q = 0; away from singularities the law is exact.
 
+Sampled data. The law is continuous; the loop is not: σ is computed at t_k and held
+(zero-order hold) for the control period Δ while the arm's fast internal modes
+(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar) relax within that period, so the task acceleration
+averaged over the hold differs from a_des by O(Δ·‖B⁻¹D‖) — for the spatial arm
+(eig B⁻¹D ≈ 3.8·10⁵ s⁻¹, Δ‖B⁻¹D‖ ≈ 380) that alone moves the tip centimetres off (26).
+With ``sampling.hold_s`` = Δ > 0 the controller asks for a_des as the *mean* acceleration
+over the hold of one linearly implicit Euler step of eq. (1) with B frozen and the elastic
+forces implicit: (B + Δ D + Δ² K) ā = τ − h − Δ K q̇. This replaces B by
+B̃ = B + Δ D + Δ² K (dense Cholesky) and h by h + Δ K q̇ in the formula above, and is
+the exact law again as Δ → 0. Measured at 1 kHz from a bent pose (test_controller.py,
+max deviation from (26) over 2 s): planar 1.1 mm → 0.14 mm (identity), spatial
+0.26 m → 6 mm (J(q̄)ᵀ). (B + Δ/2 D + Δ²/8 K, the small-Δ midpoint rule, is worse for
+the stiff spatial modes: 14 mm.)
+``sampling.hold_s = 0`` gives the paper's continuous law unchanged.
+
 Reach. (27) leaves the 1 m arm's reach for ≈ 15 % of every period, where exact tracking
 is impossible. The target's distance r from the base is saturated smoothly, r ↦ φ(r)
 (identity up to R − w, then R − w + w·tanh((r − R + w)/w) < R, C² at the junction),
@@ -32,6 +47,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from soft_arm_sim.arm_model import ArmModel
 from soft_arm_sim.params import Param, check_spd, matrix_param, resolve
@@ -51,6 +67,8 @@ CONTROL_PARAMS = [
     Param('reach.blend_m', 0.02, 'width of the smooth (C²) saturation below R, m', lo=1e-4,
           hi=1.0),
     Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
+    Param('sampling.hold_s', 0.0, 'zero-order-hold period Δ of σ, s, compensated as in the '
+          'module doc; 0: the continuous law', lo=0.0, hi=1.0),
 ]
 
 
@@ -89,6 +107,10 @@ class SynergyController:
         self.reach = p['reach.clamp_ratio'] * arm.length
         self.blend = min(p['reach.blend_m'], 0.5 * self.reach)
         self.sigma_max = p['limits.sigma_max']
+        hold = p['sampling.hold_s']
+        self.hold = hold
+        self._B_shift = hold * arm.D + hold * hold * arm.K              # B̃ − B
+        self._Kv = hold * arm.K                                           # h̃ − h = Δ K q̇
         self.params = {**p, **resolve(SYNERGY_PARAMS, params)}
 
     # -- target --------------------------------------------------------------------
@@ -99,15 +121,15 @@ class SynergyController:
     # -- the law -------------------------------------------------------------------
     def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
         """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
+        if not np.all(np.isfinite(A)) or not np.all(np.isfinite(b)):
+            return np.full(len(b), np.nan), math.inf, 0.0
         U, s, Vt = np.linalg.svd(A)
         smax, smin = s[0], s[-1]
         rho = smin / smax if smax > 0 else 0.0
         lam2 = 0.0
         if rho < self.rho0:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
-        if lam2 == 0.0 and smin > 0:
-            sigma = np.linalg.solve(A, b)
-        else:
+        with np.errstate(divide='ignore', invalid='ignore'):   # exact singularity ⇒ NaN ⇒ caught
             sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
         cond = smax / smin if smin > 0 else math.inf
         return sigma, cond, math.sqrt(lam2)
@@ -120,11 +142,16 @@ class SynergyController:
         vd = zero if vd is None else vd
         ad = zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
-        t = arm.task_terms(q, v)
-        Y = arm.solve_B(t.J.T)                           # B⁻¹ Jᵀ, n×m
+        t = arm.task_terms(q, v, factorise=self.hold == 0.0)
+        h = t.nle + arm.K @ q + arm.D @ v                # C q̇ + G + K q + D q̇
+        if self.hold == 0.0:
+            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
+        else:                                            # B̃⁻¹ Jᵀ, see "Sampled data"
+            c, info = lapack.dpotrf(arm.data.M + self._B_shift, lower=0, clean=0)
+            Y = lapack.dpotrs(c, t.J.T)[0] if info == 0 else np.full(t.J.T.shape, np.nan)
+            h = h + self._Kv @ v
         S = self.synergy.matrix(t.J)
         A = Y.T @ S                                      # J B⁻¹ S, eq. (12)
-        h = t.nle + arm.K @ q + arm.D @ v                # C q̇ + G + K q + D q̇
         a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
         sigma, cond, lam = self.solve(A, a_des - t.Jdot_qdot + Y.T @ h)
         saturated = False

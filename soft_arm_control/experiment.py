@@ -36,8 +36,11 @@ def load(name: str, overrides: dict | None = None) -> dict:
     return merged
 
 
-def run(params: dict, duration: float | None = None) -> RunLog:
-    """Run the closed loop; a diverging plant or controller stops the run and says so."""
+def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
+    """Run the closed loop; a diverging plant or controller stops the run and says so.
+
+    ``stop(i, t, x, xd) -> bool``, if given, is asked after each control tick i (time t s,
+    tip x and target x_d, m); True ends the run there (e.g. a reached target)."""
     arm = ArmModel(params)
     plant = Plant(arm, params)
     ctrl = SynergyController(ArmModel(params), params)
@@ -64,9 +67,13 @@ def run(params: dict, duration: float | None = None) -> RunLog:
             log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, cmd.x
             log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, cmd.tau
             cond[i], clamped[i] = cmd.cond, cmd.clamped
+            if stop is not None and stop(i, t[i], cmd.x, xd):
+                i += 1
+                break
             for _ in range(substeps):
                 plant.step(cmd.tau)
-        i = N
+        else:
+            i = N
     except Divergence as exc:
         diverged, message = True, str(exc)
     keep = slice(0, max(i, 1))

@@ -127,9 +127,10 @@ class ArmModel:
         grav = pin.computePotentialEnergy(self.model, self.data, q)
         return float(kin), float(grav + 0.5 * q @ self.K @ q)
 
-    def task_terms(self, q: np.ndarray, v: np.ndarray) -> TaskTerms:
-        """x, ẋ, J, J̇q̇ and C q̇ + G at (q, q̇); B = crba(q) is left Cholesky-factorised
-        in ``self.data`` for :meth:`solve_B` (the fewest Pinocchio calls for one tick)."""
+    def task_terms(self, q: np.ndarray, v: np.ndarray, factorise: bool = True) -> TaskTerms:
+        """x, ẋ, J, J̇q̇ and C q̇ + G at (q, q̇); B = crba(q) is computed (upper triangle in
+        ``self.data.M``) and, with ``factorise``, left Cholesky-factorised in ``self.data``
+        for :meth:`solve_B` (the fewest Pinocchio calls for one tick)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v, self._zero)
         pin.updateFramePlacement(model, data, self.tip_frame)
@@ -139,7 +140,8 @@ class ArmModel:
         J = pin.computeFrameJacobian(model, data, q, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)
         nle = pin.nonLinearEffects(model, data, q, v).copy()
         pin.crba(model, data, q)
-        pin.cholesky.decompose(model, data)
+        if factorise:
+            pin.cholesky.decompose(model, data)
         return TaskTerms(x, xdot[self._rows].copy(), J[self._rows].copy(),
                          jdq.linear[self._rows].copy(), nle)
 

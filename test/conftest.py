@@ -22,3 +22,24 @@ def ros_domain(monkeypatch):
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain
+
+
+def arm_params(kind: str, **extra) -> dict:
+    """The arm parameters of config/arm_<kind>.yaml, with ``extra`` on top."""
+    from soft_arm_sim.params import find_config, load_param_files
+    params = load_param_files([find_config(f'arm_{kind}.yaml')], 'simulator')
+    params.update(extra)
+    return params
+
+
+@pytest.fixture(scope='session', params=['planar', 'spatial'])
+def arm(request):
+    """The planar (n = 20) and the spatial (n = 40) arm of the SPEC."""
+    from soft_arm_sim.arm_model import ArmModel
+    return ArmModel(arm_params(request.param))
+
+
+@pytest.fixture
+def rng():
+    import numpy as np
+    return np.random.default_rng(20261213)

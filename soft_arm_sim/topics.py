@@ -1,0 +1,65 @@
+"""The topic contract between the nodes, the recorder and the bag analysis (no rclpy).
+
+Every name is relative, so a node pushed into a namespace (``--ros-args -r __ns:=/arm1``)
+keeps the contract. Frames: every position is in ``base`` (the arm's base frame, x along
+the straight rest pose, z up); a target with an empty ``frame_id`` is taken as ``base``.
+Units SI (m, s, rad, N·m). Stamps are simulation time: the state at step k carries
+t_k = k × control period, exactly (from integer step counts).
+
+| topic | type | rate | who |
+|---|---|---|---|
+| ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, trajectory, recorder |
+| ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → recorder |
+| ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
+| ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
+| ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma`` | one per state | controller → simulator |
+| ``controller/tick`` | std_msgs/Float64MultiArray, :data:`TICK_FIELDS` then the target used (m values) | one per σ | controller → recorder |
+| ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
+| ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
+| ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
+| ``/clock`` | rosgraph_msgs/Clock | per state | simulator, with ``use_sim_time`` |
+"""
+from __future__ import annotations
+
+BASE_FRAME = 'base'
+
+JOINT_STATES = 'joint_states'
+TIP = 'tip'
+TARGET = 'target'
+TARGET_VELOCITY = 'target/velocity'
+TARGET_ACCELERATION = 'target/acceleration'
+SIGMA = 'sigma'
+TICK = 'controller/tick'
+DIAGNOSTICS = '/diagnostics'
+ROBOT_DESCRIPTION = 'robot_description'
+MARKERS = 'arm_markers'
+CLOCK = '/clock'
+
+# controller/tick data layout: these fields, then the (possibly clamped) target used.
+# cond is s_max/s_min of J B⁻¹ S (-1 when singular); clamped/saturated are 0 or 1;
+# damping is the DLS λ used; compute_s the wall time of the tick's arithmetic, s.
+TICK_FIELDS = ('stamp_s', 'error_m', 'cond', 'clamped', 'saturated', 'damping', 'compute_s')
+
+# Topics the recorder writes by default (message type names as rosbag2 stores them).
+RECORDED = {
+    JOINT_STATES: 'sensor_msgs/msg/JointState',
+    TIP: 'geometry_msgs/msg/PointStamped',
+    TARGET: 'geometry_msgs/msg/PointStamped',
+    TARGET_VELOCITY: 'geometry_msgs/msg/Vector3Stamped',
+    TARGET_ACCELERATION: 'geometry_msgs/msg/Vector3Stamped',
+    SIGMA: 'std_msgs/msg/Float64MultiArray',
+    TICK: 'std_msgs/msg/Float64MultiArray',
+    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+    ROBOT_DESCRIPTION: 'std_msgs/msg/String',
+}
+
+
+def stamp_to_s(sec: int, nanosec: int) -> float:
+    """builtin_interfaces/Time → seconds."""
+    return sec + 1e-9 * nanosec
+
+
+def s_to_stamp(t: float) -> tuple[int, int]:
+    """Seconds (≥ 0) → (sec, nanosec), rounded to the nanosecond."""
+    ns = int(round(t * 1e9))
+    return ns // 1_000_000_000, ns % 1_000_000_000

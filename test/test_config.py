@@ -1,0 +1,71 @@
+"""Configuration is data: bad values fail at load with an error naming the key."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import arm_params
+from soft_arm_control.controller import SynergyController
+from soft_arm_control.experiment import load
+from soft_arm_sim.arm_model import ArmModel
+from soft_arm_sim.params import ConfigError, find_config, read_param_file
+
+
+@pytest.mark.parametrize('overrides,key', [
+    ({'arm.stiffness': [-1.0]}, 'arm.stiffness'),                   # K not positive definite
+    ({'arm.stiffness': [1.0, 2.0, 3.0]}, 'arm.stiffness'),          # wrong size
+    ({'arm.damping': [0.0, 1.0] + [0.0] * 398}, 'arm.damping'),         # not symmetric
+    ({'arm.n_links': 0}, 'arm.n_links'),
+    ({'arm.type': 'tentacle'}, 'arm.type'),
+    ({'arm.lenght': 1.0}, 'arm.lenght'),                            # typo is not ignored
+])
+def test_bad_arm_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace('.', r'\.')):
+        ArmModel(arm_params('planar', **overrides))
+
+
+@pytest.mark.parametrize('overrides,key', [
+    ({'synergy.family': 'magic'}, 'synergy.family'),
+    ({'synergy.family': 'matrix', 'synergy.matrix': [1.0] * 21}, 'synergy.matrix'),
+    ({'synergy.family': 'matrix', 'synergy.matrix': [1.0] * 40}, 'synergy.matrix'),  # rank 1
+    ({'gains.kp': [1.0, -1.0]}, 'gains.kp'),
+    ({'gains.kd': [1.0, 2.0, 3.0]}, 'gains.kd'),
+    ({'singularity.ratio': 2.0}, 'singularity.ratio'),
+])
+def test_bad_controller_config_names_the_key(overrides, key):
+    arm = ArmModel(arm_params('planar'))
+    with pytest.raises(ConfigError, match=key.replace('.', r'\.')):
+        SynergyController(arm, overrides)
+
+
+def test_explicit_matrix_synergy_is_used_as_given():
+    arm = ArmModel(arm_params('planar'))
+    S = np.zeros((20, 2))
+    S[:10, 0], S[10:, 1] = 1.0, 1.0
+    ctrl = SynergyController(arm, {'synergy.family': 'matrix', 'synergy.matrix': S.ravel().tolist()})
+    assert np.array_equal(ctrl.synergy.matrix(None), S)
+
+
+def test_every_shipped_experiment_loads():
+    from soft_arm_sim.params import config_dir
+    names = [p.stem for p in config_dir().glob('*.yaml') if not p.stem.startswith('arm_')]
+    assert 'planar_circle' in names
+    for name in names:
+        params = load(name)
+        arm = ArmModel(params)
+        SynergyController(arm, params)
+
+
+def test_param_files_are_ros_parameter_files():
+    for path in find_config('planar_circle').parent.glob('*.yaml'):
+        sections = read_param_file(path)
+        assert sections, path
+
+
+def test_cli_reports_configuration_errors_with_exit_code_2(tmp_path):
+    out = subprocess.run([sys.executable, '-m', 'soft_arm_control.experiment', 'planar_circle',
+                          '--out', str(tmp_path), '--set', 'gains.kp=[-1.0]', '--no-figures'],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert 'gains.kp' in out.stderr
