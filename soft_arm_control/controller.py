@@ -121,16 +121,17 @@ class SynergyController:
     # -- the law -------------------------------------------------------------------
     def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
         """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
-        if not np.all(np.isfinite(A)) or not np.all(np.isfinite(b)):
+        if not math.isfinite(float(A.sum() + b.sum())):        # NaN/inf anywhere
             return np.full(len(b), np.nan), math.inf, 0.0
-        U, s, Vt = np.linalg.svd(A)
+        U, s, Vt, info = lapack.dgesvd(A)                     # m×m: LAPACK, no wrapper cost
         smax, smin = s[0], s[-1]
         rho = smin / smax if smax > 0 else 0.0
         lam2 = 0.0
         if rho < self.rho0:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
-        with np.errstate(divide='ignore', invalid='ignore'):   # exact singularity ⇒ NaN ⇒ caught
-            sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
+        if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
+            return np.full(len(b), np.nan), math.inf, 0.0
+        sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
         cond = smax / smin if smin > 0 else math.inf
         return sigma, cond, math.sqrt(lam2)
 

@@ -15,9 +15,26 @@ from scipy.linalg import expm
 CONVERGENCE_TOL_M = 0.01   # "acquired": |e| < 1 cm
 
 
+def target_jumps(t: np.ndarray, xd: np.ndarray, vd: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Jumps of the target not explained by its velocity (len(t)×m, m; 0 where smooth).
+
+    Sample k holds x_d(t_k) − x_d(t_{k−1}) − ½(ẋ_d(t_{k−1}) + ẋ_d(t_k))Δt when that exceeds
+    ``tol`` (a step target); a smooth target leaves O(Δt³) residues below it."""
+    t, xd, vd = (np.asarray(a, dtype=float) for a in (t, xd, vd))
+    out = np.zeros_like(xd)
+    if len(t) > 1:
+        r = np.diff(xd, axis=0) - 0.5 * (vd[1:] + vd[:-1]) * np.diff(t)[:, None]
+        big = np.linalg.norm(r, axis=1) > tol
+        out[1:][big] = r[big]
+    return out
+
+
 def ideal_error(t: np.ndarray, e0: np.ndarray, edot0: np.ndarray, Kp: np.ndarray,
-                Kd: np.ndarray) -> np.ndarray:
-    """e(t) of eq. (26) at the times ``t`` (s, increasing), len(t)×m, m."""
+                Kd: np.ndarray, jumps: np.ndarray | None = None) -> np.ndarray:
+    """e(t) of eq. (26) at the times ``t`` (s, increasing), len(t)×m, m.
+
+    ``jumps`` (see :func:`target_jumps`) are added to e where the target steps: (26) holds
+    between the steps and restarts from the jumped error at each one."""
     t = np.asarray(t, dtype=float)
     m = len(e0)
     A = np.block([[np.zeros((m, m)), np.eye(m)], [-Kp, -Kd]])
@@ -31,6 +48,8 @@ def ideal_error(t: np.ndarray, e0: np.ndarray, edot0: np.ndarray, Kp: np.ndarray
             if dt not in cache:
                 cache[dt] = expm(A * dt)
             z = cache[dt] @ z
+        if jumps is not None:
+            z[:m] += jumps[i]
         out[i] = z[:m]
         prev = ti
     return out
@@ -43,7 +62,7 @@ def rms(err: np.ndarray) -> float:
 
 def tracking_metrics(t: np.ndarray, x: np.ndarray, xd: np.ndarray, edot0: np.ndarray,
                      Kp: np.ndarray, Kd: np.ndarray, reach_m: float,
-                     tol: float = CONVERGENCE_TOL_M) -> dict:
+                     tol: float = CONVERGENCE_TOL_M, vd: np.ndarray | None = None) -> dict:
     """The tracking metrics of one run (names as in ``metrics.json``).
 
     ``t`` (s), ``x`` tip and ``xd`` target (len(t)×m, m) sampled uniformly; ``edot0``
@@ -54,7 +73,8 @@ def tracking_metrics(t: np.ndarray, x: np.ndarray, xd: np.ndarray, edot0: np.nda
     t = np.asarray(t, dtype=float)
     e = np.asarray(xd) - np.asarray(x)
     err = np.linalg.norm(e, axis=1)
-    e_ideal = ideal_error(t, e[0], np.asarray(edot0, dtype=float), Kp, Kd)
+    e_ideal = ideal_error(t, e[0], np.asarray(edot0, dtype=float), Kp, Kd,
+                          target_jumps(t, xd, vd) if vd is not None else None)
     reachable = np.linalg.norm(xd, axis=1) <= reach_m
     bad = np.flatnonzero((err >= tol) & reachable)
     if bad.size == 0:

@@ -50,7 +50,8 @@ class RunLog:
         Kp = gain_matrix(self.params.get('gains.kp', [1.0]), arm.m, 'gains.kp')
         Kd = gain_matrix(self.params.get('gains.kd', [2 ** 0.5]), arm.m, 'gains.kd')
         xdot0 = arm.jacobian(self.q[0]) @ self.v[0]
-        out = tracking_metrics(self.t, self.x, self.xd, self.vd[0] - xdot0, Kp, Kd, arm.length)
+        out = tracking_metrics(self.t, self.x, self.xd, self.vd[0] - xdot0, Kp, Kd, arm.length,
+                               vd=self.vd)
         dt = np.diff(self.t)
         out.update({
             'control_rate_hz': float(1.0 / np.median(dt)) if len(dt) else None,
