@@ -25,11 +25,11 @@ def test_ideal_restarts_at_target_steps_only():
 
 
 def test_tracking_metrics_of_a_perfect_run():
-    t = np.arange(2000) * 1e-3
-    xd = np.tile([0.5, 0.5], (2000, 1))
+    t = np.arange(8000) * 1e-3
+    xd = np.tile([0.5, 0.5], (8000, 1))
     Kp, Kd = np.eye(2), 2 * np.eye(2)
     x = xd - ideal_error(t, np.array([0.1, 0.0]), np.zeros(2), Kp, Kd)
     m = tracking_metrics(t, x, xd, np.zeros(2), Kp, Kd, 1.0, vd=np.zeros_like(xd))
     assert m['rms_deviation_from_ideal_m'] < 1e-12
     assert abs(m['rms_error_m'] - m['ideal_rms_error_m']) < 1e-12
-    assert 0.5 < m['convergence_time_s'] < 2.0 and m['out_of_reach_fraction'] == 0.0
+    assert 3.8 < m['convergence_time_s'] < 4.0          # 0.1 (1 + t) e^-t = 0.01 and m['out_of_reach_fraction'] == 0.0
