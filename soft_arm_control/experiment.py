@@ -109,8 +109,13 @@ def main(argv=None) -> int:
                     help='override a parameter, e.g. synergy.family=identity (repeatable)')
     ap.add_argument('--duration', type=float, help='override experiment.duration_s, s')
     ap.add_argument('--no-figures', action='store_true')
+    ap.add_argument('--urdf', type=Path, metavar='PATH',
+                    help='also write the URDF of the experiment\'s arm (robot_description)')
     args = ap.parse_args(argv)
     try:
+        if args.urdf:
+            args.urdf.parent.mkdir(parents=True, exist_ok=True)
+            args.urdf.write_text(ArmModel(load(args.name, parse_overrides(args.set))).urdf)
         metrics = run_and_report(args.name, args.out, parse_overrides(args.set), args.duration,
                                  not args.no_figures)
     except ConfigError as exc:

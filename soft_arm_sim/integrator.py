@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from .arm_model import ArmModel
 from .params import Param, resolve
@@ -54,6 +54,10 @@ class Plant:
             raise ConfigError(f'sim.initial_q has {q0.size} values: must have 1 or {arm.n}')
         self.q0 = np.full(arm.n, q0[0]) if q0.size == 1 else q0
         self.gamma = 1.0 + 1.0 / math.sqrt(2.0) if self.method == 'ros2' else 1.0
+        K, D = arm.K, arm.D
+        diagonal = np.count_nonzero(K - np.diag(np.diag(K))) == 0 and \
+            np.count_nonzero(D - np.diag(np.diag(D))) == 0
+        self._kd = (np.diag(K).copy(), np.diag(D).copy()) if diagonal else None
         self._set_h(self.h)
         self.reset()
 
@@ -70,6 +74,9 @@ class Plant:
         self.steps = 0
 
     def _elastic(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """K q + D q̇ (N·m); elementwise when K and D are diagonal (the usual case)."""
+        if self._kd is not None:
+            return self._kd[0] * q + self._kd[1] * v
         return self.arm.K @ q + self.arm.D @ v
 
     def step(self, tau: np.ndarray) -> None:
@@ -77,9 +84,8 @@ class Plant:
         arm, model, data, h = self.arm, self.arm.model, self.arm.data, self.h
         q, v = self.q, self.v
         B = pin.crba(model, data, q)                       # upper triangle is filled
-        Bs = np.triu(B) + np.triu(B, 1).T if self.method == 'ros2' else None
         f1 = tau - pin.nonLinearEffects(model, data, q, v) - self._elastic(q, v)   # = B·a1
-        c, info = lapack.dpotrf(B + self._Wk, lower=0, clean=0, overwrite_a=1)
+        c, info = lapack.dpotrf(B + self._Wk, lower=0, clean=0, overwrite_a=1)   # W·B, upper
         if info != 0:
             raise Divergence(f'W = B + γhD + γ²h²K not positive definite at t = {self.t:.4f} s')
         kv1 = lapack.dpotrs(c, f1 - self._gK @ v)[0]
@@ -91,7 +97,8 @@ class Plant:
             qs, vs = q + h * kq1, v + h * kv1
             a_s = pin.aba(model, data, qs, vs, tau - self._elastic(qs, vs))
             rq2 = vs - 2.0 * kq1
-            kv2 = lapack.dpotrs(c, Bs @ (a_s - 2.0 * kv1) - self._gK @ rq2)[0]
+            Ba = blas.dsymv(1.0, B, a_s - 2.0 * kv1, lower=0)    # B(a_s − 2 kv1); aba leaves data.M
+            kv2 = lapack.dpotrs(c, Ba - self._gK @ rq2)[0]
             kq2 = rq2 + self.gamma * h * kv2
             self.q = q + h * (1.5 * kq1 + 0.5 * kq2)
             self.v = v + h * (1.5 * kv1 + 0.5 * kv2)
