@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from scipy.integrate import solve_ivp
 
 from soft_arm_sim.arm_model import ArmModel
 from soft_arm_sim.integrator import Plant
@@ -97,6 +98,61 @@ def print_speed(repeat: int) -> list[dict]:
     return rows
 
 
+def radau_reference(arm: ArmModel, q0: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q̇) after T s of passive motion (τ = 0) from rest at q0, scipy Radau, rtol 1e-10."""
+    n = arm.n
+
+    def f(_, y):
+        return np.concatenate([y[n:], arm.forward_dynamics(y[:n], y[n:], np.zeros(n))])
+    sol = solve_ivp(f, (0, T), np.concatenate([q0, np.zeros(n)]), method='Radau',
+                    rtol=1e-10, atol=1e-12)
+    return sol.y[:n, -1], sol.y[n:, -1]
+
+
+def passive(params: dict, h: float, q0: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q̇) after T s of passive motion from rest at q0 with the plant at step h."""
+    plant = Plant(ArmModel(params), {**params, 'sim.step_s': h})
+    plant.reset(q0)
+    plant.advance(np.zeros(plant.arm.n), T)
+    return plant.q, plant.v
+
+
+def energy_drift(params: dict, h: float, q0: np.ndarray, T: float) -> float:
+    """Relative energy change after T s, no damping, no gravity, no input (≤ 0: dissipated)."""
+    params = {**params, 'arm.damping': [0.0], 'arm.gravity': [0.0, 0.0, 0.0], 'sim.step_s': h}
+    arm = ArmModel(params)
+    plant = Plant(arm, params)
+    plant.reset(q0)
+    E0 = sum(arm.energy(plant.q, plant.v))
+    plant.advance(np.zeros(arm.n), T)
+    return (sum(arm.energy(plant.q, plant.v)) - E0) / E0
+
+
+def print_accuracy(T: float = 0.4, bend: float = 0.05) -> list[dict]:
+    """Error vs step size against Radau and the observed order, per arm and method."""
+    rows = []
+    print(f'\nplant accuracy: {T} s passive from a {bend} rad/joint bend vs Radau (rtol 1e-10)')
+    print(f'{"arm":8s} {"method":6s} ' + ' '.join(f'{"h=" + str(h):>10s}' for h in STEPS)
+          + f' {"order":>6s} {"energy drift 1 s, h=1 ms":>25s}')
+    for kind in ('planar', 'spatial'):
+        base = load(f'{kind}_circle')
+        arm = ArmModel(base)
+        q0 = np.full(arm.n, bend)
+        q_ref, _ = radau_reference(arm, q0, T)
+        for method in ('ros2', 'euler'):
+            params = {**base, 'sim.integrator': method}
+            errs = [float(np.abs(passive(params, h, q0, T)[0] - q_ref).max()) for h in STEPS]
+            order = float(np.mean(np.log2(np.array(errs[:-1]) / np.array(errs[1:]))))
+            drift = energy_drift(params, 1e-3, q0, 1.0)
+            rows.append({'arm': kind, 'method': method, 'steps_s': STEPS, 'max_abs_q_error_rad': errs,
+                         'observed_order': order, 'energy_drift_1s': drift})
+            print(f'{kind:8s} {method:6s} ' + ' '.join(f'{e:10.2e}' for e in errs)
+                  + f' {order:6.2f} {drift:25.2e}')
+    return rows
+
+
+STEPS = (2e-3, 1e-3, 5e-4)
+
 TABLE_COLUMNS = ('rms_error_m', 'ideal_rms_error_m', 'convergence_time_s',
                  'max_error_after_convergence_m', 'out_of_reach_fraction', 'max_abs_sigma',
                  'diverged')
@@ -130,6 +186,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--tables', action='store_true', help='also run the experiment tables')
     ap.add_argument('--no-speed', action='store_true', help='skip the speed figures')
+    ap.add_argument('--accuracy', action='store_true',
+                    help='also print the plant integrators\' error vs step size and energy drift')
     ap.add_argument('--repeat', type=int, default=2000, help='timings per figure')
     ap.add_argument('--duration', type=float, help='experiment length for the tables, s')
     ap.add_argument('--json', type=Path, help='write every figure to this JSON file')
@@ -137,6 +195,8 @@ def main(argv=None) -> int:
     out: dict = {}
     if not args.no_speed:
         out['speed'] = print_speed(args.repeat)
+    if args.accuracy:
+        out['accuracy'] = print_accuracy()
     if args.tables:
         print('\n| case | ' + ' | '.join(TABLE_COLUMNS) + ' | wall s |')
         print('|' + '---|' * (len(TABLE_COLUMNS) + 2))

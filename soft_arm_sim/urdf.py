@@ -49,7 +49,8 @@ def arm_urdf(arm_type: str, n_links: int, link_length: float, link_mass: float,
     """URDF string of the arm; the tip is the fixed frame ``tip`` at the end of the last link."""
     axes = joint_axes(arm_type, joint_order)
     names = joint_names(arm_type, n_links, joint_order)
-    parts = [f'<?xml version="1.0"?>\n<robot name="soft_arm_{arm_type}">', '<link name="base"/>']   # = topics.BASE_FRAME
+    # the root link is the 'base' frame of the topic contract (soft_arm_sim.topics.BASE_FRAME)
+    parts = [f'<?xml version="1.0"?>\n<robot name="soft_arm_{arm_type}">', '<link name="base"/>']
     parent = 'base'
     j = 0
     for i in range(n_links):

@@ -1,9 +1,9 @@
 """The plant integrators against a tight-tolerance scipy reference, energy, stability."""
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from conftest import arm_params
+from soft_arm_control.benchmark import passive, radau_reference
 from soft_arm_sim.arm_model import ArmModel
 from soft_arm_sim.integrator import Divergence, Plant
 
@@ -11,30 +11,12 @@ T = 0.4          # s of passive motion
 Q0 = 0.05        # rad on every joint: a smooth bend released from rest
 
 
-def reference(arm, q0, T):
-    n = arm.n
-
-    def f(_, y):
-        return np.concatenate([y[n:], arm.forward_dynamics(y[:n], y[n:], np.zeros(n))])
-    sol = solve_ivp(f, (0, T), np.concatenate([q0, np.zeros(n)]), method='Radau',
-                    rtol=1e-10, atol=1e-12)
-    return sol.y[:n, -1], sol.y[n:, -1]
-
-
-def passive(params, h, q0, T):
-    arm = ArmModel(params)
-    p = Plant(arm, {**params, 'sim.step_s': h})
-    p.reset(q0)
-    p.advance(np.zeros(arm.n), T)
-    return p.q, p.v
-
-
 @pytest.fixture(scope='module')
 def planar_reference():
     params = arm_params('planar')
     arm = ArmModel(params)
     q0 = np.full(arm.n, Q0)
-    return params, q0, reference(arm, q0, T)
+    return params, q0, radau_reference(arm, q0, T)
 
 
 @pytest.mark.parametrize('method,order_lo,order_hi', [('ros2', 1.4, 2.6), ('euler', 0.8, 1.3)])
