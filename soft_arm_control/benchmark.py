@@ -88,13 +88,13 @@ def print_speed(repeat: int) -> list[dict]:
     for r in rows:
         print(f'{r["what"]:34s} {r["median_us"]:10.1f} {r["floor_us"]:9.1f} '
               f'{r["median_us"] / r["floor_us"]:7.2f} {r["target_us"]:10.0f}')
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     log = run(load('planar_circle'), 60.0)
-    wall = time.perf_counter() - t0
-    rows.append({'what': 'planar circle 60 s offline at 1 kHz', 'wall_s': wall, 'target_s': 8.0,
-                 'rms_error_m': log.metrics()['rms_error_m']})
-    print(f'planar circle, 60 s at 1 kHz offline: {wall:.2f} s wall (target ≤ 8 s), '
-          f'RMS {rows[-1]["rms_error_m"]:.4f} m')
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rows.append({'what': 'planar circle 60 s offline at 1 kHz', 'wall_s': wall, 'cpu_s': cpu,
+                 'target_s': 8.0, 'rms_error_m': log.metrics()['rms_error_m']})
+    print(f'planar circle, 60 s at 1 kHz offline: {wall:.2f} s wall, {cpu:.2f} s CPU '
+          f'(target ≤ 8 s), RMS {rows[-1]["rms_error_m"]:.4f} m')
     return rows
 
 

@@ -175,7 +175,7 @@ class SynergyController:
 
 def saturate_radius(xd: np.ndarray, vd: np.ndarray, ad: np.ndarray, R: float, w: float):
     """(x_c, ẋ_c, ẍ_c, flagged): x_c = φ(|x_d|) x_d/|x_d| with φ as in the module doc."""
-    r = float(np.sqrt(xd @ xd))
+    r = math.sqrt(float(xd @ xd))
     r0 = R - w
     if r <= r0:
         return xd, vd, ad, False

@@ -108,6 +108,9 @@ class Plant:
 
     def check(self) -> None:
         """Raise :class:`Divergence` if the state is non-finite or out of bounds."""
+        qq, vv = float(self.q @ self.q), float(self.v @ self.v)
+        if qq <= self.max_q ** 2 and vv <= self.max_v ** 2:     # ⇒ every |q_i|, |q̇_i| in bounds
+            return                                              # (NaN fails the test)
         qmax = np.max(np.abs(self.q))
         vmax = np.max(np.abs(self.v))
         if not (qmax <= self.max_q and vmax <= self.max_v):   # also catches NaN
