@@ -40,6 +40,7 @@ setup(
             'controller = soft_arm_control.controller_node:main',
             'trajectory = soft_arm_control.trajectory_node:main',
             'soft-arm-launch = soft_arm_sim.bringup:main',
+            'soft-arm-bench-stack = soft_arm_sim.bench_stack:main',
             'soft-arm-experiment = soft_arm_control.experiment:main',
             'soft-arm-analyze = soft_arm_control.analyze:main',
             'soft-arm-reach = soft_arm_control.reach:main',

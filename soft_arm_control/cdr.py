@@ -1,0 +1,126 @@
+"""Bulk CDR decoding / encoding of the few fixed message layouts of the topic contract.
+
+ROS 2 messages travel and are recorded as CDR: a 4-byte encapsulation header (byte 1 = 1:
+little endian), then the fields, each aligned to its size relative to the byte after the
+header. For the stamped types of the bag analysis the layout (frame id, joint names, the
+float64 blocks) is the same for every message of a run, so one layout is parsed per
+distinct message length and all messages of that length are decoded at once with numpy —
+after checking that they share every non-numeric byte. ``test_analyze`` checks the result
+against rosbags' deserializer.
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+# the float64 blocks decoded per message type
+FIELDS = {'sensor_msgs/msg/JointState': ('position', 'velocity', 'effort'),
+           'geometry_msgs/msg/PointStamped': ('xyz',),
+           'geometry_msgs/msg/Vector3Stamped': ('xyz',),
+           'std_msgs/msg/Float64MultiArray': ('data',)}
+
+
+class _Cursor:
+    """Walks a CDR little-endian buffer; offsets are absolute, alignment relative to 4."""
+
+    def __init__(self, raw):
+        if len(raw) < 4 or raw[1] != 1:
+            raise ValueError('not a little-endian CDR message')
+        self.b, self.o = raw, 4
+
+    def align(self, n: int) -> None:
+        self.o += (-(self.o - 4)) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        self.o += 4
+        return struct.unpack_from('<I', self.b, self.o - 4)[0]
+
+    def string(self) -> str:
+        n = self.u32()
+        self.o += n
+        return bytes(self.b[self.o - n:self.o - 1]).decode()
+
+    def doubles(self, n: int | None = None) -> tuple[int, int]:
+        n = self.u32() if n is None else n
+        self.align(8)
+        self.o += 8 * n
+        return self.o - 8 * n, n
+
+
+def cdr_layout(raw, msgtype: str) -> dict:
+    """Byte layout of one message: ``frame_id``, ``names`` (JointState) and, per numeric
+    field of :data:`FIELDS`, ``(offset, count)`` of its float64 block; stamp at 4..12."""
+    c = _Cursor(raw)
+    c.o = 12
+    out = {'frame_id': c.string(), 'size': len(raw)}
+    if msgtype == 'sensor_msgs/msg/JointState':
+        out['names'] = [c.string() for _ in range(c.u32())]
+        for f in FIELDS[msgtype]:
+            out[f] = c.doubles()
+    elif msgtype in ('geometry_msgs/msg/PointStamped', 'geometry_msgs/msg/Vector3Stamped'):
+        out['xyz'] = c.doubles(3)
+    else:
+        raise ValueError(f'no bulk decoder for {msgtype}')
+    return out
+
+
+def multiarray_layout(raw) -> dict:
+    """Layout of a std_msgs/Float64MultiArray (no header): ``data`` (offset, count)."""
+    c = _Cursor(raw)
+    dims = [(c.string(), c.u32(), c.u32()) for _ in range(c.u32())]
+    c.u32()                                          # data_offset
+    return {'dims': dims, 'data': c.doubles(), 'size': len(raw)}
+
+
+def decode_many(raws: list, msgtype: str) -> dict:
+    """Bulk decode messages of one type: ``stamp_ns`` (int64; Float64MultiArray: none) and
+    one float64 array (len × count) per numeric field, in the order of ``raws``."""
+    fields = FIELDS[msgtype]
+    stamped = msgtype != 'std_msgs/msg/Float64MultiArray'
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    out: dict = {'layout': None}
+    for L in np.unique(lengths):
+        idx = np.flatnonzero(lengths == L)
+        buf = b''.join(raws) if len(idx) == len(raws) else b''.join(raws[i] for i in idx)
+        rows = np.frombuffer(buf, np.uint8).reshape(len(idx), L)
+        first = rows[0].tobytes()
+        lay = cdr_layout(first, msgtype) if stamped else multiarray_layout(first)
+        if out['layout'] is None:
+            out['layout'] = lay
+        elif lay.get('names', []) != out['layout'].get('names', []):
+            raise ValueError(f'{msgtype}: messages with different joint names in one bag')
+        fixed = np.ones(L, dtype=bool)
+        if stamped:
+            fixed[4:12] = False
+        for f in fields:
+            off, n = lay[f]
+            fixed[off:off + 8 * n] = False
+        if not (rows[:, fixed] == rows[0, fixed]).all():
+            raise ValueError(f'{msgtype}: messages of {L} bytes with different structure')
+        if stamped:
+            sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+            nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+            out.setdefault('stamp_ns', np.zeros(len(raws), np.int64))[idx] = sec * 10**9 + nsec
+        for f in fields:
+            off, n = lay[f]
+            vals = rows[:, off:off + 8 * n].copy().view('<f8')
+            out.setdefault(f, np.zeros((len(raws), n)))[idx] = vals
+    return out
+
+
+def fill_template(template, stamp_ns: np.ndarray | None, fields: dict) -> list[bytes]:
+    """Copies of a template message (``(uint8 array, layout)``) with the stamps (ns) and the
+    float64 blocks of ``fields`` (name → len × ≤count array) replaced: bulk encoding."""
+    raw, lay = template
+    rows = np.tile(raw, (len(next(iter(fields.values()))), 1))
+    if stamp_ns is not None:
+        rows[:, 4:8] = (stamp_ns // 10**9).astype('<i4').view(np.uint8).reshape(-1, 4)
+        rows[:, 8:12] = (stamp_ns % 10**9).astype('<u4').view(np.uint8).reshape(-1, 4)
+    for name, vals in fields.items():
+        off, n = lay[name]
+        block = np.zeros((len(rows), n))
+        block[:, :vals.shape[1]] = vals
+        rows[:, off:off + 8 * n] = np.ascontiguousarray(block, '<f8').view(np.uint8)
+    return [r.tobytes() for r in rows]

@@ -1,0 +1,187 @@
+"""``recorder`` node: writes the stack's topics into a segmented rosbag2 bag.
+
+Subscribes raw (the CDR bytes from DDS, never deserialised) to every topic of ``topics``
+and appends each message to :class:`~soft_arm_sim.bagio.SegmentedBagWriter` with its
+receive time (system wall clock, ns since the epoch) as the log time — also under
+``use_sim_time``, so log times measure real latencies; the simulation time is in the
+messages' stamps. Topic names are stored as given (the relative contract names of
+:mod:`soft_arm_sim.topics`), so a bag plays back into the player's namespace.
+
+State-rate topics use ``STATE_QOS`` (reliable, depth 100), ``robot_description`` the
+latched ``LATCHED_QOS``. A segment closes every ``segment_s`` s of wall time; SIGINT and
+SIGTERM first let the queued messages in (until none came for 50 ms, at most ``drain_s``),
+then close the open segment and write the final ``metadata.yaml``; a second signal stops
+at once. After SIGKILL at most the open segment is lost. Publishes nothing (a count log at debug level, 1 Hz).
+
+Parameters: see :data:`RECORDER_PARAMS`.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import rclpy.executors
+import rclpy.logging
+from rclpy.qos import QoSProfile
+
+from .bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
+from .params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
+from .ros_util import LATCHED_QOS, STATE_QOS, SoftArmNode, declare_params, run_node, \
+    steady_clock
+from .topics import RECORDED, ROBOT_DESCRIPTION
+
+RECORDER_PARAMS = [
+    Param('topics', list(RECORDED), 'topics to record (contract names); a topic outside '
+          'the contract as name:pkg/msg/Type'),
+    Param('bag_dir', 'bags', 'folder the run folder is created in'),
+    Param('run_name', '', "bag folder name; '' = run_YYYYmmdd_HHMMSS (local time)"),
+    Param('storage', 'mcap', 'rosbag2 storage plugin', choices=tuple(STORAGES)),
+    Param('segment_s', 10.0, 'wall time per bag segment (file), s', lo=0.01, hi=86400.0),
+    Param('config_files', [''], 'parameter files of the run (stored in the provenance)'),
+    Param('overrides', [''], 'key=value overrides of the run (stored in the provenance)'),
+    Param('experiment', '', 'experiment name (stored in the provenance)'),
+    Param('queue_depth', 2000, 'per-topic subscription queue (KEEP_LAST), messages: absorbs '
+          'stalls of the recorder (2 s at 1 kHz)', lo=1, hi=1_000_000),
+    Param('drain_s', 0.5, 'on SIGINT/SIGTERM keep taking queued messages until none came '
+          'for 50 ms, at most this long, s', lo=0.0, hi=60.0),
+]
+
+LATCHED_TOPICS = {ROBOT_DESCRIPTION}
+
+
+def topic_types(entries: list[str]) -> dict[str, str]:
+    """``{topic: 'pkg/msg/Type'}`` for the ``topics`` parameter (ConfigError naming it)."""
+    out = {}
+    for entry in entries:
+        name, sep, msgtype = entry.partition(':')
+        if not sep:
+            if name not in RECORDED:
+                raise ConfigError(f'topics: {name!r} is not a contract topic ('
+                                  + ', '.join(RECORDED) + '); give it as name:pkg/msg/Type')
+            msgtype = RECORDED[name]
+        if msgtype.count('/') != 2:
+            raise ConfigError(f'topics: {entry!r}: type must read pkg/msg/Type')
+        out[name] = msgtype
+    if not out:
+        raise ConfigError('topics: nothing to record')
+    return out
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``'pkg/msg/Type'`` (ConfigError if not installed)."""
+    pkg, _, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f'topics: message type {msgtype} is not available: {exc}') from None
+
+
+def run_config(files: list[str], overrides: list[str]) -> dict:
+    """The run's merged configuration per node section of ``files`` (as ``--params-file``
+    layers them), the overrides, and each file's text."""
+    files = [f for f in files if f]
+    nodes = set()
+    for f in files:
+        nodes.update(read_param_file(f))
+    nodes.discard('**')
+    over = parse_overrides([o for o in overrides if o])
+    return {'nodes': {n: {**load_param_files(files, n), **over} for n in sorted(nodes)},
+            'overrides': over,
+            'files': {f: Path(f).read_text(encoding='utf-8') for f in files}}
+
+
+class Recorder(SoftArmNode):
+    """Raw subscriptions → :class:`SegmentedBagWriter` (see the module docstring)."""
+
+    NODE_NAME = 'recorder'
+
+    def __init__(self):
+        super().__init__(self.NODE_NAME)
+        self.p = p = declare_params(self, RECORDER_PARAMS)
+        self.types = topic_types(p['topics'])
+        run = p['run_name'] or datetime.now().strftime('run_%Y%m%d_%H%M%S')
+        self.bag_path = Path(p['bag_dir']).expanduser() / run
+        if self.bag_path.exists() and any(self.bag_path.iterdir()):
+            raise ConfigError(f'run_name: bag {self.bag_path} exists already')
+        try:
+            config = run_config(p['config_files'], p['overrides'])
+        except OSError as exc:
+            raise ConfigError(f'config_files: {exc}') from None
+        meta = provenance(config, [f for f in p['config_files'] if f])
+        meta.update(experiment=p['experiment'], recorder_params=p,
+                    namespace=self.get_namespace())
+        classes = {t: message_class(ty) for t, ty in self.types.items()}
+        self.writer = SegmentedBagWriter(
+            self.bag_path, storage=p['storage'], segment_s=p['segment_s'], topics=self.types,
+            metadata=meta, qos={t: transient_local_qos() for t in self.types
+                                if t in LATCHED_TOPICS})
+        self.count = 0
+        self._stop_at = None
+        self._count_at_check = 0
+        for sig in (signal.SIGINT, signal.SIGTERM):   # replaces rclpy's handler: drain first
+            signal.signal(sig, self._on_signal)
+        deep = QoSProfile(history=STATE_QOS.history, depth=p['queue_depth'],
+                          reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
+        self._subs = [
+            self.create_subscription(classes[t], t, self._callback(t),
+                                     LATCHED_QOS if t in LATCHED_TOPICS else deep, raw=True)
+            for t in self.types]
+        clock = steady_clock()
+        self.create_timer(min(0.1, p['segment_s'] / 4), self.writer.poll, clock=clock)
+        self.create_timer(1.0, self._log_count, clock=clock)
+        self.create_timer(0.05, self._check_stop, clock=clock)
+        self.get_logger().info(f'recording {len(self.types)} topics into {self.bag_path} '
+                               f'({p["storage"]}, segments of {p["segment_s"]} s)')
+
+    def _callback(self, topic: str):
+        write, now = self.writer.write, time.time_ns
+
+        def on_message(raw: bytes) -> None:
+            write(topic, now(), raw)
+            self.count += 1
+        return on_message
+
+    def _on_signal(self, signum, _frame) -> None:
+        """First SIGINT/SIGTERM: drain the subscriptions' queues, then stop; second: stop."""
+        if self._stop_at is not None:
+            self.finish(0)
+            return
+        self.get_logger().info(f'{signal.Signals(signum).name}: closing the bag')
+        self._stop_at = time.monotonic()
+        self._count_at_check = self.count
+
+    def _check_stop(self) -> None:
+        if self._stop_at is None:
+            return
+        idle = self.count == self._count_at_check
+        self._count_at_check = self.count
+        if idle or time.monotonic() - self._stop_at >= self.p['drain_s']:
+            self.finish(0)
+
+    def _log_count(self) -> None:
+        self.get_logger().debug(f'{self.count} messages, {len(self.writer.closed)} '
+                                'closed segments')
+
+    def destroy_node(self) -> None:
+        """Close the bag (final segment and metadata) before the node goes away."""
+        writer = getattr(self, 'writer', None)
+        if writer is not None:
+            writer.close()
+            # the context may be shut down already (SIGINT): log without /rosout
+            rclpy.logging.get_logger('recorder_bag').info(f'bag closed: {self.bag_path} ({writer.message_count} '
+                                   f'messages, {len(writer.closed)} segments)')
+            self.writer = None
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Console script ``recorder`` (``ros2 run soft_arm recorder``)."""
+    return run_node(Recorder, args, rclpy.executors.SingleThreadedExecutor)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

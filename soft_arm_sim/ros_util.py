@@ -1,0 +1,157 @@
+"""Shared plumbing of the soft_arm nodes (rclpy only, no physics).
+
+* :func:`declare_params` — every :class:`~soft_arm_sim.params.Param` spec as a ROS
+  parameter (description with unit and allowed range, dynamic typing so that YAML ints
+  and floats both work), read back and validated by :func:`~soft_arm_sim.params.resolve`.
+* :data:`STATE_QOS`, :data:`LATCHED_QOS` — the QoS profiles of the topic contract.
+* :class:`Dropped` — per-reason counters of rejected input with a throttled warning.
+* :func:`run_node` — the Jazzy ``main()`` pattern of ros2/demos, written once.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter
+from typing import Any, Iterable
+
+import rclpy
+import rclpy.executors
+import rclpy.logging
+import rclpy.task
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .params import ConfigError, Param, resolve
+
+# State-rate topics (joint_states, tip, sigma, target, tick): reliable and deep enough that
+# a recorder never loses a message at 1 kHz.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+# Published once, kept for late joiners (robot_description).
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Parameters every node accepts and ignores (used by the offline loader).
+IGNORED_PARAMS = [Param('arm_file', '', 'arm parameter file of an experiment (loader only)')]
+
+
+def steady_clock() -> Clock:
+    """A steady (monotonic wall) clock, for timers that must not follow sim time."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def _to_python(value: Any) -> Any:
+    """ROS parameter value (arrays may come back as array.array) → plain Python."""
+    if isinstance(value, (str, bool, int, float)) or value is None:
+        return value
+    return list(value)
+
+
+def declare_params(node: Node, specs: Iterable[Param]) -> dict[str, Any]:
+    """Declare ``specs`` (and ``arm_file``) on ``node``; return the validated values.
+
+    Raises :class:`ConfigError` naming the key for a value out of range, and for an
+    override (``--params-file``/``-p``) in one of the specs' namespaces that no spec
+    declares (a typo must not be silently ignored).
+    """
+    specs = list(specs)
+    values: dict[str, Any] = {}
+    for spec in specs + IGNORED_PARAMS:
+        if node.has_parameter(spec.key):
+            continue
+        desc = ParameterDescriptor(description=f'{spec.doc} ({spec.allowed()})',
+                                   dynamic_typing=True)
+        default = list(spec.default) if isinstance(spec.default, (list, tuple)) else spec.default
+        node.declare_parameter(spec.key, default, desc)
+    for spec in specs:
+        values[spec.key] = _to_python(node.get_parameter(spec.key).value)
+    spaces = {s.key.split('.')[0] for s in specs if '.' in s.key}
+    declared = {s.key for s in specs} | {s.key for s in IGNORED_PARAMS}
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    for key, param in overrides.items():
+        if key not in declared and key.split('.')[0] in spaces:
+            values[key] = _to_python(param.value if isinstance(param, Parameter) else param)
+    return resolve(specs, values)
+
+
+class Dropped:
+    """Per-reason counts of rejected messages, warning at most once per ``period_s``
+    (wall time) per reason: ``drop('wrong_length', 'σ has 3 values, expected 2')``."""
+
+    def __init__(self, node: Node, period_s: float = 1.0):
+        self.node = node
+        self.period_s = period_s
+        self.counts: Counter[str] = Counter()
+        self._last: dict[str, float] = {}
+
+    def drop(self, reason: str, detail: str) -> None:
+        self.counts[reason] += 1
+        now = time.monotonic()
+        if now - self._last.get(reason, -1e300) >= self.period_s:
+            self._last[reason] = now
+            self.node.get_logger().warning(
+                f'dropped message ({reason}, {self.counts[reason]} so far): {detail}')
+
+    def __getitem__(self, reason: str) -> int:
+        return self.counts[reason]
+
+
+class SoftArmNode(Node):
+    """Base of the soft_arm nodes: ``exit_code`` (None while running) and ``done``, a
+    future that :func:`run_node` spins until; :meth:`finish` completes it."""
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self.exit_code: int | None = None
+        self.done = rclpy.task.Future()
+
+    def finish(self, code: int) -> None:
+        """Stop the node's main loop with exit status ``code`` (0 ok)."""
+        if self.exit_code is None:
+            self.exit_code = code
+        if not self.done.done():
+            self.done.set_result(code)
+
+
+def default_executor():
+    """rclpy's EventsExecutor (Jazzy, experimental; ≈ 2× less overhead per message than
+    the SingleThreadedExecutor in lockstep), else the SingleThreadedExecutor."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor
+    except ImportError:  # pragma: no cover - older rclpy
+        return rclpy.executors.SingleThreadedExecutor
+
+
+def run_node(node_cls, args=None, executor_cls=None) -> int:
+    """``main()`` of a node: init, construct (ConfigError ⇒ exit 2), spin until the node
+    finishes or Ctrl-C / external shutdown, destroy, shut down; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_cls()
+        except ConfigError as exc:
+            rclpy.logging.get_logger(getattr(node_cls, 'NODE_NAME', node_cls.__name__)).error(
+                f'configuration error: {exc}')
+            return 2
+        executor = (executor_cls or default_executor())()
+        executor.add_node(node)
+        done = getattr(node, 'done', rclpy.task.Future())
+        while not done.done():
+            # a finite timeout: the EventsExecutor of rclpy 7.1 hangs without callbacks
+            # in spin_until_future_complete(future) with no timeout
+            executor.spin_until_future_complete(done, timeout_sec=1.0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    code = getattr(node, 'exit_code', None)
+    return 0 if code is None else int(code)

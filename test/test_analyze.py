@@ -1,0 +1,170 @@
+"""Bag analysis: an offline run written as a bag (exact topic contract) is rebuilt into
+the same RunLog and measured by the same metrics; the bulk CDR decoder agrees with
+rosbags; a truncated segment is skipped."""
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from soft_arm_control import analyze, experiment
+from soft_arm_control.cdr import decode_many
+from soft_arm_sim import bagio
+from soft_arm_sim import topics as T
+
+
+@pytest.fixture(scope='module')
+def offline():
+    return experiment.run(experiment.load('planar_circle'), 2.0)
+
+
+@pytest.fixture(scope='module')
+def bag(offline, tmp_path_factory):
+    return analyze.runlog_to_bag(offline, tmp_path_factory.mktemp('bags') / 'planar2',
+                                 segment_s=0.5)
+
+
+def _same_metrics(a: dict, b: dict, rel=1e-6):
+    for key, va in a.items():
+        vb = b[key]
+        if isinstance(va, float):
+            assert vb == pytest.approx(va, rel=rel, abs=1e-12), key
+        else:
+            assert va == vb, key
+
+
+def test_bulk_decoder_matches_rosbags(bag):
+    data = analyze.read_bag(bag)
+    for topic in (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA, T.TICK):
+        raws, msgtype = data[topic]['raw'], data[topic]['type']
+        assert msgtype == T.RECORDED[topic] and len(raws) == 2000
+        got = decode_many(raws, msgtype)
+        for i in (0, 1, 777, len(raws) - 1):
+            msg = bagio.deserialize(raws[i], msgtype)
+            if topic == T.JOINT_STATES:
+                assert got['layout']['names'] == list(msg.name)
+                for f in ('position', 'velocity', 'effort'):
+                    np.testing.assert_array_equal(got[f][i], getattr(msg, f))
+            elif msgtype.startswith('geometry_msgs'):
+                vec = msg.point if topic in (T.TIP, T.TARGET) else msg.vector
+                np.testing.assert_array_equal(got['xyz'][i], [vec.x, vec.y, vec.z])
+            else:
+                np.testing.assert_array_equal(got['data'][i], msg.data)
+            if 'stamp_ns' in got:
+                assert got['stamp_ns'][i] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_decoder_rejects_mixed_structure(bag):
+    raws = analyze.read_bag(bag)[T.TIP]['raw'][:3]
+    other = bytearray(raws[1])
+    other[16] ^= 0x20          # a letter of frame_id 'base' changes case: same length
+    with pytest.raises(ValueError, match='different structure'):
+        decode_many([raws[0], bytes(other)], T.RECORDED[T.TIP])
+
+
+def test_bag_metrics_equal_offline_metrics(offline, bag):
+    log, met = analyze.analyze_bag(bag)
+    assert len(log) == len(offline) == 2000
+    np.testing.assert_allclose(log.t, offline.t, atol=1e-9)
+    for name in ('q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond'):
+        np.testing.assert_allclose(getattr(log, name), getattr(offline, name), rtol=0,
+                                   atol=1e-12, err_msg=name)
+    _same_metrics(offline.metrics(), met)
+    loop = met['loop']
+    # runlog_to_bag logs σ 210 µs after its state: the latency the recorder sees
+    assert loop['latency_median_ms'] == pytest.approx(0.21, abs=1e-6)
+    assert loop['missed_cycles'] == 0 and loop['states_answered'] == 2000
+    assert loop['watchdog_events'] == 0 and loop['dropped_inputs_total'] == 0
+    assert met['experiment'] == 'planar_circle'
+
+
+def test_truncated_last_segment_is_skipped(offline, bag, tmp_path):
+    import shutil
+    cut = tmp_path / 'cut'
+    shutil.copytree(bag, cut)
+    segments = sorted(cut.glob('*.mcap'), key=lambda p: int(p.stem.rsplit('_', 1)[1]))
+    assert len(segments) == 4
+    last = segments[-1]
+    last.write_bytes(last.read_bytes()[:last.stat().st_size // 2])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        closed = bagio.bag_info(cut)['topics'][T.JOINT_STATES][1]
+        log, met = analyze.analyze_bag(cut)
+    assert any(last.name in str(w.message) for w in caught)
+    # the three closed segments (0.5 s of log time each) hold the first ≈ 1.5 s of states
+    n = len(log)
+    assert n == closed and 1400 <= n <= 1600
+    np.testing.assert_allclose(log.x, offline.x[:n], atol=1e-12)
+    exp = math.sqrt(np.mean(np.sum((offline.xd[:n] - offline.x[:n]) ** 2, axis=1)))
+    assert met['rms_error_m'] == pytest.approx(exp, rel=1e-9)
+
+
+def test_hold_and_match():
+    keys = np.array([30, 10, 20, 10])
+    np.testing.assert_array_equal(analyze._match(keys, np.array([10, 20, 25, 30])),
+                                  [1, 2, -1, 0])
+    vals = np.array([[1.0], [2.0], [3.0]])
+    held = analyze._hold(vals, np.array([-1, 0, -1, 2, -1]), np.array([9.0]))
+    np.testing.assert_array_equal(held[:, 0], [9, 1, 1, 3, 3])
+
+
+def test_cli_two_bags(offline, bag, tmp_path):
+    other = analyze.runlog_to_bag(offline, tmp_path / 'copy', storage='sqlite3')
+    out = tmp_path / 'out'
+    assert analyze.main([str(bag), str(other), '--out', str(out)]) == 0
+    table = (out / 'summary.md').read_text().splitlines()
+    assert len(table) == 4 and table[2].startswith('| planar2 |') and '| copy |' in table[3]
+    for name in ('planar2', 'copy'):
+        met = json.loads((out / name / 'metrics.json').read_text())
+        assert met['rms_error_m'] == pytest.approx(offline.metrics()['rms_error_m'], rel=1e-9)
+        for png in ('snapshots.png', 'time_series.png', 'error.png'):
+            assert (out / name / png).stat().st_size > 10_000
+        series = np.genfromtxt(out / name / 'series.csv', delimiter=',', names=True)
+        assert len(series) == 2000 and 'error' in series.dtype.names
+    assert (out / 'comparison_error.png').exists()
+    assert analyze.main([str(tmp_path / 'nope'), '--out', str(out)]) == 1
+
+
+def test_tip_fallback_and_no_target(offline, tmp_path):
+    """Without tip and target topics: x from forward kinematics, target = the first tip."""
+    full = analyze.read_bag(analyze.runlog_to_bag(offline, tmp_path / 'b'))
+    data = {t: d for t, d in full.items() if t not in (T.TIP, T.TARGET, T.TARGET_VELOCITY)}
+    log, _ = analyze.bag_to_runlog(tmp_path / 'b', offline.params, data)
+    np.testing.assert_allclose(log.x[::200], offline.x[::200], atol=1e-12)
+    assert np.all(log.xd == log.x[0]) and np.all(log.vd == 0)
+    assert Path(tmp_path / 'b' / 'provenance.json').exists()
+
+
+def test_spatial_bag_metrics_equal_offline(tmp_path):
+    """40 joints, m = k = 3, gravity: the same round trip as the planar arm."""
+    log = experiment.run(experiment.load('spatial_circle'), 0.5)
+    rebuilt, met = analyze.analyze_bag(analyze.runlog_to_bag(log, tmp_path / 'spatial'))
+    assert rebuilt.q.shape == (500, 40) and rebuilt.x.shape == (500, 3)
+    np.testing.assert_allclose(rebuilt.tau, log.tau, rtol=0, atol=1e-12)
+    _same_metrics(log.metrics(), met)
+
+
+def test_cli_parameters_from_an_experiment(offline, bag, tmp_path):
+    """--experiment/--set replace the bag's provenance: other gains ⇒ another ideal curve."""
+    out = tmp_path / 'o'
+    assert analyze.main([str(bag), '--out', str(out), '--no-figures', '--experiment',
+                         'planar_circle', '--set', 'gains.kp=[4.0]']) == 0
+    met = json.loads((out / 'metrics.json').read_text())
+    own = offline.metrics()
+    assert met['rms_error_m'] == pytest.approx(own['rms_error_m'], rel=1e-9)
+    assert met['ideal_rms_error_m'] < 0.9 * own['ideal_rms_error_m']   # stiffer ideal loop
+    assert not (out / 'error.png').exists()
+
+
+def test_offline_runs_and_bags_in_one_table(offline, bag, tmp_path):
+    (tmp_path / 'offline').mkdir()
+    offline.save(tmp_path / 'offline' / 'run.npz')
+    out = tmp_path / 'cmp'
+    assert analyze.main([str(tmp_path / 'offline' / 'run.npz'), str(bag), '--out', str(out),
+                         '--no-figures']) == 0
+    rows = (out / 'summary.md').read_text().splitlines()[2:]
+    assert rows[0].startswith('| offline |') and rows[1].startswith('| planar2 |')
+    # the same run measured from its offline log and from its bag: identical cells
+    assert rows[0].split('|')[2:9] == rows[1].split('|')[2:9]

@@ -1,0 +1,128 @@
+"""bagio: segmented writing and raw reading of real rosbag2 files (MCAP and sqlite3)."""
+import json
+import warnings
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.rosbag2 import Reader
+
+from soft_arm_sim import bagio
+from soft_arm_sim.topics import JOINT_STATES, RECORDED, ROBOT_DESCRIPTION, SIGMA
+
+TYPES = {JOINT_STATES: RECORDED[JOINT_STATES], SIGMA: RECORDED[SIGMA],
+         ROBOT_DESCRIPTION: RECORDED[ROBOT_DESCRIPTION]}
+SEGMENTS = 3
+PER_SEGMENT = 40         # control ticks per segment; 2 messages per tick
+
+
+def joint_state(k: int) -> bytes:
+    ts = bagio.typestore()
+    JointState, Header, Time = (ts.types[t] for t in (
+        'sensor_msgs/msg/JointState', 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time'))
+    q = np.sin(0.01 * k + np.arange(3))
+    msg = JointState(header=Header(stamp=Time(sec=k // 1000, nanosec=(k % 1000) * 1_000_000),
+                                   frame_id='base'),
+                     name=['j0', 'j1', 'j2'], position=q, velocity=-q, effort=2 * q)
+    return bagio.serialize(msg, RECORDED[JOINT_STATES])
+
+
+def sigma(k: int) -> bytes:
+    ts = bagio.typestore()
+    Arr, Layout = ts.types['std_msgs/msg/Float64MultiArray'], ts.types['std_msgs/msg/MultiArrayLayout']
+    return bagio.serialize(Arr(layout=Layout(dim=[], data_offset=0),
+                               data=np.array([k * 0.5, -k * 0.25])), RECORDED[SIGMA])
+
+
+def write_bag(path, storage):
+    """A bag of SEGMENTS segments (fake wall clock) and the messages written, in order."""
+    now = [0.0]
+    written = []
+    meta = bagio.provenance({'sim.step_s': 0.001}, ['a.yaml'])
+    with bagio.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
+                                  metadata=meta, clock=lambda: now[0],
+                                  qos={ROBOT_DESCRIPTION: bagio.transient_local_qos()}) as w:
+        urdf = bagio.serialize(bagio.typestore().types['std_msgs/msg/String'](data='<robot/>'),
+                               RECORDED[ROBOT_DESCRIPTION])
+        w.write(ROBOT_DESCRIPTION, 10**18, urdf)
+        written.append((ROBOT_DESCRIPTION, 10**18, urdf))
+        for k in range(SEGMENTS * PER_SEGMENT):
+            now[0] = k / PER_SEGMENT + 0.5 / PER_SEGMENT   # 1 s of fake wall time per segment
+            t = 10**18 + (k + 1) * 1_000_000
+            for topic, raw in ((JOINT_STATES, joint_state(k)), (SIGMA, sigma(k))):
+                w.write(topic, t + (topic == SIGMA) * 1000, raw)
+                written.append((topic, t + (topic == SIGMA) * 1000, raw))
+    return written, w
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_segments_round_trip(tmp_path, storage):
+    path = tmp_path / 'run1'
+    written, w = write_bag(path, storage)
+    suffix = bagio.STORAGES[storage][0]
+    files = sorted(p.name for p in path.iterdir() if p.suffix == suffix)
+    assert files == [f'run1_{i}{suffix}' for i in range(SEGMENTS)]
+    info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['relative_file_paths'] == files
+    assert info['message_count'] == len(written)
+    assert sum(f['message_count'] for f in info['files']) == len(written)
+
+    got = list(bagio.iter_raw(path))
+    assert [(t, ns, bytes(raw)) for t, _, ns, raw in got] == written
+    assert all(ty == TYPES[t] for t, ty, _, _ in got)
+    only = list(bagio.iter_raw(path, [SIGMA]))
+    assert [bytes(r) for *_, r in only] == [r for t, _, r in written if t == SIGMA]
+    js = bagio.deserialize(got[1][3], RECORDED[JOINT_STATES])
+    np.testing.assert_allclose(js.position, np.sin(np.arange(3)))
+    assert js.header.frame_id == 'base'
+
+    # the standard rosbag2 reader sees the same split bag, provenance in custom_data
+    with Reader(path) as reader:
+        assert reader.message_count == len(written)
+        assert sum(1 for _ in reader.messages()) == len(written)
+        prov = json.loads(reader.storage.metadata.custom[bagio.PROVENANCE_KEY])
+    assert prov['config'] == {'sim.step_s': 0.001}
+    meta = bagio.read_metadata(path)
+    assert meta['config_files'] == ['a.yaml'] and meta['hostname'] and meta['start_time']
+    assert meta['versions']['rosbags']
+    summary = bagio.bag_info(path)
+    assert summary['topics'][JOINT_STATES] == (RECORDED[JOINT_STATES], SEGMENTS * PER_SEGMENT)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_truncated_segment_is_skipped_with_warning(tmp_path, storage):
+    path = tmp_path / 'run2'
+    written, w = write_bag(path, storage)
+    last = path / w.closed[-1]['path']
+    data = last.read_bytes()
+    last.write_bytes(data[:len(data) // 2])
+    with pytest.warns(UserWarning, match=last.name):
+        got = list(bagio.iter_raw(path))
+    kept = sum(f['count'] for f in w.closed[:-1])
+    assert 0 < kept < len(written)
+    assert [(t, ns, bytes(r)) for t, _, ns, r in got][:kept] == written[:kept]
+    assert len(got) == kept      # nothing of the damaged segment is read
+
+
+def test_bare_file_and_unclosed_segment(tmp_path):
+    path = tmp_path / 'run3'
+    written, w = write_bag(path, 'mcap')
+    first = path / w.closed[0]['path']
+    n0 = w.closed[0]['count']
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')          # a bare, complete file reads silently
+        got = list(bagio.iter_raw(first))
+    assert [(t, ns, bytes(r)) for t, _, ns, r in got] == written[:n0]
+    # a recorder killed mid-segment leaves <run>_<i>/<run>_<i>.mcap without a footer
+    open_dir = path / f'run3_{SEGMENTS}'
+    open_dir.mkdir()
+    (open_dir / f'run3_{SEGMENTS}.mcap').write_bytes(first.read_bytes()[:200])
+    with pytest.warns(UserWarning, match=f'run3_{SEGMENTS}.mcap'):
+        assert len(list(bagio.iter_raw(path))) == len(written)
+
+
+def test_writer_refuses_to_overwrite(tmp_path):
+    path = tmp_path / 'run4'
+    write_bag(path, 'mcap')
+    with pytest.raises(FileExistsError):
+        bagio.SegmentedBagWriter(path, topics=TYPES)

@@ -1,0 +1,98 @@
+"""player node: a bag written by bagio, played by a real player process, received here."""
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from soft_arm_sim import bagio
+from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.topics import CLOCK, JOINT_STATES, RECORDED, ROBOT_DESCRIPTION, TIP
+
+TICKS = 200
+SPACING_NS = 5_000_000     # 5 ms of log time between ticks: a 1 s bag
+RATE = 2.0
+WAIT_S = 30.0
+
+
+def make_bag(path):
+    """JointState + tip per tick (stamp k ms of sim time), the URDF once; the messages."""
+    ts = bagio.typestore()
+    T = ts.types
+    types = {t: RECORDED[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION)}
+    written = []
+    with bagio.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
+        def put(topic, t_ns, msg):
+            raw = bagio.serialize(msg, types[topic])
+            w.write(topic, t_ns, raw)
+            written.append((topic, raw))
+        put(ROBOT_DESCRIPTION, 10**18, T['std_msgs/msg/String'](data='<robot name="a"/>'))
+        for k in range(TICKS):
+            header = T['std_msgs/msg/Header'](
+                stamp=T['builtin_interfaces/msg/Time'](sec=k // 1000, nanosec=k % 1000 * 10**6),
+                frame_id='base')
+            q = np.array([0.001 * k, -0.002 * k])
+            t_ns = 10**18 + (k + 1) * SPACING_NS
+            put(JOINT_STATES, t_ns, T['sensor_msgs/msg/JointState'](
+                header=header, name=['j0', 'j1'], position=q, velocity=q, effort=q))
+            put(TIP, t_ns + 1000, T['geometry_msgs/msg/PointStamped'](
+                header=header, point=T['geometry_msgs/msg/Point'](x=1.0 - 1e-4 * k, y=0.0, z=0.0)))
+    return written
+
+
+def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
+    bag = tmp_path / 'played'
+    written = make_bag(bag)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('test_listener', context=ctx)
+    got, clocks = {JOINT_STATES: [], TIP: [], ROBOT_DESCRIPTION: []}, []
+    arrival = []
+    for topic, cls in ((JOINT_STATES, JointState), (TIP, PointStamped),
+                       (ROBOT_DESCRIPTION, String)):
+        node.create_subscription(
+            cls, topic, lambda raw, t=topic: (got[t].append(raw), arrival.append(time.monotonic())),
+            LATCHED_QOS if topic == ROBOT_DESCRIPTION else STATE_QOS, raw=True)
+    node.create_subscription(Clock, CLOCK, lambda m: clocks.append(
+        m.clock.sec * 10**9 + m.clock.nanosec), STATE_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        proc = subprocess.run(
+            [sys.executable, '-m', 'soft_arm_sim.player_node', '--ros-args',
+             '-p', f'bag:={bag}', '-p', f'rate:={RATE}', '-p', 'wait_for_subscribers:=1',
+             '-p', 'start_delay_s:=0.5'],
+            capture_output=True, text=True, timeout=WAIT_S)
+        deadline = time.monotonic() + 5.0
+        while sum(map(len, got.values())) < len(written) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        spinning.clear()
+        spinner.join()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert proc.returncode == 0, proc.stderr
+    for topic in got:            # every message, in order, same content (DDS may pad the CDR)
+        assert [bagio.serialize(bagio.deserialize(raw, RECORDED[topic]), RECORDED[topic])
+                for raw in got[topic]] == [raw for t, raw in written if t == topic], topic
+    stamps = [k * 10**6 for k in range(TICKS)]
+    assert clocks == stamps                             # /clock follows the header stamps
+    # timing kept (a lower bound only: a loaded machine can be slower, never faster)
+    span = arrival[-1] - arrival[1]
+    assert span >= 0.9 * (TICKS - 1) * SPACING_NS * 1e-9 / RATE, span
