@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo offline test bench clean
 
 venv: $(STAMP)
 
@@ -20,14 +20,24 @@ $(STAMP): requirements.txt setup.py
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+# The planar circle (27) through the four ROS nodes in real time (60 s), recorded as
+# bags/<run>/, then the bag analysed into out/<run>/ (metrics.json, summary.md, figures).
 demo: $(STAMP)
+	@run=demo_$$(date +%Y%m%d_%H%M%S); \
+	$(BIN)/soft-arm-launch planar_circle --duration 60 --run-name $$run && \
+	$(BIN)/soft-arm-analyze bags/$$run --out out/$$run && \
+	echo "figures and metrics: out/$$run"
+
+# The same experiment offline (no ROS), with the paper-style figures in out/planar_circle.
+offline: $(STAMP)
 	$(BIN)/soft-arm-experiment planar_circle --out out/planar_circle
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
 
 bench: $(STAMP)
-	$(BIN)/soft-arm-benchmark
+	$(BIN)/soft-arm-benchmark --accuracy --tables
+	$(BIN)/soft-arm-bench-stack
 
 clean:
 	rm -rf out build *.egg-info

@@ -9,10 +9,12 @@
 """
 from __future__ import annotations
 
+import array
 import time
 from collections import Counter
 from typing import Any, Iterable
 
+import numpy as np
 import rclpy
 import rclpy.executors
 import rclpy.logging
@@ -50,6 +52,13 @@ def _to_python(value: Any) -> Any:
     if isinstance(value, (str, bool, int, float)) or value is None:
         return value
     return list(value)
+
+
+def as_array(x) -> array.array:
+    """float64 vector → array.array('d'), the fast path of sequence<double> fields."""
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(x, dtype=float).tobytes())
+    return out
 
 
 def declare_params(node: Node, specs: Iterable[Param]) -> dict[str, Any]:

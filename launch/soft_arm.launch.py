@@ -1,0 +1,83 @@
+"""ROS 2 launch file of the soft_arm stack (full ROS 2 Jazzy install; see bringup.py).
+
+    ros2 launch soft_arm soft_arm.launch.py experiment:=planar_circle lockstep:=false record:=true
+
+Starts simulator, controller and trajectory with the experiment's parameter files from the
+package share folder (the ``arm_file`` it names first, then ``config/<experiment>.yaml``),
+the trajectory with ``sync_to_state`` (one target per state stamp), and the recorder
+(bag in ``bag_dir``); the simulator waits for the joint_states subscribers.
+``lockstep:=true`` adds ``use_sim_time`` (the simulator publishes /clock), ``lockstep`` on
+the simulator and ``sync_target`` on the controller.
+``duration:=S`` (s of simulation time, 0 = forever) ends the run: the launch shuts down
+when the simulator exits. Same stack as ``soft-arm-launch`` on machines without launch.
+"""
+import os
+
+import yaml
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
+    RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = 'soft_arm'
+
+
+def _truthy(text: str) -> bool:
+    return text.strip().lower() in ('1', 'true', 'yes', 'on')
+
+
+def _stack(context, *args, **kwargs):
+    config = os.path.join(get_package_share_directory(PACKAGE), 'config')
+    name = LaunchConfiguration('experiment').perform(context)
+    lockstep = _truthy(LaunchConfiguration('lockstep').perform(context))
+    record = _truthy(LaunchConfiguration('record').perform(context))
+    duration = float(LaunchConfiguration('duration').perform(context))
+    experiment = os.path.join(config, name if name.endswith('.yaml') else name + '.yaml')
+    with open(experiment, encoding='utf-8') as fh:
+        shared = (yaml.safe_load(fh) or {}).get('/**', {}).get('ros__parameters', {})
+    files = ([os.path.join(config, shared['arm_file'])] if shared.get('arm_file') else []) \
+        + [experiment]
+    subscribers = 2 + int(record)                      # controller, trajectory, recorder
+    simulator = Node(
+        package=PACKAGE, executable='simulator', name='simulator', output='screen',
+        parameters=files + [{'use_sim_time': lockstep, 'lockstep': lockstep,
+                             'duration_s': duration, 'wait_for_subscribers': subscribers}])
+    nodes = [
+        simulator,
+        Node(package=PACKAGE, executable='controller', name='controller', output='screen',
+             parameters=files + [{'use_sim_time': lockstep, 'sync_target': lockstep}]),
+        Node(package=PACKAGE, executable='trajectory', name='trajectory', output='screen',
+             parameters=files + [{'use_sim_time': lockstep, 'sync_to_state': True}]),
+        RegisterEventHandler(OnProcessExit(
+            target_action=simulator,
+            on_exit=[EmitEvent(event=Shutdown(reason='simulator finished'))])),
+    ]
+    if record:
+        nodes.insert(0, Node(
+            package=PACKAGE, executable='recorder', name='recorder', output='screen',
+            parameters=[{'bag_dir': LaunchConfiguration('bag_dir').perform(context),
+                         'storage': LaunchConfiguration('storage').perform(context),
+                         'experiment': name, 'config_files': files}]))
+    return nodes
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('experiment', default_value='planar_circle',
+                              description='config/<experiment>.yaml of the package share'),
+        DeclareLaunchArgument('lockstep', default_value='false',
+                              description='one σ per state instead of real time'),
+        DeclareLaunchArgument('record', default_value='true',
+                              description='start the recorder'),
+        DeclareLaunchArgument('duration', default_value='0.0',
+                              description='s of simulation time; 0: until Ctrl-C'),
+        DeclareLaunchArgument('bag_dir', default_value='bags',
+                              description='folder of the recorded bags'),
+        DeclareLaunchArgument('storage', default_value='mcap',
+                              description='mcap | sqlite3'),
+        OpaqueFunction(function=_stack),
+    ])

@@ -1,0 +1,265 @@
+"""controller — σ for every state, eqs. (19), (20), (22), (28), via the core controller.
+
+For each accepted ``joint_states`` message the node calls
+:meth:`~soft_arm_control.controller.SynergyController.command` (q rad, q̇ rad/s,
+x_d m, ẋ_d m/s, ẍ_d m/s²) and publishes ``sigma`` (length k) and ``controller/tick``
+(:data:`~soft_arm_sim.topics.TICK_FIELDS` then the target used, m; stamp_s = the state's
+stamp). The joint order of a state is mapped by NAME to the model's order.
+
+Rejected (counted, throttled warning, never propagated): states whose names are not the
+model's joint set or whose position/velocity lengths are wrong or values non-finite;
+targets in a frame other than '' or 'base', or non-finite. A repeated state stamp (the
+simulator republishing an unanswered state in lockstep) is not answered twice.
+
+Targets: ``target`` x_d; ``target/velocity`` and ``target/acceleration`` are used only
+when their stamp equals the current target's, else zero. Before the first target the
+tip is held where it is at the first state (x_d = h(q_0), zero feed-forward).
+``sync_target: true`` (lockstep): state k is answered only once target, velocity and
+acceleration stamped exactly like it have arrived (buffers of ``sync_buffer``), so the
+σ stream does not depend on message timing. A non-finite σ is replaced by zeros.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict, deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from soft_arm_sim import topics
+from soft_arm_sim.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.params import Param
+from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, declare_params, run_node, \
+    steady_clock
+
+from .controller import CONTROL_PARAMS, SynergyController
+from .synergies import SYNERGY_PARAMS
+
+NODE_PARAMS = [
+    Param('sync_target', False, 'answer a state only once its exactly-stamped target (and '
+          'feed-forward) has arrived (lockstep determinism)'),
+    Param('sync_buffer', 100, 'sync_target: states / targets kept while waiting', lo=1,
+          hi=100000),
+    Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
+]
+
+FRAMES = ('', topics.BASE_FRAME)
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def sigma_msg(sigma: np.ndarray) -> Float64MultiArray:
+    msg = Float64MultiArray(data=sigma.tolist())
+    msg.layout.dim = [MultiArrayDimension(label='sigma', size=sigma.size, stride=sigma.size)]
+    return msg
+
+
+class ControllerNode(SoftArmNode):
+    NODE_NAME = 'controller'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        p = declare_params(self, ARM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + NODE_PARAMS)
+        self.arm = ArmModel(p)
+        self.ctrl = SynergyController(self.arm, p)
+        self.sync = p['sync_target']
+        self.buffer = p['sync_buffer']
+        self.m, self.n = self.arm.m, self.arm.n
+        self.names = tuple(self.arm.joint_names)
+        self._perm: dict[tuple, np.ndarray | None] = {self.names: None}
+        self.dropped = Dropped(self)
+        self.count = {'ticks': 0, 'nonfinite_sigma': 0, 'clamped': 0, 'states_duplicate': 0,
+                      'states_overflow': 0}
+        self.compute_ms: deque = deque(maxlen=10000)
+        self.max_compute_ms = 0.0
+        self.last_cond = float('nan')
+        self.last_answered: int | None = None
+        self.hold: np.ndarray | None = None          # x_d before the first target
+        self.target = None                           # (stamp_ns, x_d) latest target
+        self.ff = {'v': (None, None), 'a': (None, None)}   # latest (stamp_ns, vector)
+        self.sync_targets: OrderedDict[int, dict] = OrderedDict()
+        self.pending: deque = deque()                # sync: (stamp, header, q, v) waiting
+
+        self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
+        self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state, STATE_QOS)
+        self.create_subscription(PointStamped, topics.TARGET, self.on_target, STATE_QOS)
+        self.create_subscription(Vector3Stamped, topics.TARGET_VELOCITY,
+                                 lambda msg: self.on_feedforward('v', msg), STATE_QOS)
+        self.create_subscription(Vector3Stamped, topics.TARGET_ACCELERATION,
+                                 lambda msg: self.on_feedforward('a', msg), STATE_QOS)
+        self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
+                          clock=steady_clock())
+        self.get_logger().info(f'{self.arm.type} arm n = {self.n}, synergy '
+                               f'{self.ctrl.synergy.describe()}, sync_target = {self.sync}')
+
+    # -- input validation ----------------------------------------------------------------
+    def permutation(self, names) -> np.ndarray | None | bool:
+        """Index array mapping a message's joint order to the model's (None: identical);
+        False when the names are not the model's joint set."""
+        key = tuple(names)
+        if key not in self._perm:
+            if len(key) != self.n or set(key) != set(self.names):
+                return False
+            pos = {name: i for i, name in enumerate(key)}
+            self._perm[key] = np.array([pos[name] for name in self.names])
+        return self._perm[key]
+
+    def vector(self, kind: str, msg, what: str) -> np.ndarray | None:
+        """The message's vector (m values) if its frame and values are valid, else None."""
+        if msg.header.frame_id not in FRAMES:
+            self.dropped.drop('targets_rejected_frame', f'{what} in frame '
+                              f'{msg.header.frame_id!r}: must be "" or "{topics.BASE_FRAME}"')
+            return None
+        v = getattr(msg, kind)
+        vec = np.array([v.x, v.y, v.z])
+        if not np.all(np.isfinite(vec)):
+            self.dropped.drop('targets_rejected_nonfinite', f'{what} {vec} is not finite')
+            return None
+        return vec[:self.m]
+
+    # -- callbacks -----------------------------------------------------------------------
+    def on_state(self, msg: JointState) -> None:
+        perm = self.permutation(msg.name)
+        if perm is False:
+            self.dropped.drop('states_rejected_names', f'joint names {list(msg.name)[:3]}… are '
+                              f'not the model\'s {self.n} joints')
+            return
+        if len(msg.position) != self.n or len(msg.velocity) != self.n:
+            self.dropped.drop('states_rejected_length', f'{len(msg.position)} positions, '
+                              f'{len(msg.velocity)} velocities: expected {self.n}')
+            return
+        q, v = np.asarray(msg.position, dtype=float), np.asarray(msg.velocity, dtype=float)
+        if perm is not None:
+            q, v = q[perm], v[perm]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            self.dropped.drop('states_rejected_nonfinite', 'non-finite position or velocity')
+            return
+        stamp = stamp_ns(msg.header)
+        if stamp == self.last_answered or any(s == stamp for s, *_ in self.pending):
+            self.count['states_duplicate'] += 1
+            return
+        if self.sync:
+            self.pending.append((stamp, msg.header, q, v))
+            if len(self.pending) > self.buffer:
+                self.pending.popleft()
+                self.count['states_overflow'] += 1
+            self.answer_pending()
+            return
+        if self.target is None:
+            if self.hold is None:
+                self.hold = self.arm.tip(q)
+                self.get_logger().info(f'no target yet: holding the tip at {self.hold} m')
+            xd, vd, ad = self.hold, None, None
+        else:
+            t_stamp, xd = self.target
+            vd = self.ff['v'][1] if self.ff['v'][0] == t_stamp else None
+            ad = self.ff['a'][1] if self.ff['a'][0] == t_stamp else None
+        self.answer(stamp, msg.header, q, v, xd, vd, ad)
+
+    def on_target(self, msg: PointStamped) -> None:
+        x = self.vector('point', msg, 'target')
+        if x is None:
+            return
+        stamp = stamp_ns(msg.header)
+        if self.sync:
+            self.sync_entry(stamp)['x'] = x
+            self.answer_pending()
+        else:
+            self.target = (stamp, x)
+
+    def on_feedforward(self, kind: str, msg: Vector3Stamped) -> None:
+        vec = self.vector('vector', msg, 'target/velocity' if kind == 'v' else
+                          'target/acceleration')
+        if vec is None:
+            return
+        stamp = stamp_ns(msg.header)
+        if self.sync:
+            self.sync_entry(stamp)[kind] = vec
+            self.answer_pending()
+        else:
+            self.ff[kind] = (stamp, vec)
+
+    # -- lockstep synchronisation --------------------------------------------------------
+    def sync_entry(self, stamp: int) -> dict:
+        entry = self.sync_targets.get(stamp)
+        if entry is None:
+            entry = self.sync_targets[stamp] = {}
+            while len(self.sync_targets) > self.buffer:
+                self.sync_targets.popitem(last=False)
+        return entry
+
+    def answer_pending(self) -> None:
+        """Answer buffered states, in order, whose complete target has arrived."""
+        while self.pending:
+            stamp, header, q, v = self.pending[0]
+            entry = self.sync_targets.get(stamp)
+            if entry is None or len(entry) < 3:
+                return
+            self.pending.popleft()
+            for s in [s for s in self.sync_targets if s <= stamp]:
+                del self.sync_targets[s]
+            self.answer(stamp, header, q, v, entry['x'], entry['v'], entry['a'])
+
+    # -- the tick ------------------------------------------------------------------------
+    def answer(self, stamp: int, header, q, v, xd, vd, ad) -> None:
+        t0 = time.perf_counter()
+        cmd = self.ctrl.command(q, v, xd, vd, ad)
+        compute = time.perf_counter() - t0
+        sigma = cmd.sigma
+        if not cmd.finite or not np.all(np.isfinite(sigma)):
+            sigma = np.zeros(self.m)
+            self.count['nonfinite_sigma'] += 1
+            self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
+        self.last_answered = stamp
+        self.pub_sigma.publish(sigma_msg(sigma))
+        cond = cmd.cond if math.isfinite(cmd.cond) else -1.0
+        tick = [stamp * 1e-9, float(np.linalg.norm(np.asarray(xd) - cmd.x)), cond,
+                float(cmd.clamped), float(cmd.saturated), cmd.damping, compute]
+        self.pub_tick.publish(Float64MultiArray(data=tick + [float(c) for c in cmd.x_target]))
+        self.count['ticks'] += 1
+        self.count['clamped'] += bool(cmd.clamped)
+        self.last_cond = cond
+        self.compute_ms.append(compute * 1e3)
+        self.max_compute_ms = max(self.max_compute_ms, compute * 1e3)
+
+    # -- diagnostics ---------------------------------------------------------------------
+    def values(self) -> dict:
+        """Cumulative counters and timing figures (what /diagnostics reports)."""
+        vals = {k: v for k, v in self.count.items() if k != 'clamped'}
+        for reason in ('targets_rejected_nonfinite', 'targets_rejected_frame',
+                       'states_rejected_names', 'states_rejected_length',
+                       'states_rejected_nonfinite'):
+            vals[reason] = self.dropped[reason]
+        ms = np.asarray(self.compute_ms)
+        vals['max_compute_ms'] = self.max_compute_ms
+        vals['median_compute_ms'] = float(np.median(ms)) if ms.size else float('nan')
+        vals['cond'] = self.last_cond
+        vals['clamped_fraction'] = self.count['clamped'] / max(self.count['ticks'], 1)
+        return vals
+
+    def publish_diagnostics(self) -> None:
+        vals = self.values()
+        st = DiagnosticStatus(name=self.NODE_NAME, hardware_id='soft_arm')
+        bad = vals['nonfinite_sigma'] > 0
+        st.level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        st.message = 'non-finite σ replaced by zeros' if bad else 'running'
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,294 @@
+"""``soft-arm-launch NAME``: the whole stack of experiment NAME as separate OS processes.
+
+What ``launch/soft_arm.launch.py`` does on a full ROS 2 install, for machines without the
+``launch`` package::
+
+    soft-arm-launch planar_circle --duration 10            # real time, recorded
+    soft-arm-launch planar_circle --duration 10 --lockstep # σ per state, as fast as it goes
+    soft-arm-launch planar_circle --set gains.kp=[2.0] --no-record
+
+The experiment's parameter files (``config/NAME.yaml`` and its ``arm_file``, arm first)
+are given to simulator, controller and trajectory with ``--params-file``; ``--set``
+overrides go to all three as ``-p key:=value``. The trajectory runs with
+``sync_to_state`` (one target per state stamp, x_d(t_k) on the simulation time axis, as
+the offline runner), so targets and states share the time axis also in real time. The
+simulator gets ``duration_s`` and ends the run itself after exactly duration ×
+``sim.publish_rate_hz`` states, and waits for ``wait_for_subscribers`` joint_states
+subscriptions (controller, trajectory, recorder) before its first state. Lockstep adds
+``use_sim_time`` (simulator, controller, trajectory; the simulator publishes /clock),
+``lockstep`` (simulator) and ``sync_target`` (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
+files, the overrides, the experiment name).
+
+Logs of the nodes are streamed with a ``[node]`` prefix. The nodes are stopped with
+SIGINT, then SIGTERM, then SIGKILL (``STOP_TIMEOUTS_S``). Exit status: 0, or 1 if a node
+failed (a non-zero exit not caused by our SIGINT, or it had to be killed), 2 for a
+configuration error (found here, or a node exited with 2). At the end the bag path and, if :mod:`soft_arm_control.analyze`
+is available, the run's tracking metrics are printed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+from .params import ConfigError, experiment_files, load_param_files, parse_overrides
+
+NODES = {   # name → module run with ``python -m``
+    'recorder': 'soft_arm_sim.recorder_node',
+    'controller': 'soft_arm_control.controller_node',
+    'trajectory': 'soft_arm_control.trajectory_node',
+    'simulator': 'soft_arm_sim.simulator_node',
+}
+SIM_TIME_NODES = ('simulator', 'controller', 'trajectory')
+STOP_TIMEOUTS_S = (5.0, 3.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
+STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for start-up
+LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
+READY_TIMEOUT_S = 30.0             # longest wait for a node's first log line
+READY_SETTLE_S = 0.5               # then this long for DDS discovery to settle
+CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
+
+
+def ros_value(value) -> str:
+    """A Python value as a ``-p key:=value`` literal (YAML)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value
+    return json.dumps(value)
+
+
+@dataclass
+class LaunchResult:
+    """Outcome of :func:`launch`: exit ``code``, per-node return codes, the bag (or None),
+    the wall time of the run and the user+sys CPU time of the node processes, s."""
+    code: int
+    returncodes: dict = field(default_factory=dict)
+    failed: list = field(default_factory=list)
+    bag: Path | None = None
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    metrics: dict | None = None
+
+
+def node_commands(name: str, duration: float, lockstep: bool = False, record: bool = True,
+                  bag_dir: str = 'bags', run_name: str = '', storage: str = 'mcap',
+                  overrides: dict | None = None) -> dict[str, list[str]]:
+    """``{node: argv}`` of the stack of experiment ``name`` (ConfigError if it is broken)."""
+    files = [str(f) for f in experiment_files(name)]
+    overrides = dict(overrides or {})
+    sets = [a for k, v in overrides.items() for a in ('-p', f'{k}:={ros_value(v)}')]
+    base = {n: [sys.executable, '-m', NODES[n], '--ros-args'] for n in NODES}
+    cmds = {}
+    subscribers = 2 + int(record)                      # controller, trajectory, recorder
+    node_params = {
+        'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
+                      'wait_for_subscribers': subscribers},
+        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep},
+        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True},
+    }
+    for n, params in node_params.items():
+        cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + sets + \
+            [a for k, v in params.items() for a in ('-p', f'{k}:={ros_value(v)}')]
+    if record:
+        rec = {'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
+               'experiment': Path(str(name)).stem, 'config_files': files,
+               'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}
+        cmds['recorder'] = base['recorder'] + \
+            [a for k, v in rec.items() for a in ('-p', f'{k}:={ros_value(v)}')]
+    return {n: cmds[n] for n in NODES if n in cmds}       # start order: recorder first
+
+
+def _stream(name: str, pipe, out, ready: threading.Event) -> None:
+    for line in pipe:
+        ready.set()
+        out.write(f'[{name}] {line}')
+        out.flush()
+    ready.set()
+
+
+class Stack:
+    """The node processes; :meth:`stop` ends them SIGINT → SIGTERM → SIGKILL."""
+
+    def __init__(self, commands: dict[str, list[str]], env: dict, out):
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.escalated: set[str] = set()
+        self._threads = []
+        *first, last = commands
+        for name in first:
+            self._start(name, commands[name], env, out)
+        # the simulator last, once the others have logged (their set-up is done) and
+        # discovery had READY_SETTLE_S: a target published before the controller has
+        # matched the trajectory would be lost
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        for name in first:
+            self.ready[name].wait(max(0.0, deadline - time.monotonic()))
+        time.sleep(READY_SETTLE_S)
+        self._start(last, commands[last], env, out)
+
+    def _start(self, name, cmd, env, out) -> None:
+        if not hasattr(self, 'ready'):
+            self.ready = {}
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, bufsize=1,
+                                start_new_session=True)   # our Ctrl-C is not theirs
+        self.procs[name] = proc
+        self.ready[name] = threading.Event()
+        t = threading.Thread(target=_stream, args=(name, proc.stdout, out, self.ready[name]),
+                             daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, names=None) -> None:
+        names = [n for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        for sig, timeout in ((signal.SIGINT, STOP_TIMEOUTS_S[0]),
+                             (signal.SIGTERM, STOP_TIMEOUTS_S[1]), (signal.SIGKILL, 10.0)):
+            alive = [n for n in names if self.procs[n].poll() is None]
+            if not alive:
+                break
+            if sig != signal.SIGINT:
+                self.escalated.update(alive)
+            for n in alive:
+                self.procs[n].send_signal(sig)
+            deadline = time.monotonic() + timeout
+            for n in alive:
+                try:
+                    self.procs[n].wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for t in self._threads:
+            t.join(timeout=1.0)
+
+
+def launch(name: str, duration: float | None = None, lockstep: bool = False,
+           record: bool = True, bag_dir: str = 'bags', run_name: str = '',
+           storage: str = 'mcap', overrides: dict | None = None,
+           domain_id: int | None = None, analyze: bool = True, out=None) -> LaunchResult:
+    """Run experiment ``name`` as a process stack (see the module docstring).
+
+    ``duration`` (s of simulation time; None: the experiment's ``experiment.duration_s``;
+    0: until Ctrl-C)."""
+    out = out or sys.stdout
+    files = experiment_files(name)
+    if duration is None:
+        duration = float(load_param_files(files, 'experiment').get('experiment.duration_s',
+                                                                   60.0))
+    if duration < 0:
+        raise ConfigError(f'--duration must be >= 0 s, got {duration}')
+    run_name = run_name or datetime.now().strftime(f'{Path(str(name)).stem}_%Y%m%d_%H%M%S')
+    bag = Path(bag_dir) / run_name if record else None
+    if bag is not None and bag.exists():
+        raise ConfigError(f'--run-name: bag {bag} exists already')
+    commands = node_commands(name, duration, lockstep, record, bag_dir, run_name, storage,
+                             overrides)
+    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    limit = duration * (LOCKSTEP_SLOWDOWN if lockstep else 1.0) + STARTUP_MARGIN_S
+    cpu0 = _children_cpu()
+    t0 = time.monotonic()
+    stack = Stack(commands, env, out)
+    interrupted = False
+    try:
+        while True:
+            done = stack.exited()
+            if 'simulator' in done or any(c != 0 for c in done.values()):
+                break
+            if duration and time.monotonic() - t0 > limit:
+                out.write(f'[launch] the run took longer than {limit:.0f} s: stopping\n')
+                break
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        wall = time.monotonic() - t0
+        early = stack.exited()
+        stack.stop([n for n in stack.procs if n != 'recorder'])
+        stack.stop(['recorder'])                 # last: it records the others' final words
+    codes = {n: p.returncode for n, p in stack.procs.items()}
+    failed = sorted(n for n, c in codes.items()
+                    if n in stack.escalated or (c not in CLEAN_EXIT if n not in early
+                                                else c != 0))
+    if duration and not interrupted and 'simulator' not in early:
+        failed = sorted(set(failed) | {'simulator'})     # it never finished its run
+    config_error = any(codes[n] == 2 for n in failed)      # a node rejected its parameters
+    result = LaunchResult(code=(2 if config_error else 1) if failed else 0, returncodes=codes, failed=failed, bag=bag,
+                          wall_s=wall, cpu_s=_children_cpu() - cpu0)
+    out.write(f'[launch] return codes: {codes}' + (f'; FAILED: {failed}' if failed else '')
+              + '\n')
+    if bag is not None:
+        out.write(f'[launch] bag: {bag}\n')
+        if analyze and (bag / 'metadata.yaml').exists():
+            result.metrics = _analyze(bag, out)
+    return result
+
+
+def _children_cpu() -> float:
+    import resource
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _analyze(bag: Path, out) -> dict | None:
+    """Tracking metrics of the bag via soft_arm_control.analyze, if it is installed."""
+    try:
+        from soft_arm_control.analyze import analyze_bag
+    except ImportError:
+        return None
+    try:
+        _, metrics = analyze_bag(bag)
+    except Exception as exc:  # noqa: BLE001 - the run happened; say why there are no figures
+        out.write(f'[launch] analysis failed: {type(exc).__name__}: {exc}\n')
+        return None
+    keys = ('rms_error_m', 'ideal_rms_error_m', 'final_error_m', 'converged_after_s',
+            'control_rate_hz', 'clamped_fraction', 'diverged')
+    shown = {k: metrics[k] for k in keys if k in metrics}
+    loop = metrics.get('loop') or {}
+    shown.update({f'loop.{k}': loop[k] for k in ('states', 'missed_cycles',
+                                                 'latency_median_ms', 'latency_p99_ms')
+                  if k in loop})
+    out.write('[launch] metrics: ' + json.dumps(shown, default=str) + '\n')
+    return metrics
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='soft-arm-launch', description=__doc__.split('\n')[0])
+    ap.add_argument('name', help='experiment: config/NAME.yaml or a path')
+    ap.add_argument('--duration', type=float, default=None,
+                    help='s of simulation time (default: experiment.duration_s; 0: until Ctrl-C)')
+    ap.add_argument('--lockstep', action='store_true', help='one σ per state, no wall clock')
+    ap.add_argument('--run-name', default='', help='bag folder name (default NAME_date_time)')
+    ap.add_argument('--bag-dir', default='bags', help='where the bag folder goes')
+    ap.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                    help='parameter override for every node (YAML value), repeatable')
+    ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID of the stack')
+    return ap
+
+
+def main(argv=None) -> int:
+    """Console script ``soft-arm-launch``."""
+    a = parser().parse_args(argv)
+    try:
+        result = launch(a.name, a.duration, a.lockstep, not a.no_record, a.bag_dir,
+                        a.run_name, a.storage, parse_overrides(a.set), a.domain_id)
+    except ConfigError as exc:
+        print(f'soft-arm-launch: configuration error: {exc}', file=sys.stderr)
+        return 2
+    return result.code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

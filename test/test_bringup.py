@@ -1,0 +1,84 @@
+"""soft-arm-launch end to end: four real node processes, a real bag, read back."""
+import py_compile
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from soft_arm_sim import bagio
+from soft_arm_sim.bringup import node_commands
+from soft_arm_sim.topics import JOINT_STATES, SIGMA, TIP
+
+ROOT = Path(__file__).resolve().parent.parent
+RATE_HZ = 1000.0          # sim.publish_rate_hz of planar_circle
+analyze = pytest.importorskip('soft_arm_control.analyze', reason='helper C analysis missing')
+
+
+def launch(tmp_path, run, *args, timeout=240):
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_sim.bringup', 'planar_circle',
+                           '--bag-dir', str(tmp_path), '--run-name', run, *args],
+                          capture_output=True, text=True, timeout=timeout)
+    return proc, tmp_path / run
+
+
+def stamps_ns(bag, topic):
+    return np.array([sec * 10**9 + ns for sec, ns in
+                     (struct.unpack_from('<iI', raw, 4) for *_, raw in
+                      bagio.iter_raw(bag, [topic]))])
+
+
+def test_launch_file_compiles():
+    py_compile.compile(str(ROOT / 'launch' / 'soft_arm.launch.py'), doraise=True)
+
+
+def test_commands_layer_arm_file_then_experiment():
+    cmds = node_commands('planar_circle', 2.0, lockstep=True, overrides={'gains.kp': [2.0]})
+    assert list(cmds) == ['recorder', 'controller', 'trajectory', 'simulator']
+    sim = cmds['simulator']
+    files = [sim[i + 1] for i, a in enumerate(sim) if a == '--params-file']
+    assert [Path(f).name for f in files] == ['arm_planar.yaml', 'planar_circle.yaml']
+    for flag in ('lockstep:=true', 'wait_for_subscribers:=3', 'duration_s:=2.0',
+                 'gains.kp:=[2.0]', 'use_sim_time:=true'):
+        assert flag in sim
+    assert 'sync_target:=true' in cmds['controller']
+    assert 'sync_to_state:=true' in cmds['trajectory']
+
+
+def test_real_time_run(tmp_path, ros_domain):
+    duration = 3.0
+    proc, bag = launch(tmp_path, 'rt', '--duration', str(duration))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert f'bag: {bag}' in proc.stdout and '[simulator]' in proc.stdout
+    topics = bagio.bag_info(bag)['topics']
+    for topic in (JOINT_STATES, TIP, SIGMA, 'target', '/diagnostics', 'robot_description'):
+        assert topics[topic][1] > 0, topic
+    n = topics[JOINT_STATES][1]
+    assert abs(n - RATE_HZ * duration) <= 0.02 * RATE_HZ * duration, n
+    assert bagio.read_metadata(bag)['experiment'] == 'planar_circle'
+    log, metrics = analyze.analyze_bag(bag)
+    err = np.linalg.norm(log.x - log.xd, axis=1)
+    start = err[log.t < 0.1].max()     # the first target arrives just after state 0
+    assert start > 0.3                                   # from rest at (1, 0): ≈ 0.47 m
+    assert err[log.t > log.t[-1] - 0.5].mean() < 0.5 * start    # converging
+    assert not metrics['diverged']
+
+
+def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
+    duration = 1.0
+    proc, bag = launch(tmp_path, 'ls', '--duration', str(duration), '--lockstep',
+                       '--storage', 'sqlite3')
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    states = np.unique(stamps_ns(bag, JOINT_STATES))
+    assert len(states) == int(RATE_HZ * duration)
+    np.testing.assert_array_equal(states, np.arange(len(states)) * 10**6)
+    log, metrics = analyze.analyze_bag(bag)
+    assert metrics['loop']['states_answered'] == metrics['loop']['states']
+    # the lockstep stack is the offline closed loop (experiment.run), state for state
+    from soft_arm_control import experiment
+    offline = experiment.run(experiment.load('planar_circle'), duration)
+    k = min(len(offline.t), len(log.t))
+    np.testing.assert_allclose(log.x[:k], offline.x[:k], atol=1e-6)
+

@@ -1,0 +1,63 @@
+"""Lockstep: simulator + controller + trajectory on real DDS reproduce the offline runner
+(soft_arm_control.experiment.run) to rounding, and two runs are identical."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from soft_arm_control.controller_node import ControllerNode
+from soft_arm_control.experiment import load, run
+from soft_arm_control.trajectory_node import TrajectoryNode
+from soft_arm_sim import topics
+from soft_arm_sim.simulator_node import SimulatorNode
+
+from test_nodes import Harness
+
+N_STATES = 300          # 0.3 s of simulation at 1 kHz
+
+
+def lockstep_run(n_states: int = N_STATES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(σ k×2, q k×n, stamps s) of a lockstep run of planar_circle, one executor."""
+    h = Harness()
+    try:
+        sigmas = h.collect(Float64MultiArray, topics.SIGMA)
+        states = h.collect(JointState, topics.JOINT_STATES)
+        h.add(ControllerNode, sync_target=True)
+        h.add(TrajectoryNode, sync_to_state=True)
+        sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states, wait_for_subscribers=3,
+                    marker_rate_hz=0.0, command_timeout_s=0.0)
+        assert h.spin_until(lambda: sim.exit_code is not None, 60.0)
+        assert sim.exit_code == 0
+        assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states, 5.0)
+        sigma = np.array([m.data for _, m in sigmas])
+        q = np.array([m.position for _, m in states])
+        stamps = np.array([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
+                           for _, m in states])
+        return sigma, q, stamps
+    finally:
+        h.close()
+
+
+@pytest.fixture(scope='module')
+def offline():
+    return run(load('planar_circle'), N_STATES * 1e-3)
+
+
+def test_lockstep_equals_offline_runner(ros_domain, offline):
+    sigma, q, stamps = lockstep_run()
+    assert sigma.shape == offline.sigma.shape == (N_STATES, 2)
+    np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
+    scale = np.max(np.abs(offline.sigma))
+    assert scale > 0.01                                  # the controller is really working
+    np.testing.assert_allclose(sigma, offline.sigma, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(q, offline.q, rtol=0, atol=1e-9 * np.max(np.abs(offline.q)))
+    assert np.max(np.abs(offline.q[-1])) > 1e-3          # and the arm has moved
+
+
+def test_lockstep_is_deterministic(ros_domain):
+    first = lockstep_run(150)
+    second = lockstep_run(150)
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
