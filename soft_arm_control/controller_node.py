@@ -13,7 +13,11 @@ simulator republishing an unanswered state in lockstep) is not answered twice.
 
 Targets: ``target`` x_d; ``target/velocity`` and ``target/acceleration`` are used only
 when their stamp equals the current target's, else zero. Before the first target the
-tip is held where it is at the first state (x_d = h(q_0), zero feed-forward).
+tip is held where it is at the first state (x_d = h(q_0), zero feed-forward). A target
+whose stamp t_s differs from the state's t by 0 < |Δt| ≤ ``target_extrapolation_s`` is
+carried to t with its own feed-forward, x_d + ẋ_d Δt + ½ ẍ_d Δt², ẋ_d + ẍ_d Δt (a target
+streamed at a lower rate than the states, on the same time axis; a hand-published target
+with no feed-forward is used as it is).
 ``sync_target: true`` (lockstep): state k is answered only once target, velocity and
 acceleration stamped exactly like it have arrived (buffers of ``sync_buffer``), so the
 σ stream does not depend on message timing. A non-finite σ is replaced by zeros.
@@ -45,6 +49,9 @@ NODE_PARAMS = [
     Param('sync_buffer', 100, 'sync_target: states / targets kept while waiting', lo=1,
           hi=100000),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
+    Param('target_extrapolation_s', 0.05, 'a target stamped up to this far from the state '
+          '(s) is carried to the state\'s stamp with its feed-forward; 0: never', lo=0.0,
+          hi=10.0),
 ]
 
 FRAMES = ('', topics.BASE_FRAME)
@@ -52,6 +59,15 @@ FRAMES = ('', topics.BASE_FRAME)
 
 def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def extrapolate(xd, vd, ad, dt: float):
+    """(x_d, ẋ_d, ẍ_d) carried by dt s along their own second-order Taylor expansion."""
+    if vd is None and ad is None:
+        return xd, vd, ad
+    v = np.zeros_like(xd) if vd is None else vd
+    a = np.zeros_like(xd) if ad is None else ad
+    return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
 
 
 def sigma_msg(sigma: np.ndarray) -> Float64MultiArray:
@@ -70,6 +86,7 @@ class ControllerNode(SoftArmNode):
         self.ctrl = SynergyController(self.arm, p)
         self.sync = p['sync_target']
         self.buffer = p['sync_buffer']
+        self.extrapolate_ns = int(p['target_extrapolation_s'] * 1e9)
         self.m, self.n = self.arm.m, self.arm.n
         self.names = tuple(self.arm.joint_names)
         self._perm: dict[tuple, np.ndarray | None] = {self.names: None}
@@ -162,6 +179,8 @@ class ControllerNode(SoftArmNode):
             t_stamp, xd = self.target
             vd = self.ff['v'][1] if self.ff['v'][0] == t_stamp else None
             ad = self.ff['a'][1] if self.ff['a'][0] == t_stamp else None
+            if stamp != t_stamp and abs(stamp - t_stamp) <= self.extrapolate_ns:
+                xd, vd, ad = extrapolate(xd, vd, ad, (stamp - t_stamp) * 1e-9)
         self.answer(stamp, msg.header, q, v, xd, vd, ad)
 
     def on_target(self, msg: PointStamped) -> None:

@@ -9,7 +9,12 @@
 * ``sync_to_state: true`` (lockstep): one target per new ``joint_states`` stamp t_k,
   stamped t_k and evaluated at t = t_k − t_0 — the offline runner's x_d(t_k). With
   ``sync_lookahead`` the target of the next state (t_k + the last stamp spacing) is sent
-  as soon as state k arrives, so the controller never waits for it.
+  as soon as state k arrives, so the controller never waits for it. ``sync_every: N``
+  publishes only for every N-th state (and, with the lookahead, for the state N ahead): in
+  real time the controller extrapolates x_d over the gap from ẋ_d and ẍ_d (error
+  ≈ x⃛_d Δt³/6, 3·10⁻⁸ m for (27) at N = 10, 1 kHz) and the loop carries a tenth of the
+  target traffic. A republished state (lockstep, after a lost message) gets its target
+  again.
 
 t_0 (``time_zero``): ``start`` — timer mode: the node clock when the node starts; sync
 mode: 0, the simulation's time origin. ``first_state`` — the stamp of the first
@@ -35,6 +40,8 @@ NODE_PARAMS = [
                                                                              'first_state')),
     Param('sync_to_state', False, 'publish one target per joint_states stamp (lockstep)'),
     Param('sync_lookahead', True, 'sync_to_state: also send the next state\'s target at once'),
+    Param('sync_every', 1, 'sync_to_state: publish for every N-th state only (the controller '
+          'extrapolates in between with the feed-forward); 1 in lockstep', lo=1, hi=100000),
 ]
 
 
@@ -52,6 +59,8 @@ class TrajectoryNode(SoftArmNode):
         self.traj = Trajectory(self.m, p)
         self.sync = p['sync_to_state']
         self.lookahead = p['sync_lookahead']
+        self.every = p['sync_every']
+        self.states_seen = 0
         self.from_first_state = p['time_zero'] == 'first_state'
         self.t0_ns: int | None = None if self.from_first_state or self.sync else \
             self.get_clock().now().nanoseconds
@@ -102,11 +111,17 @@ class TrajectoryNode(SoftArmNode):
         self.last_state_ns = ns
         if not self.sync:
             return
+        if last is not None and ns == last:          # republished (lockstep): answer again
+            self.publish(ns)
+            return
+        self.states_seen += 1
+        if (self.states_seen - 1) % self.every:
+            return
         if ns > self.published_ns:
             self.publish(ns)
             self.published_ns = ns
         if self.lookahead and last is not None and ns > last:
-            ahead = ns + (ns - last)
+            ahead = ns + self.every * (ns - last)
             if ahead > self.published_ns:
                 self.publish(ahead)
                 self.published_ns = ahead

@@ -9,9 +9,12 @@ What ``launch/soft_arm.launch.py`` does on a full ROS 2 install, for machines wi
 
 The experiment's parameter files (``config/NAME.yaml`` and its ``arm_file``, arm first)
 are given to simulator, controller and trajectory with ``--params-file``; ``--set``
-overrides go to all three as ``-p key:=value``. The trajectory runs with
-``sync_to_state`` (one target per state stamp, x_d(t_k) on the simulation time axis, as
-the offline runner), so targets and states share the time axis also in real time. The
+overrides go to all three as ``-p <node>:key:=value`` (node-qualified: a global ``-p``
+loses to the files' node sections). The trajectory runs with
+``sync_to_state`` (targets stamped on the simulation time axis, x_d(t_k) as the offline
+runner), so targets and states share the time axis also in real time; in real time only
+every ``REALTIME_TARGET_EVERY``-th state gets a target and the controller extrapolates
+with the feed-forward in between (a tenth of the target traffic). The
 simulator gets ``duration_s`` and ends the run itself after exactly duration ×
 ``sim.publish_rate_hz`` states, and waits for ``wait_for_subscribers`` joint_states
 subscriptions (controller, trajectory, recorder) before its first state. Lockstep adds
@@ -53,6 +56,7 @@ STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for st
 LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
 READY_TIMEOUT_S = 30.0             # longest wait for a node's first log line
 READY_SETTLE_S = 0.5               # then this long for DDS discovery to settle
+REALTIME_TARGET_EVERY = 10         # real time: one target per 10 states (100 Hz at 1 kHz)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
 
@@ -84,7 +88,6 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
     """``{node: argv}`` of the stack of experiment ``name`` (ConfigError if it is broken)."""
     files = [str(f) for f in experiment_files(name)]
     overrides = dict(overrides or {})
-    sets = [a for k, v in overrides.items() for a in ('-p', f'{k}:={ros_value(v)}')]
     base = {n: [sys.executable, '-m', NODES[n], '--ros-args'] for n in NODES}
     cmds = {}
     subscribers = 2 + int(record)                      # controller, trajectory, recorder
@@ -92,11 +95,14 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers},
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep},
-        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True},
+        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
+                       'sync_every': 1 if lockstep else REALTIME_TARGET_EVERY},
     }
     for n, params in node_params.items():
-        cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + sets + \
-            [a for k, v in params.items() for a in ('-p', f'{k}:={ros_value(v)}')]
+        # node-qualified (-p node:key:=v): a global -p loses to the files' node sections
+        cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + \
+            [a for k, v in {**overrides, **params}.items()
+             for a in ('-p', f'{n}:{k}:={ros_value(v)}')]
     if record:
         rec = {'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
                'experiment': Path(str(name)).stem, 'config_files': files,
