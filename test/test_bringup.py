@@ -42,9 +42,11 @@ def test_commands_layer_arm_file_then_experiment():
     assert [Path(f).name for f in files] == ['arm_planar.yaml', 'planar_circle.yaml']
     for flag in ('lockstep:=true', 'wait_for_subscribers:=3', 'duration_s:=2.0',
                  'gains.kp:=[2.0]', 'use_sim_time:=true'):
-        assert flag in sim
-    assert 'sync_target:=true' in cmds['controller']
-    assert 'sync_to_state:=true' in cmds['trajectory']
+        assert f'simulator:{flag}' in sim          # node-qualified: beats the files' sections
+    assert 'controller:sync_target:=true' in cmds['controller']
+    assert 'controller:gains.kp:=[2.0]' in cmds['controller']
+    assert 'trajectory:sync_to_state:=true' in cmds['trajectory']
+    assert 'trajectory:sync_every:=1' in cmds['trajectory']
 
 
 def test_real_time_run(tmp_path, ros_domain):
