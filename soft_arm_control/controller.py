@@ -110,7 +110,8 @@ class SynergyController:
         hold = p['sampling.hold_s']
         self.hold = hold
         self._B_shift = hold * arm.D + hold * hold * arm.K              # B̃ − B
-        self._Kv = hold * arm.K                                           # h̃ − h = Δ K q̇
+        Kv = hold * arm.K                                                 # h̃ − h = Δ K q̇
+        self._kv = np.diag(Kv).copy() if np.count_nonzero(Kv - np.diag(np.diag(Kv))) == 0 else Kv
         self.params = {**p, **resolve(SYNERGY_PARAMS, params)}
 
     # -- target --------------------------------------------------------------------
@@ -144,13 +145,13 @@ class SynergyController:
         ad = zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
         t = arm.task_terms(q, v, factorise=self.hold == 0.0)
-        h = t.nle + arm.K @ q + arm.D @ v                # C q̇ + G + K q + D q̇
+        h = t.nle + arm.elastic(q, v)                    # C q̇ + G + K q + D q̇
         if self.hold == 0.0:
             Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
         else:                                            # B̃⁻¹ Jᵀ, see "Sampled data"
             c, info = lapack.dpotrf(arm.data.M + self._B_shift, lower=0, clean=0)
             Y = lapack.dpotrs(c, t.J.T)[0] if info == 0 else np.full(t.J.T.shape, np.nan)
-            h = h + self._Kv @ v
+            h = h + (self._kv * v if self._kv.ndim == 1 else self._kv @ v)
         S = self.synergy.matrix(t.J)
         A = Y.T @ S                                      # J B⁻¹ S, eq. (12)
         a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)

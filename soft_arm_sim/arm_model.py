@@ -63,6 +63,9 @@ class ArmModel:
         self.K = check_spd(matrix_param(p['arm.stiffness'], self.n, 'arm.stiffness'), 'arm.stiffness')
         self.D = check_spd(matrix_param(p['arm.damping'], self.n, 'arm.damping'), 'arm.damping',
                            allow_zero=True)
+        diagonal = not (np.count_nonzero(self.K - np.diag(np.diag(self.K))) or
+                        np.count_nonzero(self.D - np.diag(np.diag(self.D))))
+        self._kd = (np.diag(self.K).copy(), np.diag(self.D).copy()) if diagonal else None
         g = np.asarray(p['arm.gravity'])
         if self.type == 'planar' and abs(g[2]) > 0:
             raise ConfigError('arm.gravity: the planar arm moves in the x-y plane; a z '
@@ -116,6 +119,12 @@ class ArmModel:
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """C(q,q̇) with Ḃ − 2C skew-symmetric (Pinocchio's factorisation)."""
         return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+
+    def elastic(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """K q + D q̇ (N·m); elementwise when K and D are diagonal (the usual case)."""
+        if self._kd is not None:
+            return self._kd[0] * q + self._kd[1] * v
+        return self.K @ q + self.D @ v
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q̈ from eq. (1), rad/s²."""

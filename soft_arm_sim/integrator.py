@@ -54,10 +54,6 @@ class Plant:
             raise ConfigError(f'sim.initial_q has {q0.size} values: must have 1 or {arm.n}')
         self.q0 = np.full(arm.n, q0[0]) if q0.size == 1 else q0
         self.gamma = 1.0 + 1.0 / math.sqrt(2.0) if self.method == 'ros2' else 1.0
-        K, D = arm.K, arm.D
-        diagonal = np.count_nonzero(K - np.diag(np.diag(K))) == 0 and \
-            np.count_nonzero(D - np.diag(np.diag(D))) == 0
-        self._kd = (np.diag(K).copy(), np.diag(D).copy()) if diagonal else None
         self._set_h(self.h)
         self.reset()
 
@@ -74,10 +70,7 @@ class Plant:
         self.steps = 0
 
     def _elastic(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """K q + D q̇ (N·m); elementwise when K and D are diagonal (the usual case)."""
-        if self._kd is not None:
-            return self._kd[0] * q + self._kd[1] * v
-        return self.arm.K @ q + self.arm.D @ v
+        return self.arm.elastic(q, v)
 
     def step(self, tau: np.ndarray) -> None:
         """Advance (q, q̇) by one step h under the constant torque ``tau`` (N·m)."""
