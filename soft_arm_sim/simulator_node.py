@@ -54,6 +54,9 @@ NODE_PARAMS = [
           'lockstep: republish the state; 0 disables', lo=0.0),
     Param('marker_rate_hz', 10.0, 'arm_markers rate (wall), Hz; 0 disables', lo=0.0, hi=1000.0),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
+    Param('clock_rate_hz', 100.0, '/clock rate in simulated time, Hz (every state if higher '
+          'than the control rate): the loop is driven by stamps, /clock only paces timers',
+          lo=0.01, hi=1e6),
     Param('lockstep', False, 'true: advance one period per σ instead of on the wall clock'),
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
@@ -111,6 +114,7 @@ class SimulatorNode(SoftArmNode):
         self.pub_tip = self.create_publisher(PointStamped, topics.TIP, STATE_QOS)
         self.pub_clock = (self.create_publisher(Clock, topics.CLOCK, STATE_QOS)
                           if self.use_sim_time else None)
+        self.clock_every = max(1, round(1.0 / (self.period * p['clock_rate_hz'])))
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, 10)
         desc = self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED_QOS)
@@ -169,7 +173,7 @@ class SimulatorNode(SoftArmNode):
         tip.point.x, tip.point.y = float(x[0]), float(x[1])
         tip.point.z = float(x[2]) if x.size > 2 else 0.0
         self.pub_tip.publish(tip)
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and self.k % self.clock_every == 0:
             self.pub_clock.publish(Clock(clock=stamp))
         self.count['states_published'] += 1
 
