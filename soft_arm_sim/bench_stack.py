@@ -81,10 +81,13 @@ def report(label: str, res, duration: float) -> None:
     loop = m.get('loop') or {}
     states = loop.get('states') or 0
     answered = (states - 1 - loop.get('missed_cycles', 0)) / max(states - 1, 1) if states else None
+    in_time = loop.get('states_answered_in_time')
     cores = os.cpu_count() or 1
     cpu = 100.0 * res.cpu_s / max(res.wall_s, 1e-9)
     print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall, bag {res.bag}')
-    print(f'  states {states}, answered before the next state: '
+    print(f'  states {states}; answered before the next state: simulator /diagnostics '
+          + (f'{100 * in_time / max(states, 1):.1f} %' if in_time is not None else 'n/a')
+          + ', bag log times (includes the recorder\'s own lag) '
           + (f'{100 * answered:.1f} %' if answered is not None else 'n/a'))
     print(f'  state→σ latency, simulator /diagnostics: median '
           f'{loop.get("sim_latency_median_ms")} ms, p99 {loop.get("sim_latency_p99_ms")} ms')

@@ -84,3 +84,9 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     k = min(len(offline.t), len(log.t))
     np.testing.assert_allclose(log.x[:k], offline.x[:k], atol=1e-6)
 
+    # ... and its bag analysis equals the offline runner's metrics (one implementation)
+    assert len(log.t) == len(offline.t)
+    ref = offline.metrics()
+    for key in ('rms_error_m', 'ideal_rms_error_m', 'rms_deviation_from_ideal_m',
+                'final_error_m', 'out_of_reach_fraction', 'max_abs_sigma', 'duration_s'):
+        assert metrics[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-12), key
