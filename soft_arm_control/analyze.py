@@ -43,9 +43,11 @@ from soft_arm_sim.arm_model import ArmModel
 from . import experiment
 from .cdr import decode_many
 from .runlog import RunLog
+from .targets import extrapolate
 from .runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 
-ANALYSED = (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA, T.TICK, T.DIAGNOSTICS)
+ANALYSED = (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION, T.SIGMA,
+            T.TICK, T.DIAGNOSTICS)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -100,6 +102,36 @@ def _hold(values: np.ndarray, idx: np.ndarray, initial: np.ndarray) -> np.ndarra
     return table[src + 1]
 
 
+def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
+                     window_s: float):
+    """(x_d, ẋ_d) at every state stamp, as the controller forms them: the target stamped
+    exactly like the state (lockstep); else the nearest earlier-stamped target within
+    ``window_s`` carried to the state's stamp with its feed-forward
+    (:func:`~soft_arm_control.targets.extrapolate`, the controller's
+    ``target_extrapolation_s``); else the latest target received before the state, held;
+    before any target, the initial tip ``x0`` (the controller holds it)."""
+    N = len(stamps)
+    ts = tgt['stamp_ns']
+    order = np.argsort(ts, kind='stable')
+    prev = np.searchsorted(ts[order], stamps, side='right') - 1
+    k = np.where(prev >= 0, order[np.maximum(prev, 0)], -1)
+    dt = np.where(k >= 0, (stamps - ts[np.maximum(k, 0)]) * 1e-9, np.inf)
+    near = (k >= 0) & (np.abs(dt) <= window_s)
+    before = np.searchsorted(target_log, state_log, side='left') - 1
+    k = np.where(near, k, before)
+    dt = np.where(near, dt, 0.0)
+    xd = _hold(tgt['xyz'][:, :m], k, x0)
+    ff = {}
+    for name, d in (('v', tvel), ('a', tacc)):
+        ff[name] = np.zeros((N, m))
+        if d:
+            i = _match(d['stamp_ns'], ts[np.maximum(k, 0)])
+            ok = (i >= 0) & (k >= 0)
+            ff[name][ok] = d['xyz'][i[ok], :m]
+    xd, vd, _ = extrapolate(xd, ff['v'], ff['a'], dt[:, None])
+    return xd, vd
+
+
 def bag_to_runlog(path, params: dict | None = None,
                   data: dict | None = None) -> tuple[RunLog, dict]:
     """(RunLog, loop metrics) of a bag; see the module docstring for every mapping."""
@@ -128,17 +160,10 @@ def bag_to_runlog(path, params: dict | None = None,
     x = tip['xyz'][np.maximum(ti, 0), :m] if tip else np.zeros((N, m))
     for i in np.flatnonzero(ti < 0):
         x[i] = arm.tip(q[i])
-    tgt, tvel = stamped(T.TARGET), stamped(T.TARGET_VELOCITY)
+    tgt, tvel, tacc = (stamped(t) for t in (T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION))
     if tgt:
-        k = _match(tgt['stamp_ns'], stamps)
-        before = np.searchsorted(data[T.TARGET]['log_ns'], state_log, side='left') - 1
-        k = np.where(k >= 0, k, before)
-        xd = _hold(tgt['xyz'][:, :m], k, x[0])
-        vd = np.zeros((N, m))
-        if tvel:
-            vi = _match(tvel['stamp_ns'], tgt['stamp_ns'][np.maximum(k, 0)])
-            ok = (vi >= 0) & (k >= 0)
-            vd[ok] = tvel['xyz'][vi[ok], :m]
+        xd, vd = target_at_states(tgt, tvel, tacc, data[T.TARGET]['log_ns'], stamps, state_log,
+                                  x[0], m, params.get('target_extrapolation_s', 0.05))
     else:
         xd, vd = np.repeat(x[:1], N, axis=0), np.zeros((N, m))
     answer = -np.ones(N, int)

@@ -42,6 +42,7 @@ from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, declare_param
 
 from .controller import CONTROL_PARAMS, SynergyController
 from .synergies import SYNERGY_PARAMS
+from .targets import extrapolate
 
 NODE_PARAMS = [
     Param('sync_target', False, 'answer a state only once its exactly-stamped target (and '
@@ -59,15 +60,6 @@ FRAMES = ('', topics.BASE_FRAME)
 
 def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
-def extrapolate(xd, vd, ad, dt: float):
-    """(x_d, ẋ_d, ẍ_d) carried by dt s along their own second-order Taylor expansion."""
-    if vd is None and ad is None:
-        return xd, vd, ad
-    v = np.zeros_like(xd) if vd is None else vd
-    a = np.zeros_like(xd) if ad is None else ad
-    return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
 
 
 def sigma_msg(sigma: np.ndarray) -> Float64MultiArray:

@@ -87,3 +87,16 @@ class Trajectory:
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         """x_d at every time of ``t`` (len(t)×m), m."""
         return np.array([self.sample(float(ti))[0] for ti in t])
+
+
+def extrapolate(xd, vd, ad, dt):
+    """(x_d, ẋ_d, ẍ_d) carried by dt s along their own second-order Taylor expansion
+    (m, m/s, m/s²; dt a scalar or a column for many samples). A target published at a
+    lower rate than the states, on the same time axis, is so evaluated at a state's stamp
+    (error ≈ x⃛_d dt³/6). Without feed-forward the target is returned unchanged."""
+    if vd is None and ad is None:
+        return xd, vd, ad
+    v = np.zeros_like(xd) if vd is None else vd
+    a = np.zeros_like(xd) if ad is None else ad
+    return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
+

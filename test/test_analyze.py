@@ -168,3 +168,28 @@ def test_offline_runs_and_bags_in_one_table(offline, bag, tmp_path):
     assert rows[0].startswith('| offline |') and rows[1].startswith('| planar2 |')
     # the same run measured from its offline log and from its bag: identical cells
     assert rows[0].split('|')[2:9] == rows[1].split('|')[2:9]
+
+
+def test_targets_at_a_lower_rate_are_carried_to_each_state():
+    """Real time: one target per 10 states; the analysis evaluates x_d(t_k) as the
+    controller does (feed-forward extrapolation), not a staircase."""
+    from soft_arm_control.analyze import target_at_states
+    from soft_arm_control.experiment import load
+    from soft_arm_control.targets import Trajectory
+    traj = Trajectory(2, load('planar_circle'))
+    stamps = np.arange(200) * 1_000_000                     # states at 1 kHz, ns
+    ts = stamps[::10]
+    samples = [traj.sample(t * 1e-9) for t in ts]
+    pad = np.zeros((len(ts), 1))
+
+    def msgs(i):
+        return {'stamp_ns': ts, 'xyz': np.hstack([np.array([s[i] for s in samples]), pad])}
+    xd, vd = target_at_states(msgs(0), msgs(1), msgs(2), ts + 5, stamps, stamps + 7,
+                              np.array([1.0, 0.0]), 2, 0.05)
+    exact = np.array([traj.sample(t * 1e-9)[0] for t in stamps])
+    assert np.abs(xd - exact).max() < 1e-7
+    v_exact = np.array([traj.sample(t * 1e-9)[1] for t in stamps])
+    assert np.abs(vd - v_exact).max() < 1.1e-5                 # jerk · (9 ms)² / 2
+    held, _ = target_at_states(msgs(0), None, None, ts + 5, stamps, stamps + 7,
+                               np.array([1.0, 0.0]), 2, 0.05)
+    assert np.abs(held - exact).max() > 1e-3                  # without feed-forward: held
