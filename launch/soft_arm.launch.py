@@ -4,7 +4,8 @@
 
 Starts simulator, controller and trajectory with the experiment's parameter files from the
 package share folder (the ``arm_file`` it names first, then ``config/<experiment>.yaml``),
-the trajectory with ``sync_to_state`` (one target per state stamp), and the recorder
+the trajectory with ``sync_to_state`` (targets on the state stamps: every state in
+lockstep, every 10th in real time, extrapolated by the controller), and the recorder
 (bag in ``bag_dir``); the simulator waits for the joint_states subscribers.
 ``lockstep:=true`` adds ``use_sim_time`` (the simulator publishes /clock), ``lockstep`` on
 the simulator and ``sync_target`` on the controller.
@@ -51,7 +52,8 @@ def _stack(context, *args, **kwargs):
         Node(package=PACKAGE, executable='controller', name='controller', output='screen',
              parameters=files + [{'use_sim_time': lockstep, 'sync_target': lockstep}]),
         Node(package=PACKAGE, executable='trajectory', name='trajectory', output='screen',
-             parameters=files + [{'use_sim_time': lockstep, 'sync_to_state': True}]),
+             parameters=files + [{'use_sim_time': lockstep, 'sync_to_state': True,
+                                  'sync_every': 1 if lockstep else 10}]),
         RegisterEventHandler(OnProcessExit(
             target_action=simulator,
             on_exit=[EmitEvent(event=Shutdown(reason='simulator finished'))])),
