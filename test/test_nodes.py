@@ -322,3 +322,34 @@ def test_trajectory_timer_stamps_and_values(harness):
 def test_configuration_error_exits_2(ros_domain):
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.step_s:=1.0']) == 2
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.stepp_s:=0.001']) == 2
+
+
+def test_controller_carries_a_lower_rate_target_to_the_state_stamp(harness):
+    """A target stamped 7 ms before the state is extrapolated with its own feed-forward
+    (target_extrapolation_s), as the 100 Hz real-time target stream needs."""
+    ctrl = harness.add(ControllerNode)
+    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
+    pubs = {k: harness.publisher(t, k) for k, t in ((topics.TARGET, PointStamped),
+                                                      (topics.TARGET_VELOCITY, Vector3Stamped),
+                                                      (topics.TARGET_ACCELERATION, Vector3Stamped))}
+    for p in (pub_js, *pubs.values()):
+        harness.wait_matched(p)
+    xd, vd, ad = np.array([0.6, 0.5]), np.array([0.2, -0.1]), np.array([-0.3, 0.4])
+    t_target, t_state = 1_000_000_000, 1_007_000_000
+    for key, vec in ((topics.TARGET_VELOCITY, vd), (topics.TARGET_ACCELERATION, ad)):
+        msg = Vector3Stamped()
+        msg.header.frame_id = 'base'
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_target, 1_000_000_000)
+        msg.vector.x, msg.vector.y = (float(c) for c in vec)
+        pubs[key].publish(msg)
+    pubs[topics.TARGET].publish(target_msg([*xd, 0.0], t_ns=t_target))
+    assert harness.spin_until(lambda: ctrl.target is not None and ctrl.ff['a'][0] == t_target)
+    q, v = np.full(ctrl.arm.n, 0.05), np.zeros(ctrl.arm.n)
+    pub_js.publish(state_msg(ctrl.arm.joint_names, q, v, t_state))
+    assert harness.spin_until(lambda: len(sigmas) > 0)
+    dt = 0.007
+    params = load('planar_circle')
+    ref = SynergyController(ArmModel(params), params).command(
+        q, v, xd + vd * dt + 0.5 * ad * dt * dt, vd + ad * dt, ad)
+    np.testing.assert_allclose(sigmas[-1][1].data, ref.sigma, rtol=1e-12, atol=1e-15)
