@@ -46,7 +46,7 @@ RECORDER_PARAMS = [
     Param('experiment', '', 'experiment name (stored in the provenance)'),
     Param('queue_depth', 2000, 'per-topic subscription queue (KEEP_LAST), messages: absorbs '
           'stalls of the recorder (2 s at 1 kHz)', lo=1, hi=1_000_000),
-    Param('drain_s', 0.5, 'on SIGINT/SIGTERM keep taking queued messages until none came '
+    Param('drain_s', 3.0, 'on SIGINT/SIGTERM keep taking queued messages until none came '
           'for 50 ms, at most this long, s', lo=0.0, hi=60.0),
 ]
 
