@@ -187,7 +187,8 @@ def study(params: dict, points: np.ndarray, synergies, crit: Criterion, jobs: in
             done += 1
             tick()
     else:
-        with mp.get_context('fork').Pool(jobs, _init_worker, (params, crit)) as pool:
+        # spawn, not fork: a forked child of a process with live DDS threads can deadlock
+        with mp.get_context('spawn').Pool(jobs, _init_worker, (params, crit)) as pool:
             for i, res in pool.imap_unordered(_indexed, enumerate(tasks)):
                 results[i] = res
                 done += 1
