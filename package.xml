@@ -31,6 +31,7 @@
   <!-- rosbags has no rosdep key; it is installed with pip (requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
