@@ -23,8 +23,11 @@ restarted simulator) restarts the trajectory. The task dimension m follows ``arm
 """
 from __future__ import annotations
 
+import struct
+
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from soft_arm_sim import topics
@@ -73,7 +76,9 @@ class TrajectoryNode(SoftArmNode):
         self.pub_v = self.create_publisher(Vector3Stamped, topics.TARGET_VELOCITY, STATE_QOS)
         self.pub_a = self.create_publisher(Vector3Stamped, topics.TARGET_ACCELERATION, STATE_QOS)
         if self.sync or self.from_first_state:
-            self.create_subscription(JointState, topics.JOINT_STATES, self.on_state, STATE_QOS)
+            # raw: only the stamp is needed, not the 3n floats and n names of a state
+            self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw,
+                                     STATE_QOS, raw=True)
         if not self.sync:
             self.create_timer(1.0 / p['rate_hz'], self.on_timer)
         self.get_logger().info(f'trajectory {self.traj.kind} (m = {self.m}), '
@@ -96,8 +101,18 @@ class TrajectoryNode(SoftArmNode):
         self.pub_x.publish(msg)
         self.count['targets_published'] += 1
 
+    def on_state_raw(self, raw: bytes) -> None:
+        """A serialized JointState: CDR header (4 bytes), then header.stamp (int32, uint32)."""
+        if len(raw) < 12 or raw[1] != 1:               # not little-endian CDR: decode fully
+            self.on_state(deserialize_message(raw, JointState))
+            return
+        sec, nanosec = struct.unpack_from('<iI', raw, 4)
+        self.on_stamp(sec * 1_000_000_000 + nanosec)
+
     def on_state(self, msg: JointState) -> None:
-        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.on_stamp(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def on_stamp(self, ns: int) -> None:
         last = self.last_state_ns
         if last is not None and ns < last:
             self.get_logger().warning('joint_states stamp went backwards: restarting')
