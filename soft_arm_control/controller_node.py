@@ -25,6 +25,7 @@ acceleration stamped exactly like it have arrived (buffers of ``sync_buffer``), 
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import OrderedDict, deque
 
@@ -40,6 +41,7 @@ from soft_arm_sim.params import Param
 from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, declare_params, run_node, \
     steady_clock
 
+from .cdr import cdr_layout
 from .controller import CONTROL_PARAMS, SynergyController
 from .synergies import SYNERGY_PARAMS
 from .targets import extrapolate
@@ -94,11 +96,13 @@ class ControllerNode(SoftArmNode):
         self.ff = {'v': (None, None), 'a': (None, None)}   # latest (stamp_ns, vector)
         self.sync_targets: OrderedDict[int, dict] = OrderedDict()
         self.pending: deque = deque()                # sync: (stamp, header, q, v) waiting
+        self._layouts: dict[int, dict] = {}          # joint_states byte layouts by length
 
         self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state, STATE_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw, STATE_QOS,
+                                 raw=True)
         self.create_subscription(PointStamped, topics.TARGET, self.on_target, STATE_QOS)
         self.create_subscription(Vector3Stamped, topics.TARGET_VELOCITY,
                                  lambda msg: self.on_feedforward('v', msg), STATE_QOS)
@@ -135,28 +139,58 @@ class ControllerNode(SoftArmNode):
         return vec[:self.m]
 
     # -- callbacks -----------------------------------------------------------------------
+    def on_state_raw(self, raw: bytes) -> None:
+        """A serialized JointState, decoded without building a message: the byte layout
+        (frame, names, counts) is parsed once per distinct layout and checked byte for byte
+        on every message, the float64 blocks are read in place (soft_arm_control.cdr)."""
+        lay = self._layouts.get(len(raw))
+        if lay is None or any(raw[a:b] != ref for a, b, ref in lay['fixed']):
+            try:
+                lay = self._parse_layout(raw)
+            except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+                self.dropped.drop('states_rejected_malformed', 'undecodable joint_states')
+                return
+        (po, pn), (vo, vn) = lay['position'], lay['velocity']
+        sec, nsec = struct.unpack_from('<iI', raw, 4)
+        self.on_values(lay['names'], np.frombuffer(raw, '<f8', pn, po).copy(),
+                       np.frombuffer(raw, '<f8', vn, vo).copy(), sec * 1_000_000_000 + nsec)
+
+    def _parse_layout(self, raw: bytes) -> dict:
+        lay = cdr_layout(raw, topics.RECORDED[topics.JOINT_STATES])
+        (po, pn), (vo, vn), (eo, _) = lay['position'], lay['velocity'], lay['effort']
+        spans = [(12, po), (po + 8 * pn, vo), (vo + 8 * vn, eo)]     # all but stamp, floats
+        lay = {'names': tuple(lay['names']), 'position': (po, pn), 'velocity': (vo, vn),
+               'fixed': [(a, b, bytes(raw[a:b])) for a, b in spans]}
+        if len(self._layouts) < 16:
+            self._layouts[len(raw)] = lay
+        return lay
+
     def on_state(self, msg: JointState) -> None:
-        perm = self.permutation(msg.name)
+        self.on_values(tuple(msg.name), msg.position, msg.velocity, stamp_ns(msg.header))
+
+    def on_values(self, names: tuple, position, velocity, stamp: int) -> None:
+        """Validate one state (joint names, lengths, finiteness), map it to the model's
+        joint order and answer it (or queue it for its target in sync mode)."""
+        perm = self.permutation(names)
         if perm is False:
-            self.dropped.drop('states_rejected_names', f'joint names {list(msg.name)[:3]}… are '
+            self.dropped.drop('states_rejected_names', f'joint names {list(names)[:3]}… are '
                               f'not the model\'s {self.n} joints')
             return
-        if len(msg.position) != self.n or len(msg.velocity) != self.n:
-            self.dropped.drop('states_rejected_length', f'{len(msg.position)} positions, '
-                              f'{len(msg.velocity)} velocities: expected {self.n}')
+        if len(position) != self.n or len(velocity) != self.n:
+            self.dropped.drop('states_rejected_length', f'{len(position)} positions, '
+                              f'{len(velocity)} velocities: expected {self.n}')
             return
-        q, v = np.asarray(msg.position, dtype=float), np.asarray(msg.velocity, dtype=float)
+        q, v = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
         if perm is not None:
             q, v = q[perm], v[perm]
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             self.dropped.drop('states_rejected_nonfinite', 'non-finite position or velocity')
             return
-        stamp = stamp_ns(msg.header)
         if stamp == self.last_answered or any(s == stamp for s, *_ in self.pending):
             self.count['states_duplicate'] += 1
             return
         if self.sync:
-            self.pending.append((stamp, msg.header, q, v))
+            self.pending.append((stamp, None, q, v))
             if len(self.pending) > self.buffer:
                 self.pending.popleft()
                 self.count['states_overflow'] += 1
@@ -173,7 +207,7 @@ class ControllerNode(SoftArmNode):
             ad = self.ff['a'][1] if self.ff['a'][0] == t_stamp else None
             if stamp != t_stamp and abs(stamp - t_stamp) <= self.extrapolate_ns:
                 xd, vd, ad = extrapolate(xd, vd, ad, (stamp - t_stamp) * 1e-9)
-        self.answer(stamp, msg.header, q, v, xd, vd, ad)
+        self.answer(stamp, None, q, v, xd, vd, ad)
 
     def on_target(self, msg: PointStamped) -> None:
         x = self.vector('point', msg, 'target')
@@ -247,6 +281,7 @@ class ControllerNode(SoftArmNode):
         vals = {k: v for k, v in self.count.items() if k != 'clamped'}
         for reason in ('targets_rejected_nonfinite', 'targets_rejected_frame',
                        'states_rejected_names', 'states_rejected_length',
+                       'states_rejected_malformed',
                        'states_rejected_nonfinite'):
             vals[reason] = self.dropped[reason]
         ms = np.asarray(self.compute_ms)

@@ -353,3 +353,15 @@ def test_controller_carries_a_lower_rate_target_to_the_state_stamp(harness):
     ref = SynergyController(ArmModel(params), params).command(
         q, v, xd + vd * dt + 0.5 * ad * dt * dt, vd + ad * dt, ad)
     np.testing.assert_allclose(sigmas[-1][1].data, ref.sigma, rtol=1e-12, atol=1e-15)
+
+
+def test_controller_drops_undecodable_state_bytes(harness):
+    ctrl = harness.add(ControllerNode)
+    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
+    harness.wait_matched(pub_js)
+    pub_js.publish(b'\x00\x01\x00\x00' + b'\x00\x00\x00\x00' * 3 + b'\xff\xff\xff\x7f')
+    assert harness.spin_until(lambda: ctrl.dropped['states_rejected_malformed'] == 1)
+    q = np.full(ctrl.arm.n, 0.05)
+    pub_js.publish(state_msg(ctrl.arm.joint_names, q, 0 * q, 1_000_000))   # still answers
+    assert harness.spin_until(lambda: len(sigmas) == 1)
