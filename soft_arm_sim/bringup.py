@@ -156,7 +156,8 @@ class Stack:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, names=None) -> None:
-        names = [n for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        names = [n for n in (list(self.procs) if names is None else names)
+                 if n in self.procs and self.procs[n].poll() is None]
         for sig, timeout in ((signal.SIGINT, STOP_TIMEOUTS_S[0]),
                              (signal.SIGTERM, STOP_TIMEOUTS_S[1]), (signal.SIGKILL, 10.0)):
             alive = [n for n in names if self.procs[n].poll() is None]

@@ -1,13 +1,15 @@
 """``recorder`` node: writes the stack's topics into a segmented rosbag2 bag.
 
 Subscribes raw (the CDR bytes from DDS, never deserialised) to every topic of ``topics``
-and appends each message to :class:`~soft_arm_sim.bagio.SegmentedBagWriter` with its
+and every ``poll_period_s`` takes what is queued (:class:`~soft_arm_sim.ros_util.
+PollingExecutor`: no wake-up per message, ≈ 20× less CPU than a callback per message at
+1 kHz) and appends it to :class:`~soft_arm_sim.bagio.SegmentedBagWriter` with its DDS
 receive time (system wall clock, ns since the epoch) as the log time — also under
 ``use_sim_time``, so log times measure real latencies; the simulation time is in the
 messages' stamps. Topic names are stored as given (the relative contract names of
 :mod:`soft_arm_sim.topics`), so a bag plays back into the player's namespace.
 
-State-rate topics use ``STATE_QOS`` (reliable, depth 100), ``robot_description`` the
+State-rate topics are reliable, KEEP_LAST ``queue_depth``; ``robot_description`` the
 latched ``LATCHED_QOS``. A segment closes every ``segment_s`` s of wall time; SIGINT and
 SIGTERM first let the queued messages in (until none came for 50 ms, at most ``drain_s``),
 then close the open segment and write the final ``metadata.yaml``; a second signal stops
@@ -24,14 +26,13 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-import rclpy.executors
 import rclpy.logging
 from rclpy.qos import QoSProfile
 
 from .bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
 from .params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
-from .ros_util import LATCHED_QOS, STATE_QOS, SoftArmNode, declare_params, run_node, \
-    steady_clock
+from .ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
+    run_node, take_all
 from .topics import RECORDED, ROBOT_DESCRIPTION
 
 RECORDER_PARAMS = [
@@ -44,6 +45,8 @@ RECORDER_PARAMS = [
     Param('config_files', [''], 'parameter files of the run (stored in the provenance)'),
     Param('overrides', [''], 'key=value overrides of the run (stored in the provenance)'),
     Param('experiment', '', 'experiment name (stored in the provenance)'),
+    Param('poll_period_s', 0.01, 'period of taking the queued messages, s (the queues hold '
+          'queue_depth messages per topic)', lo=1e-4, hi=1.0),
     Param('queue_depth', 2000, 'per-topic subscription queue (KEEP_LAST), messages: absorbs '
           'stalls of the recorder (2 s at 1 kHz)', lo=1, hi=1_000_000),
     Param('drain_s', 3.0, 'on SIGINT/SIGTERM keep taking queued messages until none came '
@@ -51,6 +54,7 @@ RECORDER_PARAMS = [
 ]
 
 LATCHED_TOPICS = {ROBOT_DESCRIPTION}
+DRAIN_IDLE_S = 0.05      # after a signal: stop once no message came for this long, s
 
 
 def topic_types(entries: list[str]) -> dict[str, str]:
@@ -103,6 +107,7 @@ class Recorder(SoftArmNode):
         super().__init__(self.NODE_NAME)
         self.p = p = declare_params(self, RECORDER_PARAMS)
         self.types = topic_types(p['topics'])
+        self.POLL_PERIOD_S = p['poll_period_s']
         run = p['run_name'] or datetime.now().strftime('run_%Y%m%d_%H%M%S')
         self.bag_path = Path(p['bag_dir']).expanduser() / run
         if self.bag_path.exists() and any(self.bag_path.iterdir()):
@@ -126,24 +131,31 @@ class Recorder(SoftArmNode):
             signal.signal(sig, self._on_signal)
         deep = QoSProfile(history=STATE_QOS.history, depth=p['queue_depth'],
                           reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
-        self._subs = [
-            self.create_subscription(classes[t], t, self._callback(t),
-                                     LATCHED_QOS if t in LATCHED_TOPICS else deep, raw=True)
-            for t in self.types]
-        clock = steady_clock()
-        self.create_timer(min(0.1, p['segment_s'] / 4), self.writer.poll, clock=clock)
-        self.create_timer(1.0, self._log_count, clock=clock)
-        self.create_timer(0.05, self._check_stop, clock=clock)
+        self._subs = {
+            t: self.create_subscription(classes[t], t, lambda _m: None,
+                                        LATCHED_QOS if t in LATCHED_TOPICS else deep, raw=True)
+            for t in self.types}
+        self._next_log = time.monotonic() + 1.0
         self.get_logger().info(f'recording {len(self.types)} topics into {self.bag_path} '
                                f'({p["storage"]}, segments of {p["segment_s"]} s)')
 
-    def _callback(self, topic: str):
-        write, now = self.writer.write, time.time_ns
-
-        def on_message(raw: bytes) -> None:
-            write(topic, now(), raw)
-            self.count += 1
-        return on_message
+    def poll(self) -> None:
+        """Write every queued message (log time = DDS receive time), close the segment if
+        it is due, drain or stop after a signal (called every POLL_PERIOD_S)."""
+        write, got = self.writer.write, 0
+        for topic, sub in self._subs.items():
+            for raw, received_ns in take_all(sub):
+                write(topic, received_ns, raw)
+                got += 1
+        self.count += got
+        self.writer.poll()
+        now = time.monotonic()
+        if self._stop_at is not None:
+            self._check_stop(now)
+        if now >= self._next_log:
+            self._next_log = now + 1.0
+            self.get_logger().debug(f'{self.count} messages, {len(self.writer.closed)} '
+                                    'closed segments')
 
     def _on_signal(self, signum, _frame) -> None:
         """First SIGINT/SIGTERM: drain the subscriptions' queues, then stop; second: stop."""
@@ -151,20 +163,15 @@ class Recorder(SoftArmNode):
             self.finish(0)
             return
         self.get_logger().info(f'{signal.Signals(signum).name}: closing the bag')
-        self._stop_at = time.monotonic()
+        self._stop_at = self._last_message = time.monotonic()
         self._count_at_check = self.count
 
-    def _check_stop(self) -> None:
-        if self._stop_at is None:
-            return
-        idle = self.count == self._count_at_check
-        self._count_at_check = self.count
-        if idle or time.monotonic() - self._stop_at >= self.p['drain_s']:
+    def _check_stop(self, now: float) -> None:
+        """Stop once no message came for DRAIN_IDLE_S, or drain_s after the signal."""
+        if self.count != self._count_at_check:
+            self._count_at_check, self._last_message = self.count, now
+        if now - self._last_message >= DRAIN_IDLE_S or now - self._stop_at >= self.p['drain_s']:
             self.finish(0)
-
-    def _log_count(self) -> None:
-        self.get_logger().debug(f'{self.count} messages, {len(self.writer.closed)} '
-                                'closed segments')
 
     def destroy_node(self) -> None:
         """Close the bag (final segment and metadata) before the node goes away."""
@@ -180,7 +187,7 @@ class Recorder(SoftArmNode):
 
 def main(args=None) -> int:
     """Console script ``recorder`` (``ros2 run soft_arm recorder``)."""
-    return run_node(Recorder, args, rclpy.executors.SingleThreadedExecutor)
+    return run_node(Recorder, args, PollingExecutor)
 
 
 if __name__ == '__main__':

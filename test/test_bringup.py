@@ -90,3 +90,10 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     for key in ('rms_error_m', 'ideal_rms_error_m', 'rms_deviation_from_ideal_m',
                 'final_error_m', 'out_of_reach_fraction', 'max_abs_sigma', 'duration_s'):
         assert metrics[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-12), key
+
+
+def test_lockstep_run_without_recorder(tmp_path, ros_domain):
+    proc, bag = launch(tmp_path, 'norec', '--duration', '0.5', '--lockstep', '--no-record')
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert '[recorder]' not in proc.stdout and not bag.exists()
+    assert "'simulator': 0" in proc.stdout
