@@ -9,8 +9,8 @@ logs, and measured by the same code (:meth:`RunLog.metrics`, :mod:`.figures`):
 * x_d, ẋ_d — the ``target`` whose stamp equals the state's (lockstep), else the latest
   target logged before the state (before any target: the tip at the first state, as the
   controller holds it); ``target/velocity`` with the target's stamp, else 0;
-* σ, cond, clamped — the ``sigma`` answering the state: ``controller/tick`` i carries the
-  state stamp in ``stamp_s`` and is published just before ``sigma`` i; a state without an
+* σ, cond, clamped — the ``sigma`` answering the state: row i of the (batched)
+  ``controller/tick`` carries the state stamp of ``sigma`` i in ``stamp_s``; a state without an
   answer holds the previous values;
 * τ — the effort of the NEXT ``joint_states`` (τ held since the previous state); for the
   last state, S σ (the simulator's own :class:`~.synergies.Synergy`).
@@ -41,7 +41,7 @@ from soft_arm_sim import topics as T
 from soft_arm_sim.arm_model import ArmModel
 
 from . import experiment
-from .cdr import decode_many
+from .cdr import decode_many, multiarray_rows
 from .runlog import RunLog
 from .targets import extrapolate
 from .runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
@@ -141,7 +141,7 @@ def bag_to_runlog(path, params: dict | None = None,
     if T.JOINT_STATES not in data:
         raise ValueError(f'{path}: no {T.JOINT_STATES} messages')
     arm = ArmModel(params)
-    js = decode_many(data[T.JOINT_STATES]['raw'], T.RECORDED[T.JOINT_STATES])
+    js = decode_many(data[T.JOINT_STATES]['raw'], T.TYPES[T.JOINT_STATES])
     stamps, first = np.unique(js['stamp_ns'], return_index=True)   # a republished state once
     state_log = data[T.JOINT_STATES]['log_ns'][first]
     names = js['layout']['names']
@@ -169,11 +169,11 @@ def bag_to_runlog(path, params: dict | None = None,
     answer = -np.ones(N, int)
     sigma_log = np.zeros(0, np.int64)
     if T.SIGMA in data and T.TICK in data:
-        sig = decode_many(data[T.SIGMA]['raw'], T.RECORDED[T.SIGMA])['data']
-        tick = decode_many(data[T.TICK]['raw'], T.RECORDED[T.TICK])['data']
+        sig = decode_many(data[T.SIGMA]['raw'], T.TYPES[T.SIGMA])['data']
+        tick = multiarray_rows(data[T.TICK]['raw'], len(T.TICK_FIELDS) + m)
         n_pair = min(len(sig), len(tick))
         if len(sig) != len(tick):
-            warnings.warn(f'{path}: {len(sig)} sigma but {len(tick)} controller/tick messages; '
+            warnings.warn(f'{path}: {len(sig)} sigma but {len(tick)} controller/tick rows; '
                           f'pairing the first {n_pair}', stacklevel=2)
         sig, tick = sig[:n_pair], tick[:n_pair]
         sigma_log = data[T.SIGMA]['log_ns'][:n_pair]
@@ -231,7 +231,7 @@ def last_diagnostics(diagnostics: dict | None) -> dict:
     """{status name: {key: value}} of the last DiagnosticArray per status (numbers parsed)."""
     out: dict = {}
     for raw in (diagnostics or {}).get('raw', []):
-        msg = bagio.deserialize(raw, T.RECORDED[T.DIAGNOSTICS])
+        msg = bagio.deserialize(raw, T.TYPES[T.DIAGNOSTICS])
         for st in msg.status:
             out[st.name] = {kv.key: _number(kv.value) for kv in st.values}
     return out

@@ -110,6 +110,23 @@ def decode_many(raws: list, msgtype: str) -> dict:
     return out
 
 
+def multiarray_rows(raws: list, width: int) -> np.ndarray:
+    """The rows of Float64MultiArray messages that each hold r × ``width`` values (r may
+    differ between messages: the batches of ``controller/tick``), in message order."""
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    parts: list = [None] * len(raws)
+    for L in np.unique(lengths):
+        idx = np.flatnonzero(lengths == L)
+        dec = decode_many([raws[i] for i in idx], 'std_msgs/msg/Float64MultiArray')
+        data, dims = dec['data'], dec['layout']['dims']
+        if data.shape[1] % width or (len(dims) == 2 and dims[1][1] != width):
+            raise ValueError(f'Float64MultiArray of {data.shape[1]} values is not rows of '
+                             f'{width}')
+        for j, i in enumerate(idx):
+            parts[i] = data[j].reshape(-1, width)
+    return np.concatenate(parts) if parts else np.zeros((0, width))
+
+
 def fill_template(template, stamp_ns: np.ndarray | None, fields: dict) -> list[bytes]:
     """Copies of a template message (``(uint8 array, layout)``) with the stamps (ns) and the
     float64 blocks of ``fields`` (name → len × ≤count array) replaced: bulk encoding."""

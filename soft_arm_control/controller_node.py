@@ -2,9 +2,9 @@
 
 For each accepted ``joint_states`` message the node calls
 :meth:`~soft_arm_control.controller.SynergyController.command` (q rad, q̇ rad/s,
-x_d m, ẋ_d m/s, ẍ_d m/s²) and publishes ``sigma`` (length k) and ``controller/tick``
-(:data:`~soft_arm_sim.topics.TICK_FIELDS` then the target used, m; stamp_s = the state's
-stamp). The joint order of a state is mapped by NAME to the model's order.
+x_d m, ẋ_d m/s, ẍ_d m/s²) and publishes ``sigma`` (length k) and a row of
+``controller/tick`` (:data:`~soft_arm_sim.topics.TICK_FIELDS` then the target used, m;
+stamp_s = the state's stamp), sent in batches of ``tick_batch`` rows. The joint order of a state is mapped by NAME to the model's order.
 
 Rejected (counted, throttled warning, never propagated): states whose names are not the
 model's joint set or whose position/velocity lengths are wrong or values non-finite;
@@ -38,8 +38,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from soft_arm_sim import topics
 from soft_arm_sim.arm_model import ARM_PARAMS, ArmModel
 from soft_arm_sim.params import Param
-from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, declare_params, run_node, \
-    steady_clock
+from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, after_discovery, \
+    declare_params, run_node, steady_clock
 
 from .cdr import cdr_layout
 from .controller import CONTROL_PARAMS, SynergyController
@@ -52,6 +52,12 @@ NODE_PARAMS = [
     Param('sync_buffer', 100, 'sync_target: states / targets kept while waiting', lo=1,
           hi=100000),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
+    Param('wait_for_node', '', "subscribe to joint_states only once the node of this name "
+          "(e.g. 'recorder') subscribes to sigma and controller/tick, so that no σ is "
+          "published before it listens; '' = at once"),
+    Param('tick_batch', 10, 'controller/tick rows per message (one row per σ; a batch is '
+          'also sent with /diagnostics and at stop): fewer DDS deliveries per state', lo=1,
+          hi=10000),
     Param('target_extrapolation_s', 0.05, 'a target stamped up to this far from the state '
           '(s) is carried to the state\'s stamp with its feed-forward; 0: never', lo=0.0,
           hi=10.0),
@@ -70,8 +76,18 @@ def sigma_msg(sigma: np.ndarray) -> Float64MultiArray:
     return msg
 
 
+def tick_msg(rows: list[list[float]]) -> Float64MultiArray:
+    """``controller/tick``: rows × fields, row major (dims ``tick``, ``field``)."""
+    w = len(rows[0])
+    msg = Float64MultiArray(data=[c for row in rows for c in row])
+    msg.layout.dim = [MultiArrayDimension(label='tick', size=len(rows), stride=len(rows) * w),
+                      MultiArrayDimension(label='field', size=w, stride=w)]
+    return msg
+
+
 class ControllerNode(SoftArmNode):
     NODE_NAME = 'controller'
+    STOP_ON_SIGNAL = True            # the last tick batch goes out before the node ends
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
@@ -81,6 +97,8 @@ class ControllerNode(SoftArmNode):
         self.sync = p['sync_target']
         self.buffer = p['sync_buffer']
         self.extrapolate_ns = int(p['target_extrapolation_s'] * 1e9)
+        self.tick_batch = p['tick_batch']
+        self.tick_rows: list[list[float]] = []
         self.m, self.n = self.arm.m, self.arm.n
         self.names = tuple(self.arm.joint_names)
         self._perm: dict[tuple, np.ndarray | None] = {self.names: None}
@@ -101,8 +119,9 @@ class ControllerNode(SoftArmNode):
         self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw, STATE_QOS,
-                                 raw=True)
+        after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_node'], lambda:
+                        self.create_subscription(JointState, topics.JOINT_STATES,
+                                                 self.on_state_raw, STATE_QOS, raw=True))
         self.create_subscription(PointStamped, topics.TARGET, self.on_target, STATE_QOS)
         self.create_subscription(Vector3Stamped, topics.TARGET_VELOCITY,
                                  lambda msg: self.on_feedforward('v', msg), STATE_QOS)
@@ -156,7 +175,7 @@ class ControllerNode(SoftArmNode):
                        np.frombuffer(raw, '<f8', vn, vo).copy(), sec * 1_000_000_000 + nsec)
 
     def _parse_layout(self, raw: bytes) -> dict:
-        lay = cdr_layout(raw, topics.RECORDED[topics.JOINT_STATES])
+        lay = cdr_layout(raw, topics.TYPES[topics.JOINT_STATES])
         (po, pn), (vo, vn), (eo, _) = lay['position'], lay['velocity'], lay['effort']
         spans = [(12, po), (po + 8 * pn, vo), (vo + 8 * vn, eo)]     # all but stamp, floats
         lay = {'names': tuple(lay['names']), 'position': (po, pn), 'velocity': (vo, vn),
@@ -268,12 +287,23 @@ class ControllerNode(SoftArmNode):
         cond = cmd.cond if math.isfinite(cmd.cond) else -1.0
         tick = [stamp * 1e-9, float(np.linalg.norm(np.asarray(xd) - cmd.x)), cond,
                 float(cmd.clamped), float(cmd.saturated), cmd.damping, compute]
-        self.pub_tick.publish(Float64MultiArray(data=tick + [float(c) for c in cmd.x_target]))
+        self.tick_rows.append(tick + [float(c) for c in cmd.x_target])
+        if len(self.tick_rows) >= self.tick_batch:
+            self.flush_ticks()
         self.count['ticks'] += 1
         self.count['clamped'] += bool(cmd.clamped)
         self.last_cond = cond
         self.compute_ms.append(compute * 1e3)
         self.max_compute_ms = max(self.max_compute_ms, compute * 1e3)
+
+    def flush_ticks(self) -> None:
+        """Publish the tick rows not sent yet (one controller/tick message)."""
+        if self.tick_rows:
+            self.pub_tick.publish(tick_msg(self.tick_rows))
+            self.tick_rows = []
+
+    def on_stop(self) -> None:
+        self.flush_ticks()
 
     # -- diagnostics ---------------------------------------------------------------------
     def values(self) -> dict:
@@ -292,6 +322,7 @@ class ControllerNode(SoftArmNode):
         return vals
 
     def publish_diagnostics(self) -> None:
+        self.flush_ticks()
         vals = self.values()
         st = DiagnosticStatus(name=self.NODE_NAME, hardware_id='soft_arm')
         bad = vals['nonfinite_sigma'] > 0

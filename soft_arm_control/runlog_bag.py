@@ -20,6 +20,22 @@ from .cdr import cdr_layout, fill_template, multiarray_layout
 from .runlog import RunLog
 
 LOG_EPOCH_NS = 1_700_000_000 * 10**9     # log time of the first state, ns since the epoch
+TICK_BATCH = 10                          # controller/tick rows per message
+
+
+def _tick_batches(rows: np.ndarray) -> list[bytes]:
+    """``controller/tick`` messages of TICK_BATCH rows each (dims ``tick``, ``field``)."""
+    ts = bagio.typestore().types
+    dim, w = ts['std_msgs/msg/MultiArrayDimension'], rows.shape[1]
+    out = []
+    for i in range(0, len(rows), TICK_BATCH):
+        r = rows[i:i + TICK_BATCH]
+        layout = ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim(label='tick', size=len(r), stride=len(r) * w),
+                 dim(label='field', size=w, stride=w)], data_offset=0)
+        out.append(bagio.serialize(ts[T.TYPES[T.TICK]](layout=layout, data=r.ravel()),
+                                   T.TYPES[T.TICK]))
+    return out
 
 
 def _templates(arm: ArmModel, k: int) -> dict:
@@ -29,27 +45,26 @@ def _templates(arm: ArmModel, k: int) -> dict:
                                     frame_id=T.BASE_FRAME)
     zero_n = np.zeros(arm.n)
     msgs = {
-        T.JOINT_STATES: ts[T.RECORDED[T.JOINT_STATES]](header=hdr, name=list(arm.joint_names),
+        T.JOINT_STATES: ts[T.TYPES[T.JOINT_STATES]](header=hdr, name=list(arm.joint_names),
                                                        position=zero_n, velocity=zero_n,
                                                        effort=zero_n),
-        T.TIP: ts[T.RECORDED[T.TIP]](header=hdr, point=ts['geometry_msgs/msg/Point'](0., 0., 0.)),
-        T.TARGET_VELOCITY: ts[T.RECORDED[T.TARGET_VELOCITY]](
+        T.TIP: ts[T.TYPES[T.TIP]](header=hdr, point=ts['geometry_msgs/msg/Point'](0., 0., 0.)),
+        T.TARGET_VELOCITY: ts[T.TYPES[T.TARGET_VELOCITY]](
             header=hdr, vector=ts['geometry_msgs/msg/Vector3'](0., 0., 0.)),
     }
     msgs[T.TARGET] = msgs[T.TIP]
 
     def array(label, size):
         dim = ts['std_msgs/msg/MultiArrayDimension'](label=label, size=size, stride=size)
-        return ts[T.RECORDED[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+        return ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
             dim=[dim], data_offset=0), data=np.zeros(size))
 
     msgs[T.SIGMA] = array('sigma', k)
-    msgs[T.TICK] = array('tick', len(T.TICK_FIELDS) + arm.m)
     out = {}
     for topic, msg in msgs.items():
-        raw = bagio.serialize(msg, T.RECORDED[topic])
-        lay = multiarray_layout(raw) if topic in (T.SIGMA, T.TICK) else \
-            cdr_layout(raw, T.RECORDED[topic])
+        raw = bagio.serialize(msg, T.TYPES[topic])
+        lay = multiarray_layout(raw) if topic == T.SIGMA else \
+            cdr_layout(raw, T.TYPES[topic])
         out[topic] = (np.frombuffer(raw, np.uint8), lay)
     return out
 
@@ -57,7 +72,8 @@ def _templates(arm: ArmModel, k: int) -> dict:
 def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9) -> Path:
     """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
     benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
-    controller/tick +200 µs, sigma +210 µs; segments split every ``segment_s`` of log time;
+    sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
+    default), +220 µs after the batch's last state; segments split every ``segment_s``;
     one final /diagnostics per node. Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
@@ -69,24 +85,26 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
     tick[:, 3], tick[:, len(T.TICK_FIELDS):] = log.clamped, log.xd
     us = 1000
+    last_row = np.minimum(np.arange(TICK_BATCH - 1, N + TICK_BATCH - 1, TICK_BATCH), N - 1)
     streams = [
-        (T.JOINT_STATES, 0, fill_template(tpl[T.JOINT_STATES], stamp, {
+        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
             'position': log.q, 'velocity': log.v, 'effort': effort})),
-        (T.TIP, 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x})),
-        (T.TARGET, -50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd})),
-        (T.TARGET_VELOCITY, -49 * us,
+        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x})),
+        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd})),
+        (T.TARGET_VELOCITY, stamp - 49 * us,
          fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd})),
-        (T.TICK, 200 * us, fill_template(tpl[T.TICK], None, {'data': tick})),
-        (T.SIGMA, 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma})),
+        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma})),
+        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick)),
     ]
-    events = sorted((LOG_EPOCH_NS + int(s) + dt, i, topic, raw)
-                    for i, (topic, dt, raws) in enumerate(streams) for s, raw in zip(stamp, raws))
+    events = sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
+                    for i, (topic, times, raws) in enumerate(streams)
+                    for t, raw in zip(times, raws))
     end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * us
     diag = _diagnostics(end, N, log)
     now = [events[0][0]]
     meta = bagio.provenance({'params': log.params})
     meta['experiment'] = log.params.get('experiment.name', '')
-    wanted = {t: T.RECORDED[t] for t in [s[0] for s in streams] + [T.DIAGNOSTICS]}
+    wanted = {t: T.TYPES[t] for t in [s[0] for s in streams] + [T.DIAGNOSTICS]}
     with bagio.SegmentedBagWriter(path, storage, segment_s, wanted, meta,
                                   clock=lambda: now[0] * 1e-9) as w:
         for log_ns, _, topic, raw in events + [(end, 0, T.DIAGNOSTICS, diag)]:
@@ -111,5 +129,5 @@ def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:
         for name, kv in vals.items()]
     hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec),
                                     frame_id='')
-    return bagio.serialize(ts[T.RECORDED[T.DIAGNOSTICS]](header=hdr, status=status),
-                           T.RECORDED[T.DIAGNOSTICS])
+    return bagio.serialize(ts[T.TYPES[T.DIAGNOSTICS]](header=hdr, status=status),
+                           T.TYPES[T.DIAGNOSTICS])

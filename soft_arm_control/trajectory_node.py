@@ -33,7 +33,8 @@ from sensor_msgs.msg import JointState
 from soft_arm_sim import topics
 from soft_arm_sim.arm_model import ARM_PARAMS
 from soft_arm_sim.params import Param
-from soft_arm_sim.ros_util import STATE_QOS, SoftArmNode, declare_params, run_node
+from soft_arm_sim.ros_util import STATE_QOS, SoftArmNode, after_discovery, declare_params, \
+    run_node
 
 from .targets import TRAJECTORY_PARAMS, Trajectory
 
@@ -43,6 +44,8 @@ NODE_PARAMS = [
                                                                              'first_state')),
     Param('sync_to_state', False, 'publish one target per joint_states stamp (lockstep)'),
     Param('sync_lookahead', True, 'sync_to_state: also send the next state\'s target at once'),
+    Param('wait_for_node', '', "publish (and subscribe to joint_states) only once the node "
+          "of this name (e.g. 'recorder') subscribes to the target topics; '' = at once"),
     Param('sync_every', 1, 'sync_to_state: publish for every N-th state only (the controller '
           'extrapolates in between with the feed-forward); 1 in lockstep', lo=1, hi=100000),
 ]
@@ -75,15 +78,22 @@ class TrajectoryNode(SoftArmNode):
         self.pub_x = self.create_publisher(PointStamped, topics.TARGET, STATE_QOS)
         self.pub_v = self.create_publisher(Vector3Stamped, topics.TARGET_VELOCITY, STATE_QOS)
         self.pub_a = self.create_publisher(Vector3Stamped, topics.TARGET_ACCELERATION, STATE_QOS)
-        if self.sync or self.from_first_state:
-            # raw: only the stamp is needed, not the 3n floats and n names of a state
-            self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw,
-                                     STATE_QOS, raw=True)
+        self.ready = False
+        after_discovery(self, (topics.TARGET, topics.TARGET_VELOCITY,
+                               topics.TARGET_ACCELERATION), p['wait_for_node'], self.start)
         if not self.sync:
             self.create_timer(1.0 / p['rate_hz'], self.on_timer)
         self.get_logger().info(f'trajectory {self.traj.kind} (m = {self.m}), '
                                + ('one target per state' if self.sync else
                                   f'{p["rate_hz"]:g} Hz') + f', t_0 = {p["time_zero"]}')
+
+    def start(self) -> None:
+        """Begin: subscribe to the states (sync or first_state) and let the timer publish."""
+        self.ready = True
+        if self.sync or self.from_first_state:
+            # raw: only the stamp is needed, not the 3n floats and n names of a state
+            self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw,
+                                     STATE_QOS, raw=True)
 
     def publish(self, stamp_ns: int) -> None:
         """Publish ẋ_d, ẍ_d, then x_d at t = stamp − t_0, stamped ``stamp_ns``."""
@@ -142,7 +152,7 @@ class TrajectoryNode(SoftArmNode):
                 self.published_ns = ahead
 
     def on_timer(self) -> None:
-        if self.t0_ns is None:
+        if not self.ready or self.t0_ns is None:
             return                      # time_zero = first_state: no state yet
         now = self.get_clock().now().nanoseconds
         if now >= self.t0_ns:

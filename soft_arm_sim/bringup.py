@@ -17,7 +17,10 @@ every ``REALTIME_TARGET_EVERY``-th state gets a target and the controller extrap
 with the feed-forward in between (a tenth of the target traffic). The
 simulator gets ``duration_s`` and ends the run itself after exactly duration ×
 ``sim.publish_rate_hz`` states, and waits for ``wait_for_subscribers`` joint_states
-subscriptions (controller, trajectory, recorder) before its first state. Lockstep adds
+subscriptions (controller, trajectory, recorder) before its first state. With the
+recorder, controller and trajectory subscribe to joint_states only once the recorder
+listens to their topics (``wait_for_node``): DDS discovery between two processes can
+take seconds, and so the simulator's wait covers the discovery of the whole stack. Lockstep adds
 ``use_sim_time`` (simulator, controller, trajectory; the simulator publishes /clock),
 ``lockstep`` (simulator) and ``sync_target`` (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
 files, the overrides, the experiment name).
@@ -65,7 +68,7 @@ def ros_value(value) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, str):
-        return value
+        return value or "''"                   # -p key:= (empty) does not parse
     return json.dumps(value)
 
 
@@ -94,9 +97,11 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
     node_params = {
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers},
-        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep},
+        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
+                       'wait_for_node': 'recorder' if record else ''},
         'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
-                       'sync_every': 1 if lockstep else REALTIME_TARGET_EVERY},
+                       'sync_every': 1 if lockstep else REALTIME_TARGET_EVERY,
+                       'wait_for_node': 'recorder' if record else ''},
     }
     for n, params in node_params.items():
         # node-qualified (-p node:key:=v): a global -p loses to the files' node sections

@@ -33,7 +33,7 @@ from .bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
 from .params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
 from .ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
     run_node, take_all
-from .topics import RECORDED, ROBOT_DESCRIPTION
+from .topics import RECORDED, ROBOT_DESCRIPTION, TYPES
 
 RECORDER_PARAMS = [
     Param('topics', list(RECORDED), 'topics to record (contract names); a topic outside '
@@ -63,10 +63,10 @@ def topic_types(entries: list[str]) -> dict[str, str]:
     for entry in entries:
         name, sep, msgtype = entry.partition(':')
         if not sep:
-            if name not in RECORDED:
+            if name not in TYPES:
                 raise ConfigError(f'topics: {name!r} is not a contract topic ('
-                                  + ', '.join(RECORDED) + '); give it as name:pkg/msg/Type')
-            msgtype = RECORDED[name]
+                                  + ', '.join(TYPES) + '); give it as name:pkg/msg/Type')
+            msgtype = TYPES[name]
         if msgtype.count('/') != 2:
             raise ConfigError(f'topics: {entry!r}: type must read pkg/msg/Type')
         out[name] = msgtype

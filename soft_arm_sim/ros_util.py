@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import array
+import signal
 import time
 from collections import Counter
 from typing import Any, Iterable, Iterator
@@ -26,6 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .params import ConfigError, Param, resolve
@@ -112,6 +114,34 @@ class Dropped:
         return self.counts[reason]
 
 
+def after_discovery(node: Node, topics: Iterable[str], subscriber: str, then,
+                    period_s: float = 0.02) -> None:
+    """Call ``then()`` once a subscription by the node named ``subscriber`` is discovered
+    on every topic of ``topics`` (so the node's publishers there have matched it); at
+    once if ``subscriber`` is ''. Polled on a steady timer every ``period_s``.
+
+    Used so that nothing is published before the recorder listens: DDS discovery between
+    two processes can take seconds, and a volatile topic published meanwhile is lost to
+    the late reader."""
+    topics = list(topics)
+
+    def ready() -> bool:
+        return all(any(info.node_name == subscriber
+                       for info in node.get_subscriptions_info_by_topic(t)) for t in topics)
+
+    if not subscriber or ready():
+        then()
+        return
+
+    def poll() -> None:
+        if ready():
+            timer.cancel()
+            node.destroy_timer(timer)
+            node.get_logger().info(f'{subscriber} discovered on {", ".join(topics)}')
+            then()
+    timer = node.create_timer(period_s, poll, clock=steady_clock())
+
+
 class SoftArmNode(Node):
     """Base of the soft_arm nodes: ``exit_code`` (None while running) and ``done``, a
     future that :func:`run_node` spins until; :meth:`finish` completes it."""
@@ -178,10 +208,27 @@ class PollingExecutor:
             time.sleep(min(period, end - now))
 
 
+def _stop_on_signal(node) -> None:
+    """SIGINT/SIGTERM finish ``node`` (its loop ends with the context still up, so its
+    ``on_stop`` can publish); a second signal interrupts at once."""
+    def handler(signum, _frame):
+        if node.exit_code is not None:
+            raise KeyboardInterrupt
+        node.get_logger().info(f'{signal.Signals(signum).name}: stopping')
+        node.finish(0)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
 def run_node(node_cls, args=None, executor_cls=None) -> int:
     """``main()`` of a node: init, construct (ConfigError ⇒ exit 2), spin until the node
-    finishes or Ctrl-C / external shutdown, destroy, shut down; return the exit code."""
-    rclpy.init(args=args)
+    finishes or Ctrl-C / external shutdown, destroy, shut down; return the exit code.
+
+    A node class with ``STOP_ON_SIGNAL = True`` gets SIGINT/SIGTERM as a request to finish
+    (:func:`_stop_on_signal`, reaction within the 1-s spin timeout) instead of rclpy's
+    shutdown of the context, and its ``on_stop()`` runs before it is destroyed."""
+    graceful = getattr(node_cls, 'STOP_ON_SIGNAL', False)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if graceful else None)
     node = None
     try:
         try:
@@ -190,6 +237,8 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
             rclpy.logging.get_logger(getattr(node_cls, 'NODE_NAME', node_cls.__name__)).error(
                 f'configuration error: {exc}')
             return 2
+        if graceful:
+            _stop_on_signal(node)
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
         done = getattr(node, 'done', rclpy.task.Future())
@@ -201,6 +250,8 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         pass
     finally:
         if node is not None:
+            if graceful and hasattr(node, 'on_stop'):
+                node.on_stop()
             node.destroy_node()
         rclpy.try_shutdown()
     code = getattr(node, 'exit_code', None)

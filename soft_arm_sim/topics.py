@@ -9,11 +9,11 @@ t_k = k × control period, exactly (from integer step counts).
 | topic | type | rate | who |
 |---|---|---|---|
 | ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, trajectory, recorder |
-| ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → recorder |
+| ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
 | ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma`` | one per state | controller → simulator |
-| ``controller/tick`` | std_msgs/Float64MultiArray, :data:`TICK_FIELDS` then the target used (m values) | one per σ | controller → recorder |
+| ``controller/tick`` | std_msgs/Float64MultiArray, rows × fields (dims ``tick``, ``field``): one row per σ, :data:`TICK_FIELDS` then the target used (m values) | a batch per ``tick_batch`` σ | controller → recorder |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
 | ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
@@ -35,13 +35,13 @@ ROBOT_DESCRIPTION = 'robot_description'
 MARKERS = 'arm_markers'
 CLOCK = '/clock'
 
-# controller/tick data layout: these fields, then the (possibly clamped) target used.
+# controller/tick row layout: these fields, then the (possibly clamped) target used.
 # cond is s_max/s_min of J B⁻¹ S (-1 when singular); clamped/saturated are 0 or 1;
 # damping is the DLS λ used; compute_s the wall time of the tick's arithmetic, s.
 TICK_FIELDS = ('stamp_s', 'error_m', 'cond', 'clamped', 'saturated', 'damping', 'compute_s')
 
-# Topics the recorder writes by default (message type names as rosbag2 stores them).
-RECORDED = {
+# Every topic of the contract with its message type (the name rosbag2 stores).
+TYPES = {
     JOINT_STATES: 'sensor_msgs/msg/JointState',
     TIP: 'geometry_msgs/msg/PointStamped',
     TARGET: 'geometry_msgs/msg/PointStamped',
@@ -52,6 +52,12 @@ RECORDED = {
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
     ROBOT_DESCRIPTION: 'std_msgs/msg/String',
 }
+
+# Topics the recorder writes by default: all but ``tip``, which is h(q) of the recorded
+# joint_states (the analysis computes it by forward kinematics) and would cost every
+# state one more DDS delivery in the simulator's loop. Record it with the recorder's
+# ``topics`` parameter when a bag must carry it for other tools.
+RECORDED = tuple(t for t in TYPES if t != TIP)
 
 
 def stamp_to_s(sec: int, nanosec: int) -> float:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from soft_arm_control import analyze, experiment
-from soft_arm_control.cdr import decode_many
+from soft_arm_control.cdr import decode_many, multiarray_rows
 from soft_arm_sim import bagio
 from soft_arm_sim import topics as T
 
@@ -37,9 +37,9 @@ def _same_metrics(a: dict, b: dict, rel=1e-6):
 
 def test_bulk_decoder_matches_rosbags(bag):
     data = analyze.read_bag(bag)
-    for topic in (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA, T.TICK):
+    for topic in (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA):
         raws, msgtype = data[topic]['raw'], data[topic]['type']
-        assert msgtype == T.RECORDED[topic] and len(raws) == 2000
+        assert msgtype == T.TYPES[topic] and len(raws) == 2000
         got = decode_many(raws, msgtype)
         for i in (0, 1, 777, len(raws) - 1):
             msg = bagio.deserialize(raws[i], msgtype)
@@ -56,12 +56,27 @@ def test_bulk_decoder_matches_rosbags(bag):
                 assert got['stamp_ns'][i] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
+def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
+    """controller/tick comes in batches (rows × fields, the last batch shorter): the rows
+    concatenate, in order, to one per σ; equal to rosbags' decoding."""
+    raws = analyze.read_bag(bag)[T.TICK]['raw']
+    w = len(T.TICK_FIELDS) + 2
+    assert len(raws) == 200
+    rows = multiarray_rows(raws, w)
+    assert rows.shape == (2000, w)
+    np.testing.assert_allclose(rows[:, 0], offline.t, atol=1e-15)        # stamp_s
+    np.testing.assert_array_equal(rows[-10:].ravel(),
+                                  bagio.deserialize(raws[-1], T.TYPES[T.TICK]).data)
+    with pytest.raises(ValueError, match='rows of'):
+        multiarray_rows(raws, w + 1)           # 90 values would split, the dims say 9
+
+
 def test_decoder_rejects_mixed_structure(bag):
     raws = analyze.read_bag(bag)[T.TIP]['raw'][:3]
     other = bytearray(raws[1])
     other[16] ^= 0x20          # a letter of frame_id 'base' changes case: same length
     with pytest.raises(ValueError, match='different structure'):
-        decode_many([raws[0], bytes(other)], T.RECORDED[T.TIP])
+        decode_many([raws[0], bytes(other)], T.TYPES[T.TIP])
 
 
 def test_bag_metrics_equal_offline_metrics(offline, bag):

@@ -8,10 +8,10 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from soft_arm_sim import bagio
-from soft_arm_sim.topics import JOINT_STATES, RECORDED, ROBOT_DESCRIPTION, SIGMA
+from soft_arm_sim.topics import JOINT_STATES, ROBOT_DESCRIPTION, SIGMA, TYPES
 
-TYPES = {JOINT_STATES: RECORDED[JOINT_STATES], SIGMA: RECORDED[SIGMA],
-         ROBOT_DESCRIPTION: RECORDED[ROBOT_DESCRIPTION]}
+TYPES = {JOINT_STATES: TYPES[JOINT_STATES], SIGMA: TYPES[SIGMA],
+         ROBOT_DESCRIPTION: TYPES[ROBOT_DESCRIPTION]}
 SEGMENTS = 3
 PER_SEGMENT = 40         # control ticks per segment; 2 messages per tick
 
@@ -24,14 +24,14 @@ def joint_state(k: int) -> bytes:
     msg = JointState(header=Header(stamp=Time(sec=k // 1000, nanosec=(k % 1000) * 1_000_000),
                                    frame_id='base'),
                      name=['j0', 'j1', 'j2'], position=q, velocity=-q, effort=2 * q)
-    return bagio.serialize(msg, RECORDED[JOINT_STATES])
+    return bagio.serialize(msg, TYPES[JOINT_STATES])
 
 
 def sigma(k: int) -> bytes:
     ts = bagio.typestore()
     Arr, Layout = ts.types['std_msgs/msg/Float64MultiArray'], ts.types['std_msgs/msg/MultiArrayLayout']
     return bagio.serialize(Arr(layout=Layout(dim=[], data_offset=0),
-                               data=np.array([k * 0.5, -k * 0.25])), RECORDED[SIGMA])
+                               data=np.array([k * 0.5, -k * 0.25])), TYPES[SIGMA])
 
 
 def write_bag(path, storage):
@@ -43,7 +43,7 @@ def write_bag(path, storage):
                                   metadata=meta, clock=lambda: now[0],
                                   qos={ROBOT_DESCRIPTION: bagio.transient_local_qos()}) as w:
         urdf = bagio.serialize(bagio.typestore().types['std_msgs/msg/String'](data='<robot/>'),
-                               RECORDED[ROBOT_DESCRIPTION])
+                               TYPES[ROBOT_DESCRIPTION])
         w.write(ROBOT_DESCRIPTION, 10**18, urdf)
         written.append((ROBOT_DESCRIPTION, 10**18, urdf))
         for k in range(SEGMENTS * PER_SEGMENT):
@@ -72,7 +72,7 @@ def test_segments_round_trip(tmp_path, storage):
     assert all(ty == TYPES[t] for t, ty, _, _ in got)
     only = list(bagio.iter_raw(path, [SIGMA]))
     assert [bytes(r) for *_, r in only] == [r for t, _, r in written if t == SIGMA]
-    js = bagio.deserialize(got[1][3], RECORDED[JOINT_STATES])
+    js = bagio.deserialize(got[1][3], TYPES[JOINT_STATES])
     np.testing.assert_allclose(js.position, np.sin(np.arange(3)))
     assert js.header.frame_id == 'base'
 
@@ -86,7 +86,7 @@ def test_segments_round_trip(tmp_path, storage):
     assert meta['config_files'] == ['a.yaml'] and meta['hostname'] and meta['start_time']
     assert meta['versions']['rosbags']
     summary = bagio.bag_info(path)
-    assert summary['topics'][JOINT_STATES] == (RECORDED[JOINT_STATES], SEGMENTS * PER_SEGMENT)
+    assert summary['topics'][JOINT_STATES] == (TYPES[JOINT_STATES], SEGMENTS * PER_SEGMENT)
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])

@@ -55,8 +55,9 @@ def test_real_time_run(tmp_path, ros_domain):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f'bag: {bag}' in proc.stdout and '[simulator]' in proc.stdout
     topics = bagio.bag_info(bag)['topics']
-    for topic in (JOINT_STATES, TIP, SIGMA, 'target', '/diagnostics', 'robot_description'):
+    for topic in (JOINT_STATES, SIGMA, 'target', '/diagnostics', 'robot_description'):
         assert topics[topic][1] > 0, topic
+    assert TIP not in topics          # not recorded by default: the analysis computes h(q)
     n = topics[JOINT_STATES][1]
     assert abs(n - RATE_HZ * duration) <= 0.02 * RATE_HZ * duration, n
     assert bagio.read_metadata(bag)['experiment'] == 'planar_circle'

@@ -112,7 +112,7 @@ def target_msg(x, frame='base', t_ns=0) -> PointStamped:
 
 # -- controller: bad input ----------------------------------------------------------------
 def test_controller_rejects_bad_input_and_maps_joint_names(harness):
-    ctrl = harness.add(ControllerNode)
+    ctrl = harness.add(ControllerNode, tick_batch=1)
     sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
     ticks = harness.collect(Float64MultiArray, topics.TICK)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
@@ -175,7 +175,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
 
 
 def test_controller_holds_tip_before_first_target(harness):
-    ctrl = harness.add(ControllerNode)
+    ctrl = harness.add(ControllerNode, tick_batch=1)
     ticks = harness.collect(Float64MultiArray, topics.TICK)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     harness.wait_matched(pub_js)
@@ -185,6 +185,27 @@ def test_controller_holds_tip_before_first_target(harness):
     used = np.array(ticks[0][1].data[len(topics.TICK_FIELDS):])
     np.testing.assert_allclose(used, ctrl.arm.tip(q), atol=1e-12)   # target = x(q_0)
     assert ticks[0][1].data[1] == pytest.approx(0.0, abs=1e-12)       # error_m
+
+
+def test_controller_batches_tick_rows(harness):
+    """tick_batch = 3: states 0..3 give one message of 3 rows (dims tick × field) in state
+    order, and the fourth row goes out with the next /diagnostics."""
+    ctrl = harness.add(ControllerNode, tick_batch=3, diagnostics_rate_hz=2.0)
+    ticks = harness.collect(Float64MultiArray, topics.TICK)
+    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
+    harness.wait_matched(pub_js)
+    q = np.full(ctrl.arm.n, 0.05)
+    for k in range(4):
+        pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6))
+    assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 2, 5.0)
+    w = len(topics.TICK_FIELDS) + ctrl.arm.m
+    first, rest = ticks[0][1], ticks[1][1]
+    assert [(d.label, d.size, d.stride) for d in first.layout.dim] == \
+        [('tick', 3, 3 * w), ('field', w, w)]
+    rows = np.array(first.data).reshape(3, w)
+    np.testing.assert_allclose(rows[:, 0], [0.0, 0.001, 0.002], atol=1e-15)   # stamp_s
+    assert rest.layout.dim[0].size == 1 and rest.data[0] == pytest.approx(0.003, abs=1e-15)
 
 
 # -- simulator --------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from std_msgs.msg import String
 
 from soft_arm_sim import bagio
 from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS
-from soft_arm_sim.topics import CLOCK, JOINT_STATES, RECORDED, ROBOT_DESCRIPTION, TIP
+from soft_arm_sim.topics import CLOCK, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
 
 TICKS = 200
 SPACING_NS = 5_000_000     # 5 ms of log time between ticks: a 1 s bag
@@ -27,7 +27,7 @@ def make_bag(path):
     """JointState + tip per tick (stamp k ms of sim time), the URDF once; the messages."""
     ts = bagio.typestore()
     T = ts.types
-    types = {t: RECORDED[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION)}
+    types = {t: TYPES[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION)}
     written = []
     with bagio.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
         def put(topic, t_ns, msg):
@@ -89,7 +89,7 @@ def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, proc.stderr
     for topic in got:            # every message, in order, same content (DDS may pad the CDR)
-        assert [bagio.serialize(bagio.deserialize(raw, RECORDED[topic]), RECORDED[topic])
+        assert [bagio.serialize(bagio.deserialize(raw, TYPES[topic]), TYPES[topic])
                 for raw in got[topic]] == [raw for t, raw in written if t == topic], topic
     stamps = [k * 10**6 for k in range(TICKS)]
     assert clocks == stamps                             # /clock follows the header stamps

@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from soft_arm_sim import bagio
 from soft_arm_sim.ros_util import STATE_QOS
-from soft_arm_sim.topics import JOINT_STATES, RECORDED
+from soft_arm_sim.topics import JOINT_STATES, TYPES
 
 N_MESSAGES = 300
 WAIT_S = 20.0            # bound of every wait for discovery / the recorder (loaded machine)
@@ -96,7 +96,7 @@ def test_signal_closes_bag_with_every_message(tmp_path, publisher, storage, sig)
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert info['message_count'] == N_MESSAGES and len(info['files']) >= 2
     assert info['topics_with_message_count'][0]['topic_metadata']['type'] == \
-        RECORDED[JOINT_STATES]
+        TYPES[JOINT_STATES]
     assert bagio.read_metadata(bag)['recorder_params']['storage'] == storage
 
 
