@@ -3,12 +3,11 @@
     ros2 launch soft_arm soft_arm.launch.py experiment:=planar_circle lockstep:=false record:=true
 
 Starts simulator, controller and trajectory with the experiment's parameter files from the
-package share folder (the ``arm_file`` it names first, then ``config/<experiment>.yaml``),
-the trajectory with ``sync_to_state`` (targets on the state stamps: every state in
-lockstep, every 10th in real time, extrapolated by the controller), and the recorder
-(bag in ``bag_dir``); the simulator waits for the joint_states subscribers.
-``lockstep:=true`` adds ``use_sim_time`` (the simulator publishes /clock), ``lockstep`` on
-the simulator and ``sync_target`` on the controller.
+package share folder (the ``arm_file`` it names first, then ``config/<experiment>.yaml``)
+and the parameters of :func:`soft_arm_sim.bringup.stack_params` (the trajectory synced to
+/clock, a target every 10 ms; the discovery waits; with ``lockstep:=true``
+``use_sim_time``, ``lockstep`` and ``sync_target``), and the recorder (bag in
+``bag_dir``).
 ``duration:=S`` (s of simulation time, 0 = forever) ends the run: the launch shuts down
 when the simulator exits. Same stack as ``soft-arm-launch`` on machines without launch.
 """
@@ -23,6 +22,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from soft_arm_sim.bringup import stack_params
 
 PACKAGE = 'soft_arm'
 
@@ -42,18 +42,15 @@ def _stack(context, *args, **kwargs):
         shared = (yaml.safe_load(fh) or {}).get('/**', {}).get('ros__parameters', {})
     files = ([os.path.join(config, shared['arm_file'])] if shared.get('arm_file') else []) \
         + [experiment]
-    subscribers = 2 + int(record)                      # controller, trajectory, recorder
-    simulator = Node(
-        package=PACKAGE, executable='simulator', name='simulator', output='screen',
-        parameters=files + [{'use_sim_time': lockstep, 'lockstep': lockstep,
-                             'duration_s': duration, 'wait_for_subscribers': subscribers}])
+    params = stack_params(duration, lockstep, record)      # what soft-arm-launch sets
+    simulator = Node(package=PACKAGE, executable='simulator', name='simulator',
+                     output='screen', parameters=files + [params['simulator']])
     nodes = [
         simulator,
         Node(package=PACKAGE, executable='controller', name='controller', output='screen',
-             parameters=files + [{'use_sim_time': lockstep, 'sync_target': lockstep}]),
+             parameters=files + [params['controller']]),
         Node(package=PACKAGE, executable='trajectory', name='trajectory', output='screen',
-             parameters=files + [{'use_sim_time': lockstep, 'sync_to_state': True,
-                                  'sync_every': 1 if lockstep else 10}]),
+             parameters=files + [params['trajectory']]),
         RegisterEventHandler(OnProcessExit(
             target_action=simulator,
             on_exit=[EmitEvent(event=Shutdown(reason='simulator finished'))])),

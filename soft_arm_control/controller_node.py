@@ -18,9 +18,11 @@ whose stamp t_s differs from the state's t by 0 < |Δt| ≤ ``target_extrapolati
 carried to t with its own feed-forward, x_d + ẋ_d Δt + ½ ẍ_d Δt², ẋ_d + ẍ_d Δt (a target
 streamed at a lower rate than the states, on the same time axis; a hand-published target
 with no feed-forward is used as it is).
-``sync_target: true`` (lockstep): state k is answered only once target, velocity and
-acceleration stamped exactly like it have arrived (buffers of ``sync_buffer``), so the
-σ stream does not depend on message timing. A non-finite σ is replaced by zeros.
+``sync_target: true`` (lockstep): state k is answered only once its target is settled —
+target, velocity and acceleration stamped exactly like it, or, once a later-stamped
+target has arrived, the latest earlier one carried to t_k (targets on a coarser grid,
+see the trajectory's ``sync_period_s``); buffers of ``sync_buffer``. So the σ stream does
+not depend on message timing. A non-finite σ is replaced by zeros.
 """
 from __future__ import annotations
 
@@ -216,17 +218,12 @@ class ControllerNode(SoftArmNode):
             self.answer_pending()
             return
         if self.target is None:
-            if self.hold is None:
-                self.hold = self.arm.tip(q)
-                self.get_logger().info(f'no target yet: holding the tip at {self.hold} m')
-            xd, vd, ad = self.hold, None, None
-        else:
-            t_stamp, xd = self.target
-            vd = self.ff['v'][1] if self.ff['v'][0] == t_stamp else None
-            ad = self.ff['a'][1] if self.ff['a'][0] == t_stamp else None
-            if stamp != t_stamp and abs(stamp - t_stamp) <= self.extrapolate_ns:
-                xd, vd, ad = extrapolate(xd, vd, ad, (stamp - t_stamp) * 1e-9)
-        self.answer(stamp, None, q, v, xd, vd, ad)
+            self.answer(stamp, None, q, v, *self.held(q))
+            return
+        t_stamp, xd = self.target
+        vd = self.ff['v'][1] if self.ff['v'][0] == t_stamp else None
+        ad = self.ff['a'][1] if self.ff['a'][0] == t_stamp else None
+        self.answer(stamp, None, q, v, *self.carried(stamp, t_stamp, xd, vd, ad))
 
     def on_target(self, msg: PointStamped) -> None:
         x = self.vector('point', msg, 'target')
@@ -261,16 +258,55 @@ class ControllerNode(SoftArmNode):
         return entry
 
     def answer_pending(self) -> None:
-        """Answer buffered states, in order, whose complete target has arrived."""
+        """Answer buffered states, in order, whose target is settled (:meth:`sync_choice`)."""
         while self.pending:
             stamp, header, q, v = self.pending[0]
-            entry = self.sync_targets.get(stamp)
-            if entry is None or len(entry) < 3:
+            choice = self.sync_choice(stamp)
+            if choice is None:
                 return
             self.pending.popleft()
-            for s in [s for s in self.sync_targets if s <= stamp]:
+            if choice is self.HOLD:
+                self.answer(stamp, header, q, v, *self.held(q))
+                continue
+            used, entry = choice
+            for s in [s for s in self.sync_targets if s < used]:
                 del self.sync_targets[s]
-            self.answer(stamp, header, q, v, entry['x'], entry['v'], entry['a'])
+            self.answer(stamp, header, q, v, *self.carried(stamp, used, entry['x'],
+                                                          entry['v'], entry['a']))
+
+    HOLD = object()
+
+    def sync_choice(self, stamp: int):
+        """The target for the state at ``stamp`` once it cannot change any more — the
+        complete target stamped ``stamp``; else, once any target stamped later has arrived,
+        the latest complete earlier one (or HOLD if there is none); None: wait.
+
+        Deterministic: each target topic is delivered in order, so a later stamp on a
+        topic means every earlier target has arrived on that topic."""
+        entry = self.sync_targets.get(stamp)
+        if entry is not None:
+            return (stamp, entry) if len(entry) == 3 else None
+        if not self.sync_targets or max(self.sync_targets) < stamp:
+            return None
+        earlier = [s for s in self.sync_targets if s < stamp]
+        if not earlier:
+            return self.HOLD
+        used = max(earlier)
+        return (used, self.sync_targets[used]) if len(self.sync_targets[used]) == 3 else None
+
+    def held(self, q) -> tuple:
+        """(x_d, ẋ_d, ẍ_d) before the first target: the tip at the first state, at rest."""
+        if self.hold is None:
+            self.hold = self.arm.tip(q)
+            self.get_logger().info(f'no target yet: holding the tip at {self.hold} m')
+        return self.hold, None, None
+
+    def carried(self, stamp: int, t_stamp: int, xd, vd, ad) -> tuple:
+        """The target stamped ``t_stamp`` carried to ``stamp`` with its feed-forward, if
+        within ``target_extrapolation_s`` (else as it is)."""
+        if stamp != t_stamp and abs(stamp - t_stamp) <= self.extrapolate_ns:
+            return extrapolate(xd, vd, ad, (stamp - t_stamp) * 1e-9)
+        return xd, vd, ad
 
     # -- the tick ------------------------------------------------------------------------
     def answer(self, stamp: int, header, q, v, xd, vd, ad) -> None:

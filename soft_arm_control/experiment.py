@@ -53,6 +53,7 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
         raise ConfigError(f'sim.publish_rate_hz: the control period {period} s must be a whole '
                           f'number of plant steps sim.step_s = {plant.h} s')
     N = int(round(duration / period))
+    period_ns = int(round(period * 1e9))       # state stamps k·period, as the simulator
     n, m = arm.n, arm.m
     log = {k: np.zeros((N, d)) for k, d in (('q', n), ('v', n), ('x', m), ('xd', m), ('vd', m),
                                             ('sigma', m), ('tau', n))}
@@ -60,7 +61,7 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
     diverged, message, i = False, '', 0
     try:
         for i in range(N):
-            xd, vd, ad = traj.sample(t[i])
+            xd, vd, ad = traj.at_state(i * period_ns)
             cmd = ctrl.command(plant.q, plant.v, xd, vd, ad)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')

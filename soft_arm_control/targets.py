@@ -29,6 +29,9 @@ TRAJECTORY_PARAMS = [
     Param('trajectory.times', [0.0], 'steps/waypoints: times, s', lo=0.0),
     Param('trajectory.points', [0.5, 0.5], 'steps/waypoints: points, m (flat, m values each)',
           lo=-100.0, hi=100.0),
+    Param('trajectory.sample_period_s', 0.0, 'targets sampled every Δ s (t_0 + jΔ) and carried '
+          'to each state with their feed-forward (the trajectory node publishes only the '
+          'samples); 0: x_d at every state', lo=0.0, hi=3600.0),
 ]
 
 
@@ -40,6 +43,7 @@ class Trajectory:
         self.m = m
         self.kind = p['trajectory.type']
         self.params = p
+        self.period_ns = int(round(p['trajectory.sample_period_s'] * 1e9))
 
         def vec(key):
             v = np.asarray(p[key], dtype=float)
@@ -83,6 +87,20 @@ class Trajectory:
         if t >= self.times[-1]:
             return self.points[-1].copy(), z, z.copy()
         return self.spline(t), self.spline(t, 1), self.spline(t, 2)
+
+    def grid_point(self, t_ns: int, t0_ns: int = 0) -> int:
+        """The latest sample stamp t_0 + jΔ ≤ t (ns); t itself when Δ = 0 or t < t_0."""
+        if not self.period_ns or t_ns < t0_ns:
+            return t_ns
+        return t0_ns + (t_ns - t0_ns) // self.period_ns * self.period_ns
+
+    def at_state(self, t_ns: int, t0_ns: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The target of the state at t (ns) as the ROS stack forms it: the sample at
+        :meth:`grid_point` carried to t by :func:`extrapolate` (the controller's
+        arithmetic, so the offline runner and a lockstep stack agree to rounding)."""
+        g = self.grid_point(t_ns, t0_ns)
+        x, v, a = self.sample((g - t0_ns) * 1e-9)
+        return (x, v, a) if g == t_ns else extrapolate(x, v, a, (t_ns - g) * 1e-9)
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         """x_d at every time of ``t`` (len(t)×m), m."""

@@ -6,15 +6,22 @@
 
 * timer mode (default): every 1/``rate_hz`` s of the node clock (sim time with
   ``use_sim_time``), stamp = now, evaluated at t = now − t_0.
-* ``sync_to_state: true`` (lockstep): one target per new ``joint_states`` stamp t_k,
-  stamped t_k and evaluated at t = t_k − t_0 — the offline runner's x_d(t_k). With
-  ``sync_lookahead`` the target of the next state (t_k + the last stamp spacing) is sent
-  as soon as state k arrives, so the controller never waits for it. ``sync_every: N``
-  publishes only for every N-th state (and, with the lookahead, for the state N ahead): in
-  real time the controller extrapolates x_d over the gap from ẋ_d and ẍ_d (error
-  ≈ x⃛_d Δt³/6, 3·10⁻⁸ m for (27) at N = 10, 1 kHz) and the loop carries a tenth of the
-  target traffic. A republished state (lockstep, after a lost message) gets its target
-  again.
+* ``sync_to_state: true``: targets on the simulation time axis, driven by the stamps of
+  ``sync_topic`` (``joint_states``, or the simulator's ``/clock``, a tenth of the
+  messages), evaluated at t = stamp − t_0 — the offline runner's x_d(t_k):
+
+  - ``trajectory.sample_period_s: 0`` — one target per source stamp, and the next stamps
+    (t + i × the last stamp spacing) up to t + ``sync_lookahead_s`` at once, so that a
+    lockstep controller never waits.
+  - ``trajectory.sample_period_s: Δ`` — targets on the grid t_0 + jΔ: at source stamp t,
+    every grid stamp ≤ t + ``sync_lookahead_s`` (≥ Δ) not sent yet. The controller
+    carries a sample to each state with ẋ_d and ẍ_d
+    (:meth:`~soft_arm_control.targets.Trajectory.at_state`, as the offline runner does;
+    ẋ_d off the true one by ≈ x⃛_d Δ²/2, 1·10⁻⁵ m/s for (27) at Δ = 10 ms): a tenth of the
+    target traffic at Δ = 10 ms, 1 kHz. A lockstep controller answers a state once a
+    target stamped later has arrived (see the controller).
+
+  A repeated source stamp (a republished state in lockstep) sends its targets again.
 
 t_0 (``time_zero``): ``start`` — timer mode: the node clock when the node starts; sync
 mode: 0, the simulation's time origin. ``first_state`` — the stamp of the first
@@ -26,13 +33,14 @@ from __future__ import annotations
 import struct
 
 from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from soft_arm_sim import topics
 from soft_arm_sim.arm_model import ARM_PARAMS
-from soft_arm_sim.params import Param
+from soft_arm_sim.params import ConfigError, Param
 from soft_arm_sim.ros_util import STATE_QOS, SoftArmNode, after_discovery, declare_params, \
     run_node
 
@@ -42,12 +50,15 @@ NODE_PARAMS = [
     Param('rate_hz', 100.0, 'timer mode: publication rate (node clock), Hz', lo=0.01, hi=1e5),
     Param('time_zero', 'start', 'origin t_0 of the trajectory time', choices=('start',
                                                                              'first_state')),
-    Param('sync_to_state', False, 'publish one target per joint_states stamp (lockstep)'),
-    Param('sync_lookahead', True, 'sync_to_state: also send the next state\'s target at once'),
+    Param('sync_to_state', False, 'targets on the simulation time axis, driven by the stamps '
+          'of sync_topic (see sync_period_s)'),
+    Param('sync_topic', topics.JOINT_STATES, 'sync_to_state: the stamps to follow',
+          choices=(topics.JOINT_STATES, topics.CLOCK)),
+    Param('sync_lookahead_s', 0.02, 'sync_to_state: also send the targets up to this far '
+          'ahead of the source stamp at once, s (≥ trajectory.sample_period_s)', lo=0.0,
+          hi=60.0),
     Param('wait_for_node', '', "publish (and subscribe to joint_states) only once the node "
           "of this name (e.g. 'recorder') subscribes to the target topics; '' = at once"),
-    Param('sync_every', 1, 'sync_to_state: publish for every N-th state only (the controller '
-          'extrapolates in between with the feed-forward); 1 in lockstep', lo=1, hi=100000),
 ]
 
 
@@ -64,9 +75,13 @@ class TrajectoryNode(SoftArmNode):
         self.m = 2 if p['arm.type'] == 'planar' else 3
         self.traj = Trajectory(self.m, p)
         self.sync = p['sync_to_state']
-        self.lookahead = p['sync_lookahead']
-        self.every = p['sync_every']
-        self.states_seen = 0
+        self.lookahead_ns = int(round(p['sync_lookahead_s'] * 1e9))
+        self.period_ns = self.traj.period_ns
+        if self.sync and self.period_ns and self.lookahead_ns < self.period_ns:
+            raise ConfigError(f'sync_lookahead_s = {p["sync_lookahead_s"]} s must be at least '
+                              f'trajectory.sample_period_s = {p["trajectory.sample_period_s"]} '
+                              's: a lockstep controller waits for the next sample')
+        self.sync_topic = p['sync_topic']
         self.from_first_state = p['time_zero'] == 'first_state'
         self.t0_ns: int | None = None if self.from_first_state or self.sync else \
             self.get_clock().now().nanoseconds
@@ -92,8 +107,9 @@ class TrajectoryNode(SoftArmNode):
         self.ready = True
         if self.sync or self.from_first_state:
             # raw: only the stamp is needed, not the 3n floats and n names of a state
-            self.create_subscription(JointState, topics.JOINT_STATES, self.on_state_raw,
-                                     STATE_QOS, raw=True)
+            topic = self.sync_topic if self.sync else topics.JOINT_STATES
+            self.create_subscription(Clock if topic == topics.CLOCK else JointState, topic,
+                                     self.on_state_raw, STATE_QOS, raw=True)
 
     def publish(self, stamp_ns: int) -> None:
         """Publish ẋ_d, ẍ_d, then x_d at t = stamp − t_0, stamped ``stamp_ns``."""
@@ -112,15 +128,17 @@ class TrajectoryNode(SoftArmNode):
         self.count['targets_published'] += 1
 
     def on_state_raw(self, raw: bytes) -> None:
-        """A serialized JointState: CDR header (4 bytes), then header.stamp (int32, uint32)."""
+        """A serialized JointState or Clock: CDR header (4 bytes), then the stamp (int32
+        sec, uint32 nanosec) — header.stamp, or clock."""
         if len(raw) < 12 or raw[1] != 1:               # not little-endian CDR: decode fully
-            self.on_state(deserialize_message(raw, JointState))
+            if self.sync and self.sync_topic == topics.CLOCK:
+                stamp = deserialize_message(raw, Clock).clock
+            else:
+                stamp = deserialize_message(raw, JointState).header.stamp
+            self.on_stamp(stamp.sec * 1_000_000_000 + stamp.nanosec)
             return
         sec, nanosec = struct.unpack_from('<iI', raw, 4)
         self.on_stamp(sec * 1_000_000_000 + nanosec)
-
-    def on_state(self, msg: JointState) -> None:
-        self.on_stamp(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     def on_stamp(self, ns: int) -> None:
         last = self.last_state_ns
@@ -136,20 +154,27 @@ class TrajectoryNode(SoftArmNode):
         self.last_state_ns = ns
         if not self.sync:
             return
-        if last is not None and ns == last:          # republished (lockstep): answer again
-            self.publish(ns)
+        if last is not None and ns == last:          # republished (lockstep): send again
+            for stamp in self.due(ns, ns - max(self.period_ns, 1)):
+                self.publish(stamp)
             return
-        self.states_seen += 1
-        if (self.states_seen - 1) % self.every:
-            return
-        if ns > self.published_ns:
-            self.publish(ns)
-            self.published_ns = ns
-        if self.lookahead and last is not None and ns > last:
-            ahead = ns + self.every * (ns - last)
-            if ahead > self.published_ns:
-                self.publish(ahead)
-                self.published_ns = ahead
+        for stamp in self.due(ns, self.published_ns, last):
+            self.publish(stamp)
+            self.published_ns = stamp
+
+    def due(self, ns: int, after: int, last: int | None = None) -> list[int]:
+        """Target stamps > ``after`` for source stamp ``ns``: ``ns`` itself or the grid
+        points ≤ ``ns``, and those up to ``ns`` + lookahead (see the module docstring)."""
+        end = ns + self.lookahead_ns
+        if self.period_ns:
+            j0 = (after - self.t0_ns) // self.period_ns + 1 if after >= self.t0_ns else 0
+            j1 = (end - self.t0_ns) // self.period_ns
+            return [self.t0_ns + j * self.period_ns for j in range(j0, j1 + 1)]
+        out = [ns] if ns > after else []
+        step = ns - last if last is not None and ns > last else 0
+        if step and self.lookahead_ns:
+            out += [t for t in range(ns + step, end + 1, step) if t > after]
+        return out
 
     def on_timer(self) -> None:
         if not self.ready or self.t0_ns is None:

@@ -12,17 +12,19 @@ are given to simulator, controller and trajectory with ``--params-file``; ``--se
 overrides go to all three as ``-p <node>:key:=value`` (node-qualified: a global ``-p``
 loses to the files' node sections). The trajectory runs with
 ``sync_to_state`` (targets stamped on the simulation time axis, x_d(t_k) as the offline
-runner), so targets and states share the time axis also in real time; in real time only
-every ``REALTIME_TARGET_EVERY``-th state gets a target and the controller extrapolates
-with the feed-forward in between (a tenth of the target traffic). The
-simulator gets ``duration_s`` and ends the run itself after exactly duration ×
-``sim.publish_rate_hz`` states, and waits for ``wait_for_subscribers`` joint_states
-subscriptions (controller, trajectory, recorder) before its first state. With the
-recorder, controller and trajectory subscribe to joint_states only once the recorder
-listens to their topics (``wait_for_node``): DDS discovery between two processes can
-take seconds, and so the simulator's wait covers the discovery of the whole stack. Lockstep adds
-``use_sim_time`` (simulator, controller, trajectory; the simulator publishes /clock),
-``lockstep`` (simulator) and ``sync_target`` (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
+runner), so targets and states share the time axis also in real time, driven by the
+simulator's ``/clock`` (100 Hz of sim time): with the experiments'
+``trajectory.sample_period_s`` of 10 ms a target every 10 ms, 20 ms ahead, carried to
+each state by the controller (a tenth of the target traffic, and the trajectory never
+wakes for a state). The simulator gets ``duration_s`` and
+ends the run itself after exactly duration × ``sim.publish_rate_hz`` states, and waits
+for ``wait_for_subscribers`` joint_states subscriptions (controller, recorder) and the
+trajectory's /clock subscription before its first state. With the recorder, controller
+and trajectory subscribe only once the recorder listens to their topics
+(``wait_for_node``): DDS discovery between two processes can take seconds, and so the
+simulator's wait covers the discovery of the whole stack. Lockstep adds ``use_sim_time``
+(simulator, controller, trajectory), ``lockstep`` (simulator) and ``sync_target``
+(controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
 files, the overrides, the experiment name).
 
 Logs of the nodes are streamed with a ``[node]`` prefix. The nodes are stopped with
@@ -59,7 +61,6 @@ STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for st
 LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
 READY_TIMEOUT_S = 30.0             # longest wait for a node's first log line
 READY_SETTLE_S = 0.5               # then this long for DDS discovery to settle
-REALTIME_TARGET_EVERY = 10         # real time: one target per 10 states (100 Hz at 1 kHz)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
 
@@ -85,6 +86,22 @@ class LaunchResult:
     metrics: dict | None = None
 
 
+def stack_params(duration: float, lockstep: bool, record: bool) -> dict[str, dict]:
+    """The parameters the stack sets on simulator, controller and trajectory (on top of
+    the experiment's files): also used by ``launch/soft_arm.launch.py``."""
+    subscribers = 1 + int(record)                      # controller, recorder
+    return {
+        'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
+                      'wait_for_subscribers': subscribers,
+                      'wait_for_clock_subscribers': 1},            # the trajectory
+        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
+                       'wait_for_node': 'recorder' if record else ''},
+        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
+                       'sync_topic': '/clock',
+                       'wait_for_node': 'recorder' if record else ''},
+    }
+
+
 def node_commands(name: str, duration: float, lockstep: bool = False, record: bool = True,
                   bag_dir: str = 'bags', run_name: str = '', storage: str = 'mcap',
                   overrides: dict | None = None) -> dict[str, list[str]]:
@@ -93,16 +110,7 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
     overrides = dict(overrides or {})
     base = {n: [sys.executable, '-m', NODES[n], '--ros-args'] for n in NODES}
     cmds = {}
-    subscribers = 2 + int(record)                      # controller, trajectory, recorder
-    node_params = {
-        'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
-                      'wait_for_subscribers': subscribers},
-        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
-                       'wait_for_node': 'recorder' if record else ''},
-        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
-                       'sync_every': 1 if lockstep else REALTIME_TARGET_EVERY,
-                       'wait_for_node': 'recorder' if record else ''},
-    }
+    node_params = stack_params(duration, lockstep, record)
     for n, params in node_params.items():
         # node-qualified (-p node:key:=v): a global -p loses to the files' node sections
         cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + \

@@ -5,7 +5,7 @@ applies τ = S σ (eq. (20), S from :class:`~soft_arm_control.synergies.Synergy`
 ``identity`` family S = J(q)ᵀ at the state when σ arrives) with a zero-order hold, and
 publishes every control period (1/``sim.publish_rate_hz``, a whole number of
 ``sim.step_s`` plant steps): ``joint_states`` (effort = τ held since the previous state),
-``tip`` and, with ``use_sim_time``, ``/clock``. Stamps are simulation time t_k = k·period
+``tip`` and, every ``clock_rate_hz`` of simulated time, ``/clock``. Stamps are simulation time t_k = k·period
 from the integer count k, never wall time; ``~/reset`` puts the arm back to its initial
 pose at rest but k keeps counting (stamps never go backwards).
 
@@ -55,13 +55,15 @@ NODE_PARAMS = [
     Param('marker_rate_hz', 10.0, 'arm_markers rate (wall), Hz; 0 disables', lo=0.0, hi=1000.0),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
     Param('clock_rate_hz', 100.0, '/clock rate in simulated time, Hz (every state if higher '
-          'than the control rate): the loop is driven by stamps, /clock only paces timers',
-          lo=0.01, hi=1e6),
+          'than the control rate; 0: no /clock): published also in real time (the '
+          'trajectory syncs to it); the loop is driven by stamps', lo=0.0, hi=1e6),
     Param('lockstep', False, 'true: advance one period per σ instead of on the wall clock'),
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
     Param('wait_for_subscribers', 0, 'publish the first state once joint_states has this many '
           'subscriptions', lo=0, hi=1000),
+    Param('wait_for_clock_subscribers', 0, '... and /clock this many (a trajectory synced '
+          'to /clock)', lo=0, hi=1000),
     Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
     Param('duration_s', 0.0, 'stop after this much simulated time, s (max_steps wins); 0: '
           'forever', lo=0.0),
@@ -86,7 +88,6 @@ class SimulatorNode(SoftArmNode):
         self.max_steps = p['max_steps'] or int(round(p['duration_s'] / self.period))
         self.timeout = p['command_timeout_s']
         self.lockstep = p['lockstep']
-        self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
 
         self.lock = threading.RLock()
         self.k = 0                       # index of the next state to publish (stamp k·period)
@@ -113,8 +114,8 @@ class SimulatorNode(SoftArmNode):
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
         self.pub_tip = self.create_publisher(PointStamped, topics.TIP, STATE_QOS)
         self.pub_clock = (self.create_publisher(Clock, topics.CLOCK, STATE_QOS)
-                          if self.use_sim_time else None)
-        self.clock_every = max(1, round(1.0 / (self.period * p['clock_rate_hz'])))
+                          if p['clock_rate_hz'] > 0 else None)
+        self.clock_every = max(1, round(1.0 / (self.period * (p['clock_rate_hz'] or 1.0))))
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, 10)
         desc = self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED_QOS)
@@ -178,7 +179,9 @@ class SimulatorNode(SoftArmNode):
         self.count['states_published'] += 1
 
     def wait_ready(self) -> bool:
-        return self.pub_state.get_subscription_count() >= self.p['wait_for_subscribers']
+        return self.pub_state.get_subscription_count() >= self.p['wait_for_subscribers'] and (
+            self.pub_clock is None or self.pub_clock.get_subscription_count()
+            >= self.p['wait_for_clock_subscribers'])
 
     def integrate(self) -> bool:
         """One control period under the held τ; False (and the node stops) on divergence."""

@@ -40,13 +40,13 @@ def test_commands_layer_arm_file_then_experiment():
     sim = cmds['simulator']
     files = [sim[i + 1] for i, a in enumerate(sim) if a == '--params-file']
     assert [Path(f).name for f in files] == ['arm_planar.yaml', 'planar_circle.yaml']
-    for flag in ('lockstep:=true', 'wait_for_subscribers:=3', 'duration_s:=2.0',
+    for flag in ('lockstep:=true', 'wait_for_subscribers:=2', 'duration_s:=2.0',
                  'gains.kp:=[2.0]', 'use_sim_time:=true'):
         assert f'simulator:{flag}' in sim          # node-qualified: beats the files' sections
     assert 'controller:sync_target:=true' in cmds['controller']
     assert 'controller:gains.kp:=[2.0]' in cmds['controller']
     assert 'trajectory:sync_to_state:=true' in cmds['trajectory']
-    assert 'trajectory:sync_every:=1' in cmds['trajectory']
+    assert 'trajectory:sync_topic:=/clock' in cmds['trajectory']
 
 
 def test_real_time_run(tmp_path, ros_domain):
@@ -82,11 +82,10 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     # the lockstep stack is the offline closed loop (experiment.run), state for state
     from soft_arm_control import experiment
     offline = experiment.run(experiment.load('planar_circle'), duration)
-    k = min(len(offline.t), len(log.t))
-    np.testing.assert_allclose(log.x[:k], offline.x[:k], atol=1e-6)
+    assert len(log.t) == len(offline.t)
+    np.testing.assert_allclose(log.x, offline.x, atol=1e-6)
 
     # ... and its bag analysis equals the offline runner's metrics (one implementation)
-    assert len(log.t) == len(offline.t)
     ref = offline.metrics()
     for key in ('rms_error_m', 'ideal_rms_error_m', 'rms_deviation_from_ideal_m',
                 'final_error_m', 'out_of_reach_fraction', 'max_abs_sigma', 'duration_s'):

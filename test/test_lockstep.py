@@ -18,16 +18,26 @@ from test_nodes import Harness
 N_STATES = 300          # 0.3 s of simulation at 1 kHz
 
 
-def lockstep_run(n_states: int = N_STATES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(σ k×2, q k×n, stamps s) of a lockstep run of planar_circle, one executor."""
+CLOCK = {'sync_topic': topics.CLOCK}              # as soft-arm-launch runs the trajectory
+PER_STATE = {'trajectory.sample_period_s': 0.0}   # a target for every state
+
+
+def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(σ k×2, q k×n, stamps s) of a lockstep run of planar_circle, one executor; the
+    trajectory synced to joint_states unless ``trajectory`` (its parameters) says
+    otherwise."""
     h = Harness()
     try:
         sigmas = h.collect(Float64MultiArray, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         h.add(ControllerNode, sync_target=True)
-        h.add(TrajectoryNode, sync_to_state=True)
-        sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states, wait_for_subscribers=3,
-                    marker_rate_hz=0.0, command_timeout_s=0.0)
+        h.add(TrajectoryNode, sync_to_state=True, **(trajectory or {}))
+        on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
+        sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states,
+                    wait_for_subscribers=3 - on_clock,     # probe, controller (, trajectory)
+                    wait_for_clock_subscribers=int(on_clock), marker_rate_hz=0.0,
+                    command_timeout_s=0.0)
         assert h.spin_until(lambda: sim.exit_code is not None, 60.0)
         assert sim.exit_code == 0
         assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states, 5.0)
@@ -45,8 +55,8 @@ def offline():
     return run(load('planar_circle'), N_STATES * 1e-3)
 
 
-def test_lockstep_equals_offline_runner(ros_domain, offline):
-    sigma, q, stamps = lockstep_run()
+def check_equal(lockstep, offline):
+    sigma, q, stamps = lockstep
     assert sigma.shape == offline.sigma.shape == (N_STATES, 2)
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
     scale = np.max(np.abs(offline.sigma))
@@ -56,8 +66,20 @@ def test_lockstep_equals_offline_runner(ros_domain, offline):
     assert np.max(np.abs(offline.q[-1])) > 1e-3          # and the arm has moved
 
 
+def test_lockstep_equals_offline_runner(ros_domain, offline):
+    """Targets sampled every 10 ms (the experiments' trajectory.sample_period_s), the
+    trajectory driven by /clock as in soft-arm-launch: the offline runner carries the
+    samples to the states with the same arithmetic."""
+    check_equal(lockstep_run(N_STATES, CLOCK), offline)
+
+
+def test_lockstep_with_a_target_per_state_equals_offline_runner(ros_domain):
+    params = {**load('planar_circle'), **PER_STATE}
+    check_equal(lockstep_run(N_STATES, PER_STATE), run(params, N_STATES * 1e-3))
+
+
 def test_lockstep_is_deterministic(ros_domain):
-    first = lockstep_run(150)
-    second = lockstep_run(150)
+    first = lockstep_run(150, CLOCK)
+    second = lockstep_run(150, CLOCK)
     for a, b in zip(first, second):
         np.testing.assert_array_equal(a, b)
