@@ -76,7 +76,7 @@ def rclpy_floor(count: int = 2000, joints: int = 40) -> tuple[float, float]:
     return float(np.median(rtt)), float(np.percentile(rtt, 99))
 
 
-def report(label: str, res, duration: float) -> None:
+def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
     m = res.metrics or {}
     loop = m.get('loop') or {}
     states = loop.get('states') or 0
@@ -84,7 +84,14 @@ def report(label: str, res, duration: float) -> None:
     in_time = loop.get('states_answered_in_time')
     cores = os.cpu_count() or 1
     cpu = 100.0 * res.cpu_s / max(res.wall_s, 1e-9)
-    print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall, bag {res.bag}')
+    print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall (start-up '
+          f'included), bag {res.bag}')
+    if res.bag is not None:
+        from .bagio import iter_raw
+        logs = [t for *_, t, _ in iter_raw(res.bag, ['joint_states'])]
+        if logs:
+            print(f'  the loop: first → last state in {(max(logs) - min(logs)) * 1e-9:.1f} s wall '
+                  '(recorder log times)')
     print(f'  states {states}; answered before the next state: simulator /diagnostics '
           + (f'{100 * in_time / max(states, 1):.1f} %' if in_time is not None else 'n/a')
           + ', bag log times (includes the recorder\'s own lag) '
@@ -93,7 +100,9 @@ def report(label: str, res, duration: float) -> None:
           f'{loop.get("sim_latency_median_ms")} ms, p99 {loop.get("sim_latency_p99_ms")} ms')
     print(f'  state→σ latency, bag log times: median {loop.get("latency_median_ms")} ms, '
           f'p99 {loop.get("latency_p99_ms")} ms')
-    print(f'  RMS tip error {m.get("rms_error_m")} m (ideal (26): {m.get("ideal_rms_error_m")} m)')
+    print(f'  RMS tip error {m.get("rms_error_m")} m (ideal (26): {m.get("ideal_rms_error_m")} m'
+          + (f'; offline runner {offline_rms} m, ratio {m["rms_error_m"] / offline_rms:.6f}'
+             if offline_rms and m.get('rms_error_m') is not None else '') + ')')
     print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores')
 
 
@@ -106,11 +115,14 @@ def main(argv=None) -> int:
     bag_dir = a.bag_dir or tempfile.mkdtemp(prefix='soft_arm_bench_')
     stamp = time.strftime('%Y%m%d_%H%M%S')
     code = 0
+    from soft_arm_control import experiment                 # the same config offline
+    offline_rms = experiment.run(experiment.load('planar_circle'), a.duration).metrics()[
+        'rms_error_m']
     for label, lockstep in (('real time', False), ('lockstep', True)):
         res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,
                      run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',
                      out=open(os.devnull, 'w'))
-        report(label, res, a.duration)
+        report(label, res, a.duration, offline_rms)
         code = code or res.code
     med, p99 = rclpy_floor(a.floor_count)
     print(f'bare rclpy floor, 40-joint JointState round trip between two processes: '

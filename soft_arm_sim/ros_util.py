@@ -115,30 +115,39 @@ class Dropped:
 
 
 def after_discovery(node: Node, topics: Iterable[str], subscriber: str, then,
-                    period_s: float = 0.02) -> None:
+                    timeout_s: float = 10.0, period_s: float = 0.02) -> None:
     """Call ``then()`` once a subscription by the node named ``subscriber`` is discovered
     on every topic of ``topics`` (so the node's publishers there have matched it); at
-    once if ``subscriber`` is ''. Polled on a steady timer every ``period_s``.
+    once if ``subscriber`` is ''; after ``timeout_s`` with a warning naming the topics
+    still missing (e.g. a recorder told to record other topics). Polled on a steady timer
+    every ``period_s``.
 
     Used so that nothing is published before the recorder listens: DDS discovery between
     two processes can take seconds, and a volatile topic published meanwhile is lost to
     the late reader."""
     topics = list(topics)
 
-    def ready() -> bool:
-        return all(any(info.node_name == subscriber
-                       for info in node.get_subscriptions_info_by_topic(t)) for t in topics)
+    def missing() -> list[str]:
+        return [t for t in topics if not any(info.node_name == subscriber for info in
+                                             node.get_subscriptions_info_by_topic(t))]
 
-    if not subscriber or ready():
+    if not subscriber or not missing():
         then()
         return
+    deadline = time.monotonic() + timeout_s
 
     def poll() -> None:
-        if ready():
-            timer.cancel()
-            node.destroy_timer(timer)
+        late = missing()
+        if late and time.monotonic() < deadline:
+            return
+        timer.cancel()
+        node.destroy_timer(timer)
+        if late:
+            node.get_logger().warning(f'{subscriber} does not subscribe to {", ".join(late)} '
+                                      f'after {timeout_s:g} s: starting without it')
+        else:
             node.get_logger().info(f'{subscriber} discovered on {", ".join(topics)}')
-            then()
+        then()
     timer = node.create_timer(period_s, poll, clock=steady_clock())
 
 
