@@ -31,7 +31,7 @@ controller:
 trajectory:
   ros__parameters:
     trajectory:
-      sample_period_s: 0.01     # s, a target sample every 10 ms, carried to each state with its feed-forward; 0: every state
+      sample_period_s: 0.0      # s, targets sampled every Δ and carried to each state (soft-arm-launch: 0.01); 0: x_d at every state, as the paper
       type: harmonic            # (27): x_d = [0.75 + 0.25 sin t, 0.2 + 0.2 cos t] m
       center: [0.75, 0.2]       # m
       sin_amplitude: [0.25, 0.0]  # m

@@ -32,7 +32,7 @@ controller:
 trajectory:
   ros__parameters:
     trajectory:
-      sample_period_s: 0.01     # s, a target sample every 10 ms, carried to each state with its feed-forward; 0: every state
+      sample_period_s: 0.0      # s, targets sampled every Δ and carried to each state (soft-arm-launch: 0.01); 0: x_d at every state, as the paper
       type: steps               # piecewise-constant targets
       times: [0.0, 10.0, 20.0, 30.0]   # s, when each target starts
       points: [0.6, 0.4,  0.3, 0.7,  -0.2, 0.6,  0.7, -0.3]   # m, (x, y) per step

@@ -32,7 +32,7 @@ controller:
 trajectory:
   ros__parameters:
     trajectory:
-      sample_period_s: 0.01     # s, a target sample every 10 ms, carried to each state with its feed-forward; 0: every state
+      sample_period_s: 0.0      # s, targets sampled every Δ and carried to each state (soft-arm-launch: 0.01); 0: x_d at every state, as the paper
       type: harmonic            # (29): x_d = [0.7, 0.3 cos t, 0.3 sin t] m
       center: [0.7, 0.0, 0.0]   # m
       sin_amplitude: [0.0, 0.0, 0.3]  # m

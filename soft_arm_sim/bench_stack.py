@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .bringup import launch
+from .bringup import STACK_TARGETS, launch
 
 _ECHO = r'''
 import sys, rclpy
@@ -116,8 +116,8 @@ def main(argv=None) -> int:
     stamp = time.strftime('%Y%m%d_%H%M%S')
     code = 0
     from soft_arm_control import experiment                 # the same config offline
-    offline_rms = experiment.run(experiment.load('planar_circle'), a.duration).metrics()[
-        'rms_error_m']
+    offline_rms = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS},
+                                 a.duration).metrics()['rms_error_m']
     for label, lockstep in (('real time', False), ('lockstep', True)):
         res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,
                      run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',

@@ -13,10 +13,10 @@ overrides go to all three as ``-p <node>:key:=value`` (node-qualified: a global 
 loses to the files' node sections). The trajectory runs with
 ``sync_to_state`` (targets stamped on the simulation time axis, x_d(t_k) as the offline
 runner), so targets and states share the time axis also in real time, driven by the
-simulator's ``/clock`` (100 Hz of sim time): with the experiments'
-``trajectory.sample_period_s`` of 10 ms a target every 10 ms, 20 ms ahead, carried to
+simulator's ``/clock`` (100 Hz of sim time), with ``STACK_TARGETS``
+(``trajectory.sample_period_s`` = 10 ms): a target every 10 ms, 20 ms ahead, carried to
 each state by the controller (a tenth of the target traffic, and the trajectory never
-wakes for a state). The simulator gets ``duration_s`` and
+wakes for a state). The offline runner with the same override gives the same σ. The simulator gets ``duration_s`` and
 ends the run itself after exactly duration × ``sim.publish_rate_hz`` states, and waits
 for ``wait_for_subscribers`` joint_states subscriptions (controller, recorder) and the
 trajectory's /clock subscription before its first state. With the recorder, controller
@@ -61,6 +61,10 @@ STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for st
 LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
 READY_TIMEOUT_S = 30.0             # longest wait for a node's first log line
 READY_SETTLE_S = 0.5               # then this long for DDS discovery to settle
+# the stack samples the target every 10 ms of sim time (the controller carries each sample
+# to the states with its feed-forward): a tenth of the target traffic. Offline, the same
+# override gives the same σ stream (experiment.run with these params).
+STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
 
@@ -97,7 +101,7 @@ def stack_params(duration: float, lockstep: bool, record: bool) -> dict[str, dic
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
                        'wait_for_node': 'recorder' if record else ''},
         'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
-                       'sync_topic': '/clock',
+                       'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_node': 'recorder' if record else ''},
     }
 
@@ -114,8 +118,9 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
     for n, params in node_params.items():
         # node-qualified (-p node:key:=v): a global -p loses to the files' node sections
         cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + \
-            [a for k, v in {**overrides, **params}.items()
-             for a in ('-p', f'{n}:{k}:={ros_value(v)}')]
+            [a for k, v in {**overrides, **params, **{k: overrides[k] for k in STACK_TARGETS
+                                                      if k in overrides}}.items()
+             for a in ('-p', f'{n}:{k}:={ros_value(v)}')]     # --set may change STACK_TARGETS
     if record:
         rec = {'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
                'experiment': Path(str(name)).stem, 'config_files': files,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from soft_arm_sim import bagio
-from soft_arm_sim.bringup import node_commands
+from soft_arm_sim.bringup import STACK_TARGETS, node_commands
 from soft_arm_sim.topics import JOINT_STATES, SIGMA, TIP
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -81,7 +81,7 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     assert metrics['loop']['states_answered'] == metrics['loop']['states']
     # the lockstep stack is the offline closed loop (experiment.run), state for state
     from soft_arm_control import experiment
-    offline = experiment.run(experiment.load('planar_circle'), duration)
+    offline = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS}, duration)
     assert len(log.t) == len(offline.t)
     np.testing.assert_allclose(log.x, offline.x, atol=1e-6)
 

@@ -11,6 +11,7 @@ from soft_arm_control.controller_node import ControllerNode
 from soft_arm_control.experiment import load, run
 from soft_arm_control.trajectory_node import TrajectoryNode
 from soft_arm_sim import topics
+from soft_arm_sim.bringup import STACK_TARGETS
 from soft_arm_sim.simulator_node import SimulatorNode
 
 from test_nodes import Harness
@@ -18,8 +19,8 @@ from test_nodes import Harness
 N_STATES = 300          # 0.3 s of simulation at 1 kHz
 
 
-CLOCK = {'sync_topic': topics.CLOCK}              # as soft-arm-launch runs the trajectory
-PER_STATE = {'trajectory.sample_period_s': 0.0}   # a target for every state
+# as soft-arm-launch runs the trajectory: driven by /clock, a target sample every 10 ms
+CLOCK = {'sync_topic': topics.CLOCK, **STACK_TARGETS}
 
 
 def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
@@ -52,7 +53,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
 
 @pytest.fixture(scope='module')
 def offline():
-    return run(load('planar_circle'), N_STATES * 1e-3)
+    return run(load('planar_circle'), N_STATES * 1e-3)       # x_d at every state
 
 
 def check_equal(lockstep, offline):
@@ -67,15 +68,18 @@ def check_equal(lockstep, offline):
 
 
 def test_lockstep_equals_offline_runner(ros_domain, offline):
-    """Targets sampled every 10 ms (the experiments' trajectory.sample_period_s), the
-    trajectory driven by /clock as in soft-arm-launch: the offline runner carries the
-    samples to the states with the same arithmetic."""
-    check_equal(lockstep_run(N_STATES, CLOCK), offline)
+    """A target per state (the experiment's own trajectory.sample_period_s = 0)."""
+    check_equal(lockstep_run(N_STATES), offline)
 
 
-def test_lockstep_with_a_target_per_state_equals_offline_runner(ros_domain):
-    params = {**load('planar_circle'), **PER_STATE}
-    check_equal(lockstep_run(N_STATES, PER_STATE), run(params, N_STATES * 1e-3))
+def test_lockstep_on_sampled_targets_equals_offline_runner(ros_domain, offline):
+    """Targets sampled every 10 ms, the trajectory driven by /clock, as in
+    soft-arm-launch: the offline runner carries the samples to the states with the same
+    arithmetic; and the sampling really changes σ (near the singular start)."""
+    sampled = run({**load('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
+    got = lockstep_run(N_STATES, CLOCK)
+    check_equal(got, sampled)
+    assert np.max(np.abs(got[0] - offline.sigma)) > 1e-9
 
 
 def test_lockstep_is_deterministic(ros_domain):
