@@ -103,7 +103,8 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
     print(f'  RMS tip error {m.get("rms_error_m")} m (ideal (26): {m.get("ideal_rms_error_m")} m'
           + (f'; offline runner {offline_rms} m, ratio {m["rms_error_m"] / offline_rms:.6f}'
              if offline_rms and m.get('rms_error_m') is not None else '') + ')')
-    print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores')
+    print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores; '
+          'per node (s): ' + ', '.join(f'{n} {c:.1f}' for n, c in res.node_cpu_s.items()))
 
 
 def main(argv=None) -> int:

@@ -87,6 +87,7 @@ class LaunchResult:
     bag: Path | None = None
     wall_s: float = 0.0
     cpu_s: float = 0.0
+    node_cpu_s: dict = field(default_factory=dict)
     metrics: dict | None = None
 
 
@@ -144,6 +145,7 @@ class Stack:
     def __init__(self, commands: dict[str, list[str]], env: dict, out):
         self.procs: dict[str, subprocess.Popen] = {}
         self.escalated: set[str] = set()
+        self.cpu: dict[str, float] = {}
         self._threads = []
         *first, last = commands
         for name in first:
@@ -169,6 +171,18 @@ class Stack:
                              daemon=True)
         t.start()
         self._threads.append(t)
+
+    def sample_cpu(self) -> None:
+        """user + sys CPU seconds of each live node from /proc (Linux; kept per node, so a
+        node's last value is at most one sample old when it exits)."""
+        tick = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
+        for n, p in self.procs.items():
+            try:
+                with open(f'/proc/{p.pid}/stat', encoding='ascii') as fh:
+                    f = fh.read().rsplit(')', 1)[1].split()
+                self.cpu[n] = (int(f[11]) + int(f[12])) / tick
+            except (OSError, IndexError, ValueError):
+                pass
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
@@ -233,6 +247,7 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
             if duration and time.monotonic() - t0 > limit:
                 out.write(f'[launch] the run took longer than {limit:.0f} s: stopping\n')
                 break
+            stack.sample_cpu()
             time.sleep(0.05)
     except KeyboardInterrupt:
         interrupted = True
@@ -249,9 +264,13 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
         failed = sorted(set(failed) | {'simulator'})     # it never finished its run
     config_error = any(codes[n] == 2 for n in failed)      # a node rejected its parameters
     result = LaunchResult(code=(2 if config_error else 1) if failed else 0, returncodes=codes, failed=failed, bag=bag,
-                          wall_s=wall, cpu_s=_children_cpu() - cpu0)
+                          wall_s=wall, cpu_s=_children_cpu() - cpu0,
+                          node_cpu_s=dict(stack.cpu))
     out.write(f'[launch] return codes: {codes}' + (f'; FAILED: {failed}' if failed else '')
               + '\n')
+    if stack.cpu:
+        out.write('[launch] CPU per node (user + sys, s): '
+                  + ', '.join(f'{n} {c:.1f}' for n, c in stack.cpu.items()) + '\n')
     if bag is not None:
         out.write(f'[launch] bag: {bag}\n')
         if analyze and (bag / 'metadata.yaml').exists():

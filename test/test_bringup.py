@@ -97,3 +97,5 @@ def test_lockstep_run_without_recorder(tmp_path, ros_domain):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert '[recorder]' not in proc.stdout and not bag.exists()
     assert "'simulator': 0" in proc.stdout
+    cpu = next(line for line in proc.stdout.splitlines() if 'CPU per node' in line)
+    assert 'controller' in cpu and 'simulator' in cpu
