@@ -8,7 +8,7 @@ t_k = k × control period, exactly (from integer step counts).
 
 | topic | type | rate | who |
 |---|---|---|---|
-| ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, trajectory, recorder |
+| ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, recorder (the trajectory if it syncs to joint_states) |
 | ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
@@ -17,7 +17,7 @@ t_k = k × control period, exactly (from integer step counts).
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
 | ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
-| ``/clock`` | rosgraph_msgs/Clock | per state | simulator, with ``use_sim_time`` |
+| ``/clock`` | rosgraph_msgs/Clock | ``clock_rate_hz`` of sim time (100 Hz), also in real time | simulator → trajectory, sim-time nodes |
 """
 from __future__ import annotations
 
