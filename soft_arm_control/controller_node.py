@@ -54,9 +54,9 @@ NODE_PARAMS = [
     Param('sync_buffer', 100, 'sync_target: states / targets kept while waiting', lo=1,
           hi=100000),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
-    Param('wait_for_node', '', "subscribe to joint_states only once the node of this name "
-          "(e.g. 'recorder') subscribes to sigma and controller/tick, so that no σ is "
-          "published before it listens; '' = at once"),
+    Param('wait_for_nodes', [''], "subscribe to joint_states only once the nodes of these "
+          "names (e.g. the recorder) subscribe to sigma and controller/tick, so that no σ is "
+          "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (one row per σ; a batch is '
           'also sent with /diagnostics and at stop): fewer DDS deliveries per state', lo=1,
           hi=10000),
@@ -121,7 +121,7 @@ class ControllerNode(SoftArmNode):
         self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_node'], lambda:
+        after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_nodes'], lambda:
                         self.create_subscription(JointState, topics.JOINT_STATES,
                                                  self.on_state_raw, STATE_QOS, raw=True))
         self.create_subscription(PointStamped, topics.TARGET, self.on_target, STATE_QOS)

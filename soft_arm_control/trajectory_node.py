@@ -57,8 +57,9 @@ NODE_PARAMS = [
     Param('sync_lookahead_s', 0.02, 'sync_to_state: also send the targets up to this far '
           'ahead of the source stamp at once, s (≥ trajectory.sample_period_s)', lo=0.0,
           hi=60.0),
-    Param('wait_for_node', '', "publish (and subscribe to joint_states) only once the node "
-          "of this name (e.g. 'recorder') subscribes to the target topics; '' = at once"),
+    Param('wait_for_nodes', [''], "publish (and subscribe to the sync topic) only once the "
+          "nodes of these names (e.g. controller, recorder) subscribe to the target topics "
+          "(at most 10 s); [''] = at once"),
 ]
 
 
@@ -95,7 +96,7 @@ class TrajectoryNode(SoftArmNode):
         self.pub_a = self.create_publisher(Vector3Stamped, topics.TARGET_ACCELERATION, STATE_QOS)
         self.ready = False
         after_discovery(self, (topics.TARGET, topics.TARGET_VELOCITY,
-                               topics.TARGET_ACCELERATION), p['wait_for_node'], self.start)
+                               topics.TARGET_ACCELERATION), p['wait_for_nodes'], self.start)
         if not self.sync:
             self.create_timer(1.0 / p['rate_hz'], self.on_timer)
         self.get_logger().info(f'trajectory {self.traj.kind} (m = {self.m}), '

@@ -19,10 +19,13 @@ each state by the controller (a tenth of the target traffic, and the trajectory 
 wakes for a state). The offline runner with the same override gives the same σ. The simulator gets ``duration_s`` and
 ends the run itself after exactly duration × ``sim.publish_rate_hz`` states, and waits
 for ``wait_for_subscribers`` joint_states subscriptions (controller, recorder) and the
-trajectory's /clock subscription before its first state. With the recorder, controller
-and trajectory subscribe only once the recorder listens to their topics
-(``wait_for_node``): DDS discovery between two processes can take seconds, and so the
-simulator's wait covers the discovery of the whole stack. Lockstep adds ``use_sim_time``
+trajectory's /clock subscription before its first state. The controller subscribes only
+once the recorder listens to its topics, the trajectory only once the controller and the
+recorder listen to its targets (``wait_for_nodes``): DDS discovery between two processes
+can take seconds, and so the simulator's wait covers the discovery of the whole stack and
+all four processes start at once. ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set to
+``config/fastdds_discovery.xml`` (unless set already): discovery in ≈ 1.5 s, not up to 5.
+Lockstep adds ``use_sim_time``
 (simulator, controller, trajectory), ``lockstep`` (simulator) and ``sync_target``
 (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
 files, the overrides, the experiment name).
@@ -47,7 +50,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from .params import ConfigError, experiment_files, load_param_files, parse_overrides
+from .params import ConfigError, config_dir, experiment_files, load_param_files, \
+    parse_overrides
 
 NODES = {   # name → module run with ``python -m``
     'recorder': 'soft_arm_sim.recorder_node',
@@ -59,12 +63,11 @@ SIM_TIME_NODES = ('simulator', 'controller', 'trajectory')
 STOP_TIMEOUTS_S = (5.0, 3.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
 STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for start-up
 LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
-READY_TIMEOUT_S = 30.0             # longest wait for a node's first log line
-READY_SETTLE_S = 0.5               # then this long for DDS discovery to settle
 # the stack samples the target every 10 ms of sim time (the controller carries each sample
 # to the states with its feed-forward): a tenth of the target traffic. Offline, the same
 # override gives the same σ stream (experiment.run with these params).
 STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
+DDS_PROFILE = 'fastdds_discovery.xml'  # config/: faster Fast DDS discovery (set unless given)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
 
@@ -98,12 +101,13 @@ def stack_params(duration: float, lockstep: bool, record: bool) -> dict[str, dic
     return {
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers,
-                      'wait_for_clock_subscribers': 1},            # the trajectory
+                      'wait_for_clock_subscribers': 1,             # the trajectory
+                      'wait_for_sigma_publishers': 1},             # the controller
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
-                       'wait_for_node': 'recorder' if record else ''},
+                       'wait_for_nodes': ['recorder'] if record else ['']},
         'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
                        'sync_topic': '/clock', **STACK_TARGETS,
-                       'wait_for_node': 'recorder' if record else ''},
+                       'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
     }
 
 
@@ -131,12 +135,10 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
     return {n: cmds[n] for n in NODES if n in cmds}       # start order: recorder first
 
 
-def _stream(name: str, pipe, out, ready: threading.Event) -> None:
+def _stream(name: str, pipe, out) -> None:
     for line in pipe:
-        ready.set()
         out.write(f'[{name}] {line}')
         out.flush()
-    ready.set()
 
 
 class Stack:
@@ -147,27 +149,17 @@ class Stack:
         self.escalated: set[str] = set()
         self.cpu: dict[str, float] = {}
         self._threads = []
-        *first, last = commands
-        for name in first:
-            self._start(name, commands[name], env, out)
-        # the simulator last, once the others have logged (their set-up is done) and
-        # discovery had READY_SETTLE_S: a target published before the controller has
-        # matched the trajectory would be lost
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        for name in first:
-            self.ready[name].wait(max(0.0, deadline - time.monotonic()))
-        time.sleep(READY_SETTLE_S)
-        self._start(last, commands[last], env, out)
+        # all at once: the nodes wait for each other over DDS (wait_for_subscribers,
+        # wait_for_nodes), so no start order or settling time is needed
+        for name, cmd in commands.items():
+            self._start(name, cmd, env, out)
 
     def _start(self, name, cmd, env, out) -> None:
-        if not hasattr(self, 'ready'):
-            self.ready = {}
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, bufsize=1,
                                 start_new_session=True)   # our Ctrl-C is not theirs
         self.procs[name] = proc
-        self.ready[name] = threading.Event()
-        t = threading.Thread(target=_stream, args=(name, proc.stdout, out, self.ready[name]),
+        t = threading.Thread(target=_stream, args=(name, proc.stdout, out),
                              daemon=True)
         t.start()
         self._threads.append(t)
@@ -231,6 +223,9 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
     commands = node_commands(name, duration, lockstep, record, bag_dir, run_name, storage,
                              overrides)
     env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    xml = config_dir() / DDS_PROFILE
+    if xml.is_file():
+        env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(xml))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)

@@ -114,24 +114,25 @@ class Dropped:
         return self.counts[reason]
 
 
-def after_discovery(node: Node, topics: Iterable[str], subscriber: str, then,
+def after_discovery(node: Node, topics: Iterable[str], subscribers: Iterable[str], then,
                     timeout_s: float = 10.0, period_s: float = 0.02) -> None:
-    """Call ``then()`` once a subscription by the node named ``subscriber`` is discovered
-    on every topic of ``topics`` (so the node's publishers there have matched it); at
-    once if ``subscriber`` is ''; after ``timeout_s`` with a warning naming the topics
-    still missing (e.g. a recorder told to record other topics). Polled on a steady timer
-    every ``period_s``.
+    """Call ``then()`` once each node named in ``subscribers`` is discovered subscribing
+    to every topic of ``topics`` (so the node's publishers there have matched it); at
+    once if there are none ('' entries are ignored); after ``timeout_s`` with a warning
+    naming what is still missing (e.g. a recorder told to record other topics). Polled on
+    a steady timer every ``period_s``.
 
     Used so that nothing is published before the recorder listens: DDS discovery between
     two processes can take seconds, and a volatile topic published meanwhile is lost to
     the late reader."""
-    topics = list(topics)
+    topics, subscribers = list(topics), [n for n in subscribers if n]
 
     def missing() -> list[str]:
-        return [t for t in topics if not any(info.node_name == subscriber for info in
-                                             node.get_subscriptions_info_by_topic(t))]
+        found = {t: {info.node_name for info in node.get_subscriptions_info_by_topic(t)}
+                 for t in topics}
+        return [f'{n} on {t}' for n in subscribers for t in topics if n not in found[t]]
 
-    if not subscriber or not missing():
+    if not subscribers or not missing():
         then()
         return
     deadline = time.monotonic() + timeout_s
@@ -143,10 +144,11 @@ def after_discovery(node: Node, topics: Iterable[str], subscriber: str, then,
         timer.cancel()
         node.destroy_timer(timer)
         if late:
-            node.get_logger().warning(f'{subscriber} does not subscribe to {", ".join(late)} '
-                                      f'after {timeout_s:g} s: starting without it')
+            node.get_logger().warning(f'no subscription by {", ".join(late)} after '
+                                      f'{timeout_s:g} s: starting without it')
         else:
-            node.get_logger().info(f'{subscriber} discovered on {", ".join(topics)}')
+            node.get_logger().info(f'{", ".join(subscribers)} discovered on '
+                                   f'{", ".join(topics)}')
         then()
     timer = node.create_timer(period_s, poll, clock=steady_clock())
 

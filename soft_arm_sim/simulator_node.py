@@ -64,6 +64,8 @@ NODE_PARAMS = [
           'subscriptions', lo=0, hi=1000),
     Param('wait_for_clock_subscribers', 0, '... and /clock this many (a trajectory synced '
           'to /clock)', lo=0, hi=1000),
+    Param('wait_for_sigma_publishers', 0, '... and sigma this many publishers (so that the '
+          'first σ is not lost to discovery)', lo=0, hi=1000),
     Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
     Param('duration_s', 0.0, 'stop after this much simulated time, s (max_steps wins); 0: '
           'forever', lo=0.0),
@@ -181,7 +183,8 @@ class SimulatorNode(SoftArmNode):
     def wait_ready(self) -> bool:
         return self.pub_state.get_subscription_count() >= self.p['wait_for_subscribers'] and (
             self.pub_clock is None or self.pub_clock.get_subscription_count()
-            >= self.p['wait_for_clock_subscribers'])
+            >= self.p['wait_for_clock_subscribers']) and \
+            self.count_publishers(topics.SIGMA) >= self.p['wait_for_sigma_publishers']
 
     def integrate(self) -> bool:
         """One control period under the held τ; False (and the node stops) on divergence."""
