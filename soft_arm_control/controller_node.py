@@ -41,7 +41,7 @@ from soft_arm_sim import topics
 from soft_arm_sim.arm_model import ARM_PARAMS, ArmModel
 from soft_arm_sim.params import Param
 from soft_arm_sim.ros_util import STATE_QOS, Dropped, SoftArmNode, after_discovery, \
-    declare_params, run_node, steady_clock
+    as_array, declare_params, run_node, steady_clock
 
 from .cdr import cdr_layout
 from .controller import CONTROL_PARAMS, SynergyController
@@ -72,9 +72,13 @@ def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
-def sigma_msg(sigma: np.ndarray) -> Float64MultiArray:
-    msg = Float64MultiArray(data=sigma.tolist())
-    msg.layout.dim = [MultiArrayDimension(label='sigma', size=sigma.size, stride=sigma.size)]
+def sigma_msg(sigma: np.ndarray, msg: Float64MultiArray | None = None) -> Float64MultiArray:
+    """``sigma`` (one dim labelled sigma); ``msg`` (a previous one) is refilled if given."""
+    if msg is None or len(msg.data) != sigma.size:
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label='sigma', size=sigma.size,
+                                              stride=sigma.size)]
+    msg.data = as_array(sigma)
     return msg
 
 
@@ -100,6 +104,7 @@ class ControllerNode(SoftArmNode):
         self.buffer = p['sync_buffer']
         self.extrapolate_ns = int(p['target_extrapolation_s'] * 1e9)
         self.tick_batch = p['tick_batch']
+        self._sigma: Float64MultiArray | None = None      # refilled for every σ
         self.tick_rows: list[list[float]] = []
         self.m, self.n = self.arm.m, self.arm.n
         self.names = tuple(self.arm.joint_names)
@@ -319,7 +324,8 @@ class ControllerNode(SoftArmNode):
             self.count['nonfinite_sigma'] += 1
             self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
         self.last_answered = stamp
-        self.pub_sigma.publish(sigma_msg(sigma))
+        self._sigma = sigma_msg(sigma, self._sigma)
+        self.pub_sigma.publish(self._sigma)
         cond = cmd.cond if math.isfinite(cmd.cond) else -1.0
         tick = [stamp * 1e-9, float(np.linalg.norm(np.asarray(xd) - cmd.x)), cond,
                 float(cmd.clamped), float(cmd.saturated), cmd.damping, compute]

@@ -114,6 +114,8 @@ class SimulatorNode(SoftArmNode):
         self.dropped = Dropped(self)
 
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
+        self._js = JointState(name=self.arm.joint_names)
+        self._js.header.frame_id = topics.BASE_FRAME
         self.pub_tip = self.create_publisher(PointStamped, topics.TIP, STATE_QOS)
         self.pub_clock = (self.create_publisher(Clock, topics.CLOCK, STATE_QOS)
                           if p['clock_rate_hz'] > 0 else None)
@@ -160,9 +162,10 @@ class SimulatorNode(SoftArmNode):
         """Publish state k (q, q̇, τ held) with stamp k·period; caller holds the lock.
         joint_states goes first: it is on the lockstep's critical path."""
         stamp = self.stamp(self.k)
-        js = JointState(name=self.arm.joint_names, position=as_array(self.plant.q),
-                        velocity=as_array(self.plant.v), effort=as_array(self.tau_held))
-        js.header.stamp, js.header.frame_id = stamp, topics.BASE_FRAME
+        js = self._js                    # one message, refilled: publish() copies it out
+        js.position, js.velocity = as_array(self.plant.q), as_array(self.plant.v)
+        js.effort = as_array(self.tau_held)
+        js.header.stamp = stamp
         self.pub_wall = time.monotonic()
         if not self.lockstep:
             if self.t_origin is None:
