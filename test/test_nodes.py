@@ -26,7 +26,7 @@ from soft_arm_control.trajectory_node import TrajectoryNode
 from soft_arm_sim import topics
 from soft_arm_sim.arm_model import ArmModel
 from soft_arm_sim.params import find_config
-from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS, after_discovery
 from soft_arm_sim.simulator_node import SimulatorNode, main as simulator_main
 
 PARAM_FILES = [str(find_config('arm_planar')), str(find_config('planar_circle'))]
@@ -206,6 +206,25 @@ def test_controller_batches_tick_rows(harness):
     rows = np.array(first.data).reshape(3, w)
     np.testing.assert_allclose(rows[:, 0], [0.0, 0.001, 0.002], atol=1e-15)   # stamp_s
     assert rest.layout.dim[0].size == 1 and rest.data[0] == pytest.approx(0.003, abs=1e-15)
+
+
+def test_after_discovery_waits_for_the_named_subscriber_and_gives_up(harness):
+    """The start gate of controller and trajectory: called once 'listener' subscribes to
+    both topics (not before), and after the timeout when a node never does."""
+    called = []
+    after_discovery(harness.probe, ['gate/a', 'gate/b'], ['listener'],
+                    lambda: called.append('listener'))
+    after_discovery(harness.probe, ['gate/a'], ['ghost'], lambda: called.append('ghost'),
+                    timeout_s=0.5)
+    listener = rclpy.create_node('listener', context=harness.ctx)
+    harness.nodes.append(listener)
+    listener.create_subscription(String, 'gate/a', lambda m: None, 10)
+    harness.spin_for(0.3)
+    assert 'listener' not in called                  # gate/b is not subscribed yet
+    listener.create_subscription(String, 'gate/b', lambda m: None, 10)
+    assert harness.spin_until(lambda: 'listener' in called, 5.0)
+    assert harness.spin_until(lambda: 'ghost' in called, 5.0)
+    assert called.count('listener') == 1 and called.count('ghost') == 1
 
 
 # -- simulator --------------------------------------------------------------------------
