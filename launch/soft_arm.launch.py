@@ -17,12 +17,12 @@ import yaml
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
-    RegisterEventHandler
+    RegisterEventHandler, SetEnvironmentVariable
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-from soft_arm_sim.bringup import stack_params
+from soft_arm_sim.bringup import DDS_PROFILE, stack_params
 
 PACKAGE = 'soft_arm'
 
@@ -61,6 +61,9 @@ def _stack(context, *args, **kwargs):
             parameters=[{'bag_dir': LaunchConfiguration('bag_dir').perform(context),
                          'storage': LaunchConfiguration('storage').perform(context),
                          'experiment': name, 'config_files': files}]))
+    profile = os.path.join(config, DDS_PROFILE)       # faster discovery, as soft-arm-launch
+    if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ and os.path.isfile(profile):
+        nodes.insert(0, SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', profile))
     return nodes
 
 
