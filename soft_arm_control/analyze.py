@@ -42,6 +42,7 @@ from soft_arm_sim.arm_model import ArmModel
 
 from . import experiment
 from .cdr import decode_many, multiarray_rows
+from .ticks import sigma_of_rows, tick_width
 from .runlog import RunLog
 from .targets import extrapolate
 from .runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
@@ -168,18 +169,14 @@ def bag_to_runlog(path, params: dict | None = None,
         xd, vd = np.repeat(x[:1], N, axis=0), np.zeros((N, m))
     answer = -np.ones(N, int)
     sigma_log = np.zeros(0, np.int64)
-    if T.SIGMA in data and T.TICK in data:
-        sig = decode_many(data[T.SIGMA]['raw'], T.TYPES[T.SIGMA])['data']
-        tick = multiarray_rows(data[T.TICK]['raw'], len(T.TICK_FIELDS) + m)
-        n_pair = min(len(sig), len(tick))
-        if len(sig) != len(tick):
-            warnings.warn(f'{path}: {len(sig)} sigma but {len(tick)} controller/tick rows; '
-                          f'pairing the first {n_pair}', stacklevel=2)
-        sig, tick = sig[:n_pair], tick[:n_pair]
-        sigma_log = data[T.SIGMA]['log_ns'][:n_pair]
+    width = tick_width(data[T.TICK]['raw'], m) if T.TICK in data else 0
+    if width and (T.SIGMA in data or width > len(T.TICK_FIELDS) + m):
+        tick = multiarray_rows(data[T.TICK]['raw'], width)
+        sig, sigma_log = sigma_of_rows(tick, len(T.TICK_FIELDS) + m, data.get(T.SIGMA), path)
+        tick = tick[:len(sig)]
         answer = _match(np.round(tick[:, 0] * 1e9).astype(np.int64), stamps)
         first_answer = -np.ones(N, int)
-        for j in range(n_pair - 1, -1, -1):      # first σ answering each state
+        for j in range(len(tick) - 1, -1, -1):   # first σ answering each state
             if answer[j] >= 0:
                 first_answer[answer[j]] = j
         answer = first_answer
@@ -204,9 +201,10 @@ def loop_metrics(state_log: np.ndarray, answer: np.ndarray, sigma_log: np.ndarra
     state − log time of the state, ms: median, p99), missed cycles (states but the last
     whose σ was not logged before the next state), and the nodes' last /diagnostics."""
     ok = answer >= 0
-    answered_log = np.where(ok, sigma_log[np.maximum(answer, 0)] if len(sigma_log) else 0, 0)
-    lat_ms = (answered_log[ok] - state_log[ok]) * 1e-6
-    in_time = ok[:-1] & (answered_log[:-1] < state_log[1:])
+    answered_log = np.where(ok, sigma_log[np.maximum(answer, 0)] if len(sigma_log) else -1, -1)
+    logged = answered_log >= 0                   # the answering σ is in the bag
+    lat_ms = (answered_log[logged] - state_log[logged]) * 1e-6
+    in_time = logged[:-1] & (answered_log[:-1] < state_log[1:])
     out = {'states': int(len(answer)), 'states_answered': int(ok.sum()),
            'missed_cycles': int(len(in_time) - in_time.sum()),
            'latency_median_ms': float(np.median(lat_ms)) if lat_ms.size else None,

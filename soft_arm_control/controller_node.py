@@ -3,8 +3,8 @@
 For each accepted ``joint_states`` message the node calls
 :meth:`~soft_arm_control.controller.SynergyController.command` (q rad, q̇ rad/s,
 x_d m, ẋ_d m/s, ẍ_d m/s²) and publishes ``sigma`` (length k) and a row of
-``controller/tick`` (:data:`~soft_arm_sim.topics.TICK_FIELDS` then the target used, m;
-stamp_s = the state's stamp), sent in batches of ``tick_batch`` rows. The joint order of a state is mapped by NAME to the model's order.
+``controller/tick`` (:data:`~soft_arm_sim.topics.TICK_FIELDS`, the target used (m), then
+σ; stamp_s = the state's stamp), sent in batches of ``tick_batch`` rows. The joint order of a state is mapped by NAME to the model's order.
 
 Rejected (counted, throttled warning, never propagated): states whose names are not the
 model's joint set or whose position/velocity lengths are wrong or values non-finite;
@@ -329,7 +329,7 @@ class ControllerNode(SoftArmNode):
         cond = cmd.cond if math.isfinite(cmd.cond) else -1.0
         tick = [stamp * 1e-9, float(np.linalg.norm(np.asarray(xd) - cmd.x)), cond,
                 float(cmd.clamped), float(cmd.saturated), cmd.damping, compute]
-        self.tick_rows.append(tick + [float(c) for c in cmd.x_target])
+        self.tick_rows.append(tick + cmd.x_target.tolist() + sigma.tolist())
         if len(self.tick_rows) >= self.tick_batch:
             self.flush_ticks()
         self.count['ticks'] += 1

@@ -80,10 +80,10 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     tpl = _templates(arm, k)
     stamp = np.round(np.asarray(log.t) * 1e9).astype(np.int64)
     effort = np.vstack([np.zeros((1, arm.n)), log.tau[:-1]])
-    tick = np.zeros((N, len(T.TICK_FIELDS) + m))
+    tick = np.zeros((N, len(T.TICK_FIELDS) + m + k))
     tick[:, 0], tick[:, 1] = log.t, np.linalg.norm(log.xd - log.x, axis=1)
     tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
-    tick[:, 3], tick[:, len(T.TICK_FIELDS):] = log.clamped, log.xd
+    tick[:, 3], tick[:, len(T.TICK_FIELDS):-k], tick[:, -k:] = log.clamped, log.xd, log.sigma
     us = 1000
     last_row = np.minimum(np.arange(TICK_BATCH - 1, N + TICK_BATCH - 1, TICK_BATCH), N - 1)
     streams = [

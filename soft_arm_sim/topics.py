@@ -13,7 +13,7 @@ t_k = k × control period, exactly (from integer step counts).
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
 | ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma`` | one per state | controller → simulator |
-| ``controller/tick`` | std_msgs/Float64MultiArray, rows × fields (dims ``tick``, ``field``): one row per σ, :data:`TICK_FIELDS` then the target used (m values) | a batch per ``tick_batch`` σ | controller → recorder |
+| ``controller/tick`` | std_msgs/Float64MultiArray, rows × fields (dims ``tick``, ``field``): one row per σ, :data:`TICK_FIELDS`, the target used (m values), then σ (k values) | a batch per ``tick_batch`` σ | controller → recorder |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
 | ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
@@ -35,7 +35,7 @@ ROBOT_DESCRIPTION = 'robot_description'
 MARKERS = 'arm_markers'
 CLOCK = '/clock'
 
-# controller/tick row layout: these fields, then the (possibly clamped) target used.
+# controller/tick row layout: these fields, then the (possibly clamped) target used, then σ.
 # cond is s_max/s_min of J B⁻¹ S (-1 when singular); clamped/saturated are 0 or 1;
 # damping is the DLS λ used; compute_s the wall time of the tick's arithmetic, s.
 TICK_FIELDS = ('stamp_s', 'error_m', 'cond', 'clamped', 'saturated', 'damping', 'compute_s')

@@ -60,15 +60,27 @@ def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
     """controller/tick comes in batches (rows × fields, the last batch shorter): the rows
     concatenate, in order, to one per σ; equal to rosbags' decoding."""
     raws = analyze.read_bag(bag)[T.TICK]['raw']
-    w = len(T.TICK_FIELDS) + 2
+    w = len(T.TICK_FIELDS) + 2 + 2                  # fields, target used, σ
     assert len(raws) == 200
     rows = multiarray_rows(raws, w)
     assert rows.shape == (2000, w)
     np.testing.assert_allclose(rows[:, 0], offline.t, atol=1e-15)        # stamp_s
+    np.testing.assert_array_equal(rows[:, -2:], offline.sigma)
     np.testing.assert_array_equal(rows[-10:].ravel(),
                                   bagio.deserialize(raws[-1], T.TYPES[T.TICK]).data)
     with pytest.raises(ValueError, match='rows of'):
-        multiarray_rows(raws, w + 1)           # 90 values would split, the dims say 9
+        multiarray_rows(raws, w + 1)           # the dims say 11 values per row
+
+
+def test_a_lost_sigma_message_shifts_nothing(offline, bag):
+    """σ is matched to its tick row by value: without the first sigma message only state 0
+    counts as not answered in time; σ itself comes from the rows, equal to offline."""
+    data = analyze.read_bag(bag)
+    data[T.SIGMA] = {**data[T.SIGMA], 'raw': data[T.SIGMA]['raw'][1:],
+                     'log_ns': data[T.SIGMA]['log_ns'][1:]}
+    log, loop = analyze.bag_to_runlog(bag, offline.params, data)
+    assert loop['missed_cycles'] == 1 and loop['states_answered'] == 2000
+    np.testing.assert_array_equal(log.sigma, offline.sigma)
 
 
 def test_decoder_rejects_mixed_structure(bag):

@@ -142,7 +142,9 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     ref = SynergyController(ArmModel(params), params).command(q, v, xd)
     np.testing.assert_allclose(s1, ref.sigma, rtol=1e-12, atol=0)
     assert ticks[-1][1].data[0] == pytest.approx(0.001, abs=1e-12)          # stamp_s
-    np.testing.assert_allclose(ticks[-1][1].data[len(topics.TICK_FIELDS):], ref.x_target)
+    F = len(topics.TICK_FIELDS)
+    np.testing.assert_allclose(ticks[-1][1].data[F:F + 2], ref.x_target)
+    np.testing.assert_array_equal(ticks[-1][1].data[F + 2:], s1)         # then σ itself
 
     perm = rng.permutation(arm.n)                  # shuffled order: mapped by name
     s2 = send_state(state_msg([names[i] for i in perm], q[perm], v[perm], 2_000_000), True)
@@ -182,7 +184,7 @@ def test_controller_holds_tip_before_first_target(harness):
     q = np.full(ctrl.arm.n, 0.05)
     pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), 0))
     assert harness.spin_until(lambda: ticks)
-    used = np.array(ticks[0][1].data[len(topics.TICK_FIELDS):])
+    used = np.array(ticks[0][1].data[len(topics.TICK_FIELDS):][:ctrl.arm.m])
     np.testing.assert_allclose(used, ctrl.arm.tip(q), atol=1e-12)   # target = x(q_0)
     assert ticks[0][1].data[1] == pytest.approx(0.0, abs=1e-12)       # error_m
 
@@ -199,7 +201,7 @@ def test_controller_batches_tick_rows(harness):
     for k in range(4):
         pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6))
     assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 2, 5.0)
-    w = len(topics.TICK_FIELDS) + ctrl.arm.m
+    w = len(topics.TICK_FIELDS) + 2 * ctrl.arm.m           # fields, target used, σ (k = m)
     first, rest = ticks[0][1], ticks[1][1]
     assert [(d.label, d.size, d.stride) for d in first.layout.dim] == \
         [('tick', 3, 3 * w), ('field', w, w)]
