@@ -192,7 +192,16 @@ def bag_to_runlog(path, params: dict | None = None,
     tau[-1] = Synergy(arm, params).matrix(arm.jacobian(q[-1])) @ sigma[-1]
     log = RunLog(t=stamps * 1e-9, q=q, v=v, x=x, xd=xd, vd=vd, sigma=sigma, tau=tau,
                  cond=cond, clamped=clamped, params=params)
+    done = answered_log_ns(answer, sigma_log)    # for the loop figure: latency per state
+    log.loop_latency_ms = np.where(done >= 0, (done - state_log) * 1e-6, np.nan)
     return log, loop_metrics(state_log, answer, sigma_log, data.get(T.DIAGNOSTICS))
+
+
+def answered_log_ns(answer: np.ndarray, sigma_log: np.ndarray) -> np.ndarray:
+    """Per state: the log time of the σ answering it (ns), −1 if none is in the bag."""
+    if not len(sigma_log):
+        return -np.ones(len(answer), np.int64)
+    return np.where(answer >= 0, sigma_log[np.maximum(answer, 0)], -1)
 
 
 def loop_metrics(state_log: np.ndarray, answer: np.ndarray, sigma_log: np.ndarray,
@@ -201,7 +210,7 @@ def loop_metrics(state_log: np.ndarray, answer: np.ndarray, sigma_log: np.ndarra
     state − log time of the state, ms: median, p99), missed cycles (states but the last
     whose σ was not logged before the next state), and the nodes' last /diagnostics."""
     ok = answer >= 0
-    answered_log = np.where(ok, sigma_log[np.maximum(answer, 0)] if len(sigma_log) else -1, -1)
+    answered_log = answered_log_ns(answer, sigma_log)
     logged = answered_log >= 0                   # the answering σ is in the bag
     lat_ms = (answered_log[logged] - state_log[logged]) * 1e-6
     in_time = logged[:-1] & (answered_log[:-1] < state_log[1:])
@@ -325,8 +334,10 @@ def report(bags: list, out: Path, figures: bool = True,
         (where / 'metrics.json').write_text(json.dumps(met, indent=2, default=str) + '\n')
         write_series(log, where / 'series.csv')
         if figures:
-            from .figures import all_figures
+            from .figures import all_figures, loop_figure
             all_figures(log, where)
+            if np.isfinite(getattr(log, 'loop_latency_ms', np.array([np.nan]))).any():
+                loop_figure(log, where / 'loop.png', f'{name}: state → σ at the recorder')
         results[name], logs[name] = met, log
     (out / 'summary.md').write_text(summary_table(results))
     if figures and len(bags) > 1:

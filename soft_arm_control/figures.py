@@ -199,6 +199,38 @@ def comparison_figure(logs: dict[str, RunLog], path: Path, title: str = 'trackin
     return _save(fig, path)
 
 
+def loop_figure(log: RunLog, path: Path, title: str = 'state → σ latency') -> Path:
+    """The loop's timing from a bag: the state → σ latency at the recorder (ms; the σ
+    log time minus the state's) over time and as a histogram, against the control period
+    (a σ later than that missed its state). Needs ``log.loop_latency_ms`` (per state)."""
+    lat = np.asarray(log.loop_latency_ms)
+    ok = np.isfinite(lat)
+    period_ms = 1e3 * float(np.median(np.diff(log.t))) if len(log) > 1 else 1.0
+    in_time = float(np.mean(lat[ok] < period_ms)) if ok.any() else float('nan')
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={'width_ratios': [2, 1]})
+    s = _stride(len(log))
+    a1.plot(log.t[ok][::s], lat[ok][::s], '.', ms=1.5, color='tab:blue')
+    for ax in (a1, a2):
+        (ax.axhline if ax is a1 else ax.axvline)(period_ms, color='tab:red', lw=0.8, ls=':',
+                                                 label=f'period {period_ms:g} ms')
+    a1.set_yscale('log')
+    a1.set_xlabel('t (s)')
+    a1.set_ylabel('state → σ (ms)')
+    a1.grid(alpha=0.3, which='both')
+    a1.legend(loc='upper right', fontsize=8)
+    lo, hi = max(float(np.min(lat[ok])), 1e-3), max(float(np.max(lat[ok])), 1e-3)
+    if hi < 1.05 * lo:                                   # one latency (a synthetic bag)
+        lo, hi = lo / 1.5, hi * 1.5
+    a2.hist(lat[ok], bins=np.logspace(np.log10(lo), np.log10(hi), 60), color='tab:blue')
+    a2.set_xscale('log')
+    a2.set_yscale('log')
+    a2.set_xlabel('state → σ (ms)')
+    a2.set_ylabel('states')
+    a2.set_title(f'{100 * in_time:.1f} % within one period', fontsize=9)
+    a1.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
 def all_figures(log: RunLog, out: Path, prefix: str = '') -> list[Path]:
     """Every single-run figure into ``out`` (snapshots.png, time_series.png, error.png)."""
     out = Path(out)

@@ -146,7 +146,7 @@ def test_cli_two_bags(offline, bag, tmp_path):
     for name in ('planar2', 'copy'):
         met = json.loads((out / name / 'metrics.json').read_text())
         assert met['rms_error_m'] == pytest.approx(offline.metrics()['rms_error_m'], rel=1e-9)
-        for png in ('snapshots.png', 'time_series.png', 'error.png'):
+        for png in ('snapshots.png', 'time_series.png', 'error.png', 'loop.png'):
             assert (out / name / png).stat().st_size > 10_000
         series = np.genfromtxt(out / name / 'series.csv', delimiter=',', names=True)
         assert len(series) == 2000 and 'error' in series.dtype.names
