@@ -112,6 +112,8 @@ def main(argv=None) -> int:
     ap.add_argument('--duration', type=float, default=60.0, help='s of simulation time per run')
     ap.add_argument('--bag-dir', default=None, help='bags go here (default: a temp folder)')
     ap.add_argument('--floor-count', type=int, default=2000, help='round trips of the floor')
+    ap.add_argument('--no-realtime', action='store_true',
+                    help='the stack without SCHED_FIFO priorities (soft-arm-launch --no-realtime)')
     a = ap.parse_args(argv)
     bag_dir = a.bag_dir or tempfile.mkdtemp(prefix='soft_arm_bench_')
     stamp = time.strftime('%Y%m%d_%H%M%S')
@@ -121,6 +123,7 @@ def main(argv=None) -> int:
                                  a.duration).metrics()['rms_error_m']
     for label, lockstep in (('real time', False), ('lockstep', True)):
         res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,
+                     realtime=not a.no_realtime,
                      run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',
                      out=open(os.devnull, 'w'))
         report(label, res, a.duration, offline_rms)

@@ -25,7 +25,9 @@ recorder listen to its targets (``wait_for_nodes``): DDS discovery between two p
 can take seconds, and so the simulator's wait covers the discovery of the whole stack and
 all four processes start at once. ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set to
 ``config/fastdds_discovery.xml`` (unless set already): discovery in ≈ 1.5 s, not up to 5.
-Lockstep adds ``use_sim_time``
+Simulator, controller and trajectory run on SCHED_FIFO (``SCHED_PRIORITY``; where that is
+not permitted they warn and run normally; ``--no-realtime`` turns it off). Lockstep adds
+``use_sim_time``
 (simulator, controller, trajectory), ``lockstep`` (simulator) and ``sync_target``
 (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
 files, the overrides, the experiment name).
@@ -67,6 +69,10 @@ LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower th
 # to the states with its feed-forward): a tenth of the target traffic. Offline, the same
 # override gives the same σ stream (experiment.run with these params).
 STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
+# SCHED_FIFO priorities (the loop above the trajectory, the recorder on the normal
+# scheduler; a node that may not use SCHED_FIFO warns and runs normally). In real time
+# this took the states answered before the next one from 83-89 % to 98.6-99.1 %.
+SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10}
 DDS_PROFILE = 'fastdds_discovery.xml'  # config/: faster Fast DDS discovery (set unless given)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
@@ -94,11 +100,13 @@ class LaunchResult:
     metrics: dict | None = None
 
 
-def stack_params(duration: float, lockstep: bool, record: bool) -> dict[str, dict]:
+def stack_params(duration: float, lockstep: bool, record: bool,
+                 realtime: bool = True) -> dict[str, dict]:
     """The parameters the stack sets on simulator, controller and trajectory (on top of
-    the experiment's files): also used by ``launch/soft_arm.launch.py``."""
+    the experiment's files): also used by ``launch/soft_arm.launch.py``. ``realtime``:
+    the SCHED_FIFO priorities of :data:`SCHED_PRIORITY`."""
     subscribers = 1 + int(record)                      # controller, recorder
-    return {
+    params = {
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers,
                       'wait_for_clock_subscribers': 1,             # the trajectory
@@ -109,17 +117,20 @@ def stack_params(duration: float, lockstep: bool, record: bool) -> dict[str, dic
                        'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
     }
+    for node, prio in SCHED_PRIORITY.items():
+        params[node]['sched_priority'] = prio if realtime else 0
+    return params
 
 
 def node_commands(name: str, duration: float, lockstep: bool = False, record: bool = True,
                   bag_dir: str = 'bags', run_name: str = '', storage: str = 'mcap',
-                  overrides: dict | None = None) -> dict[str, list[str]]:
+                  overrides: dict | None = None, realtime: bool = True) -> dict[str, list[str]]:
     """``{node: argv}`` of the stack of experiment ``name`` (ConfigError if it is broken)."""
     files = [str(f) for f in experiment_files(name)]
     overrides = dict(overrides or {})
     base = {n: [sys.executable, '-m', NODES[n], '--ros-args'] for n in NODES}
     cmds = {}
-    node_params = stack_params(duration, lockstep, record)
+    node_params = stack_params(duration, lockstep, record, realtime)
     for n, params in node_params.items():
         # node-qualified (-p node:key:=v): a global -p loses to the files' node sections
         cmds[n] = base[n] + [a for f in files for a in ('--params-file', f)] + \
@@ -204,7 +215,8 @@ class Stack:
 def launch(name: str, duration: float | None = None, lockstep: bool = False,
            record: bool = True, bag_dir: str = 'bags', run_name: str = '',
            storage: str = 'mcap', overrides: dict | None = None,
-           domain_id: int | None = None, analyze: bool = True, out=None) -> LaunchResult:
+           domain_id: int | None = None, analyze: bool = True, out=None,
+           realtime: bool = True) -> LaunchResult:
     """Run experiment ``name`` as a process stack (see the module docstring).
 
     ``duration`` (s of simulation time; None: the experiment's ``experiment.duration_s``;
@@ -221,7 +233,7 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
     if bag is not None and bag.exists():
         raise ConfigError(f'--run-name: bag {bag} exists already')
     commands = node_commands(name, duration, lockstep, record, bag_dir, run_name, storage,
-                             overrides)
+                             overrides, realtime)
     env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
     xml = config_dir() / DDS_PROFILE
     if xml.is_file():
@@ -314,6 +326,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                     help='parameter override for every node (YAML value), repeatable')
     ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID of the stack')
+    ap.add_argument('--no-realtime', action='store_true',
+                    help='run every node on the normal scheduler (no SCHED_FIFO priorities)')
     return ap
 
 
@@ -322,7 +336,8 @@ def main(argv=None) -> int:
     a = parser().parse_args(argv)
     try:
         result = launch(a.name, a.duration, a.lockstep, not a.no_record, a.bag_dir,
-                        a.run_name, a.storage, parse_overrides(a.set), a.domain_id)
+                        a.run_name, a.storage, parse_overrides(a.set), a.domain_id,
+                        realtime=not a.no_realtime)
     except ConfigError as exc:
         print(f'soft-arm-launch: configuration error: {exc}', file=sys.stderr)
         return 2

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import array
+import os
 import signal
 import time
 from collections import Counter
@@ -153,14 +154,44 @@ def after_discovery(node: Node, topics: Iterable[str], subscribers: Iterable[str
     timer = node.create_timer(period_s, poll, clock=steady_clock())
 
 
+#: Every soft_arm node: its scheduling (applied by :func:`run_node`).
+SCHED_PARAMS = [Param('sched_priority', 0, 'SCHED_FIFO priority of every thread of the node '
+                      'process (needs root, CAP_SYS_NICE or an rtprio limit; else a warning '
+                      'and the normal scheduler); 0: the normal scheduler', lo=0, hi=99)]
+
+
+def set_fifo_priority(node: Node, priority: int) -> bool:
+    """Put every thread of this process (threads started later inherit it) on SCHED_FIFO
+    at ``priority``; warn and return False where that is not permitted.
+
+    Why: on 2 cores four processes and their DDS threads compete, and a controller or
+    simulator preempted for a millisecond misses its state. Measured (20-s real-time
+    planar circle, alternating runs): states whose σ was recorded before the next state
+    83–89 % with the normal scheduler, 98.6–99.1 % with simulator and controller at 20 and
+    the trajectory at 10. The kernel still reserves 5 % for the rest (sched_rt_runtime_us)."""
+    if not priority:
+        return False
+    try:
+        for tid in os.listdir('/proc/self/task'):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        node.get_logger().warning(f'sched_priority {priority}: SCHED_FIFO not permitted '
+                                  f'({exc}): the normal scheduler')
+        return False
+    node.get_logger().info(f'SCHED_FIFO priority {priority}')
+    return True
+
+
 class SoftArmNode(Node):
     """Base of the soft_arm nodes: ``exit_code`` (None while running) and ``done``, a
-    future that :func:`run_node` spins until; :meth:`finish` completes it."""
+    future that :func:`run_node` spins until; :meth:`finish` completes it;
+    ``sched_priority`` (:data:`SCHED_PARAMS`)."""
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.done = rclpy.task.Future()
+        self.sched_priority = declare_params(self, SCHED_PARAMS)['sched_priority']
 
     def finish(self, code: int) -> None:
         """Stop the node's main loop with exit status ``code`` (0 ok)."""
@@ -252,6 +283,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
             _stop_on_signal(node)
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
+        set_fifo_priority(node, getattr(node, 'sched_priority', 0))
         done = getattr(node, 'done', rclpy.task.Future())
         while not done.done():
             # a finite timeout: the EventsExecutor of rclpy 7.1 hangs without callbacks
