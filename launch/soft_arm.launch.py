@@ -22,7 +22,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-from soft_arm_sim.bringup import DDS_PROFILE, stack_params
+from soft_arm_sim.bringup import DDS_PROFILE, SCHED_PRIORITY, stack_params
 
 PACKAGE = 'soft_arm'
 
@@ -60,7 +60,8 @@ def _stack(context, *args, **kwargs):
             package=PACKAGE, executable='recorder', name='recorder', output='screen',
             parameters=[{'bag_dir': LaunchConfiguration('bag_dir').perform(context),
                          'storage': LaunchConfiguration('storage').perform(context),
-                         'experiment': name, 'config_files': files}]))
+                         'experiment': name, 'config_files': files,
+                         'sched_priority': SCHED_PRIORITY['recorder']}]))
     profile = os.path.join(config, DDS_PROFILE)       # faster discovery, as soft-arm-launch
     if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ and os.path.isfile(profile):
         nodes.insert(0, SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', profile))

@@ -25,8 +25,8 @@ recorder listen to its targets (``wait_for_nodes``): DDS discovery between two p
 can take seconds, and so the simulator's wait covers the discovery of the whole stack and
 all four processes start at once. ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set to
 ``config/fastdds_discovery.xml`` (unless set already): discovery in ≈ 1.5 s, not up to 5.
-Simulator, controller and trajectory run on SCHED_FIFO (``SCHED_PRIORITY``; where that is
-not permitted they warn and run normally; ``--no-realtime`` turns it off). Lockstep adds
+The nodes run on SCHED_FIFO (``SCHED_PRIORITY``; where that is not permitted they warn
+and run normally; ``--no-realtime`` turns it off). Lockstep adds
 ``use_sim_time``
 (simulator, controller, trajectory), ``lockstep`` (simulator) and ``sync_target``
 (controller). The recorder writes ``BAG_DIR/RUN`` (provenance: the
@@ -69,10 +69,11 @@ LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower th
 # to the states with its feed-forward): a tenth of the target traffic. Offline, the same
 # override gives the same σ stream (experiment.run with these params).
 STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
-# SCHED_FIFO priorities (the loop above the trajectory, the recorder on the normal
-# scheduler; a node that may not use SCHED_FIFO warns and runs normally). In real time
-# this took the states answered before the next one from 83-89 % to 98.6-99.1 %.
-SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10}
+# SCHED_FIFO priorities: the loop, then the trajectory, then the recorder (on the normal
+# scheduler its receive times, the bag's log times, lag behind the loop); a node that may
+# not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
+# before the next one (the simulator's count) 69-79 % -> 85-93 %.
+SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
 DDS_PROFILE = 'fastdds_discovery.xml'  # config/: faster Fast DDS discovery (set unless given)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
@@ -117,8 +118,8 @@ def stack_params(duration: float, lockstep: bool, record: bool,
                        'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
     }
-    for node, prio in SCHED_PRIORITY.items():
-        params[node]['sched_priority'] = prio if realtime else 0
+    for node in params:
+        params[node]['sched_priority'] = SCHED_PRIORITY[node] if realtime else 0
     return params
 
 
@@ -139,6 +140,7 @@ def node_commands(name: str, duration: float, lockstep: bool = False, record: bo
              for a in ('-p', f'{n}:{k}:={ros_value(v)}')]     # --set may change STACK_TARGETS
     if record:
         rec = {'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
+               'sched_priority': SCHED_PRIORITY['recorder'] if realtime else 0,
                'experiment': Path(str(name)).stem, 'config_files': files,
                'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}
         cmds['recorder'] = base['recorder'] + \

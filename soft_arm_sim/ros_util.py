@@ -166,9 +166,10 @@ def set_fifo_priority(node: Node, priority: int) -> bool:
 
     Why: on 2 cores four processes and their DDS threads compete, and a controller or
     simulator preempted for a millisecond misses its state. Measured (20-s real-time
-    planar circle, alternating runs): states whose σ was recorded before the next state
-    83–89 % with the normal scheduler, 98.6–99.1 % with simulator and controller at 20 and
-    the trajectory at 10. The kernel still reserves 5 % for the rest (sched_rt_runtime_us)."""
+    planar circle, alternating runs): states answered before the next one (the
+    simulator's count) 69–79 % with the normal scheduler, 85–93 % with simulator and
+    controller at 20, the trajectory at 10 and the recorder at 5. The kernel still
+    reserves 5 % for the rest (sched_rt_runtime_us)."""
     if not priority:
         return False
     try:

@@ -59,7 +59,7 @@ def test_real_time_run(tmp_path, ros_domain):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f'bag: {bag}' in proc.stdout and '[simulator]' in proc.stdout
     # SCHED_FIFO applied, or a warning that it is not permitted here: never silent
-    assert sum('SCHED_FIFO' in line for line in proc.stdout.splitlines()) >= 3
+    assert sum('SCHED_FIFO' in line for line in proc.stdout.splitlines()) >= 4
     topics = bagio.bag_info(bag)['topics']
     for topic in (JOINT_STATES, SIGMA, 'target', '/diagnostics', 'robot_description'):
         assert topics[topic][1] > 0, topic
