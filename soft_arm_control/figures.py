@@ -208,8 +208,7 @@ def loop_figure(log: RunLog, path: Path, title: str = 'state → σ latency') ->
     period_ms = 1e3 * float(np.median(np.diff(log.t))) if len(log) > 1 else 1.0
     in_time = float(np.mean(lat[ok] < period_ms)) if ok.any() else float('nan')
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={'width_ratios': [2, 1]})
-    s = _stride(len(log))
-    a1.plot(log.t[ok][::s], lat[ok][::s], '.', ms=1.5, color='tab:blue')
+    a1.plot(log.t[ok], lat[ok], ',', color='tab:blue', alpha=0.5)   # every state: no aliasing
     for ax in (a1, a2):
         (ax.axhline if ax is a1 else ax.axvline)(period_ms, color='tab:red', lw=0.8, ls=':',
                                                  label=f'period {period_ms:g} ms')
