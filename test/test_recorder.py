@@ -101,7 +101,7 @@ def test_signal_closes_bag_with_every_message(tmp_path, publisher, storage, sig)
 
 
 def test_sigkill_loses_at_most_the_open_segment(tmp_path, publisher):
-    proc = start_recorder(tmp_path, 'killed', 'segment_s:=0.3')
+    proc = start_recorder(tmp_path, 'killed', 'segment_s:=0.5')
     bag = tmp_path / 'killed'
     k = 0
     try:
@@ -118,6 +118,10 @@ def test_sigkill_loses_at_most_the_open_segment(tmp_path, publisher):
         for _ in range(50):                      # the open segment has messages when killed
             publisher.publish(k)
             k += 1
+        while not any(bag.glob('killed_*/*')):   # a kill right after a split finds no open
+            assert time.monotonic() < deadline, 'no open segment'    # segment yet: wait
+            time.sleep(0.002)
+        time.sleep(0.05)                         # > poll_period_s: the burst is written
     finally:
         proc.kill()
         proc.communicate(timeout=WAIT_S)
