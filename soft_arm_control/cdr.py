@@ -42,6 +42,12 @@ class _Cursor:
         self.o += n
         return bytes(self.b[self.o - n:self.o - 1]).decode()
 
+    def string_span(self) -> tuple[int, int]:
+        """(offset, length) of the next string's characters (no terminator)."""
+        n = self.u32()
+        self.o += n
+        return self.o - n, n - 1
+
     def doubles(self, n: int | None = None) -> tuple[int, int]:
         n = self.u32() if n is None else n
         self.align(8)
@@ -67,11 +73,16 @@ def cdr_layout(raw, msgtype: str) -> dict:
 
 
 def multiarray_layout(raw) -> dict:
-    """Layout of a std_msgs/Float64MultiArray (no header): ``data`` (offset, count)."""
+    """Layout of a std_msgs/Float64MultiArray (no header): ``dims`` (label, size, stride),
+    ``labels`` (offset, length) of each label's characters, ``data`` (offset, count)."""
     c = _Cursor(raw)
-    dims = [(c.string(), c.u32(), c.u32()) for _ in range(c.u32())]
+    dims, labels = [], []
+    for _ in range(c.u32()):
+        off, n = c.string_span()
+        labels.append((off, n))
+        dims.append((bytes(raw[off:off + n]).decode(), c.u32(), c.u32()))
     c.u32()                                          # data_offset
-    return {'dims': dims, 'data': c.doubles(), 'size': len(raw)}
+    return {'dims': dims, 'labels': labels, 'data': c.doubles(), 'size': len(raw)}
 
 
 def decode_many(raws: list, msgtype: str) -> dict:
@@ -80,9 +91,14 @@ def decode_many(raws: list, msgtype: str) -> dict:
     fields = FIELDS[msgtype]
     stamped = msgtype != 'std_msgs/msg/Float64MultiArray'
     lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    keys = lengths
+    if not stamped:      # σ labels vary in length: the same size may align differently
+        keys = lengths << 32 | np.fromiter((int.from_bytes(r[8:12], 'little') if len(r) >= 12
+                                            else 0 for r in raws), np.int64, len(raws))
     out: dict = {'layout': None}
-    for L in np.unique(lengths):
-        idx = np.flatnonzero(lengths == L)
+    for key in np.unique(keys):
+        idx = np.flatnonzero(keys == key)
+        L = int(lengths[idx[0]])
         buf = b''.join(raws) if len(idx) == len(raws) else b''.join(raws[i] for i in idx)
         rows = np.frombuffer(buf, np.uint8).reshape(len(idx), L)
         first = rows[0].tobytes()
@@ -94,6 +110,10 @@ def decode_many(raws: list, msgtype: str) -> dict:
         fixed = np.ones(L, dtype=bool)
         if stamped:
             fixed[4:12] = False
+        else:         # σ labels carry the answered stamp; the padding before data is not
+            for off, n in lay['labels']:             # zeroed by every serializer
+                fixed[off:off + n] = False
+            fixed[max(lay['data'][0] - 4, 0):lay['data'][0]] = False
         for f in fields:
             off, n = lay[f]
             fixed[off:off + 8 * n] = False

@@ -72,12 +72,14 @@ def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
-def sigma_msg(sigma: np.ndarray, msg: Float64MultiArray | None = None) -> Float64MultiArray:
-    """``sigma`` (one dim labelled sigma); ``msg`` (a previous one) is refilled if given."""
+def sigma_msg(sigma: np.ndarray, stamp_ns: int,
+              msg: Float64MultiArray | None = None) -> Float64MultiArray:
+    """``sigma`` answering the state stamped ``stamp_ns`` (one dim labelled
+    :func:`~soft_arm_sim.topics.sigma_label`); ``msg`` (a previous one) is refilled."""
     if msg is None or len(msg.data) != sigma.size:
         msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label='sigma', size=sigma.size,
-                                              stride=sigma.size)]
+        msg.layout.dim = [MultiArrayDimension(size=sigma.size, stride=sigma.size)]
+    msg.layout.dim[0].label = topics.sigma_label(stamp_ns)
     msg.data = as_array(sigma)
     return msg
 
@@ -324,7 +326,7 @@ class ControllerNode(SoftArmNode):
             self.count['nonfinite_sigma'] += 1
             self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
         self.last_answered = stamp
-        self._sigma = sigma_msg(sigma, self._sigma)
+        self._sigma = sigma_msg(sigma, stamp, self._sigma)
         self.pub_sigma.publish(self._sigma)
         cond = cmd.cond if math.isfinite(cmd.cond) else -1.0
         tick = [stamp * 1e-9, float(np.linalg.norm(np.asarray(xd) - cmd.x)), cond,

@@ -7,7 +7,8 @@
 * :class:`Dropped` — per-reason counters of rejected input with a throttled warning.
 * :func:`run_node` — the Jazzy ``main()`` pattern of ros2/demos, written once.
 * :class:`PollingExecutor`, :func:`take_all` — batched takes for nodes that need no
-  per-message wake-up (the recorder).
+  per-message wake-up (the recorder); :class:`OwnSubscription` — one that a node's own
+  thread waits on (the simulator's real-time loop).
 """
 from __future__ import annotations
 
@@ -220,6 +221,42 @@ def take_all(sub) -> Iterator[tuple[Any, int]]:
     while (taken := take(msg_type, raw)) is not None:
         msg, info = taken
         yield msg, info.get('received_timestamp') or time.time_ns()
+
+
+class OwnSubscription:
+    """A subscription that no executor serves: the owner's thread waits on it (GIL
+    released) with :meth:`wait` and takes with :meth:`take`.
+
+    Why: a real-time loop thread that applies σ itself answers a state the moment σ is
+    in the DDS queue; a σ delivered by the executor thread first waits for the GIL, which
+    the loop thread holds while it integrates and publishes (measured: 4–5 % of states
+    late by a few tens of µs). The subscription is taken out of the node's list (rclpy
+    keeps no other record of it), so every executor, the EventsExecutor included, skips
+    it; :meth:`destroy` (call before the node is destroyed) releases it."""
+
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self.sub = node.create_subscription(msg_type, topic, lambda _m: None, qos)
+        node._subscriptions.remove(self.sub)        # noqa: SLF001 - no executor serves it
+        self._node = node
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block (GIL released) until a message is queued or ``timeout_s`` has passed;
+        True if one is queued."""
+        ws = self._wait_set
+        ws.clear_entities()
+        ws.add_subscription(self.sub.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        return ws.is_ready('subscription', 0)
+
+    def take(self) -> Iterator[tuple[Any, int]]:
+        """Every queued message, as :func:`take_all`."""
+        return take_all(self.sub)
+
+    def destroy(self) -> None:
+        self._wait_set.destroy_when_not_in_use()
+        self.sub.destroy()
 
 
 class PollingExecutor:

@@ -12,7 +12,10 @@ pose at rest but k keeps counting (stamps never go backwards).
 Two modes:
 
 * real time (``lockstep: false``): the loop is paced on the steady clock (a dedicated
-  thread, or an executor timer with ``pacing: timer``). Watchdog: no fresh σ for
+  thread, or an executor timer with ``pacing: timer``). The thread takes σ itself and
+  integrates the period as soon as the σ answering the latest state is in, so state k+1
+  goes out at its deadline; a σ that misses the deadline is held from the next period
+  on (the period is integrated with the τ held before). Watchdog: no fresh σ for
   ``command_timeout_s`` ⇒ σ = 0 (logged once per episode, counted).
 * lockstep: publish state k, wait for the first σ received after it, integrate one period,
   publish k + 1 — as fast as the loop allows. No σ within ``command_timeout_s`` ⇒ the
@@ -28,7 +31,6 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections import deque
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -44,10 +46,12 @@ from soft_arm_control.synergies import SYNERGY_PARAMS, Synergy
 from . import topics
 from .arm_model import ARM_PARAMS, ArmModel
 from .integrator import SIM_PARAMS, Divergence, Plant
+from .loop_stats import LoopStats
+from .pacing import DeadlineLoop
 from .markers import MarkerArray, arm_markers
 from .params import ConfigError, Param
-from .ros_util import (LATCHED_QOS, STATE_QOS, Dropped, SoftArmNode, as_array, declare_params,
-                       run_node, steady_clock)
+from .ros_util import (LATCHED_QOS, STATE_QOS, Dropped, OwnSubscription, SoftArmNode, as_array,
+                       declare_params, run_node, steady_clock)
 
 NODE_PARAMS = [
     Param('command_timeout_s', 0.1, 'watchdog: σ older than this (wall, s) ⇒ σ = 0; in '
@@ -102,15 +106,12 @@ class SimulatorNode(SoftArmNode):
         self.last_sigma_wall = None      # steady time of the last accepted σ
         self.watchdog_active = False
         self.awaiting = False            # lockstep: the published state is not answered yet
-        self.answered = True             # the last published state got a σ
-        self.pub_wall = 0.0              # steady time the last state was published
+        self.stats = LoopStats()         # which σ answered which state, latencies
         self.skip_integration = False    # real time: the next tick publishes the reset pose
-        self.latency = deque(maxlen=20000)     # state publish → first σ, s (steady)
-        self.lateness = deque(maxlen=20000)    # real time: publish − schedule, s
+        self.integrated = False          # real time: the period is integrated already
         self.t_origin = None                   # real time: steady time of the first state
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
-                      'states_answered_in_time': 0, 'states_republished': 0,
-                      'sigma_extra': 0, 'resyncs': 0}
+                      'states_republished': 0, 'resyncs': 0}
         self.dropped = Dropped(self)
 
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
@@ -124,15 +125,19 @@ class SimulatorNode(SoftArmNode):
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, 10)
         desc = self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED_QOS)
         desc.publish(String(data=self.arm.urdf))
-        self.create_subscription(Float64MultiArray, topics.SIGMA, self.on_sigma, STATE_QOS)
+        self.own_sigma = None            # real time, thread pacing: the loop thread takes σ
+        if not self.lockstep and p['pacing'] == 'thread':
+            self.own_sigma = OwnSubscription(self, Float64MultiArray, topics.SIGMA, STATE_QOS)
+        else:
+            self.create_subscription(Float64MultiArray, topics.SIGMA, self.on_sigma, STATE_QOS)
         self.create_service(Trigger, '~/reset', self.on_reset)
 
         clock = steady_clock()
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics, clock=clock)
+        self.marker_arm = None           # own Pinocchio data: markers built outside the lock
         if p['marker_rate_hz'] > 0:
             self.create_timer(1.0 / p['marker_rate_hz'], self.publish_markers, clock=clock)
-        self.thread = None
-        self._stop = threading.Event()
+        self.loop: DeadlineLoop | None = None
         if self.lockstep:
             self._start_timer = self.create_timer(0.005, self.try_start_lockstep, clock=clock)
             if self.timeout > 0:
@@ -142,10 +147,10 @@ class SimulatorNode(SoftArmNode):
         else:
             # the loop thread must get the GIL within a fraction of a period (default 5 ms)
             sys.setswitchinterval(min(sys.getswitchinterval(), self.period / 5))
-            self.context.on_shutdown(self._stop.set)
-            self.thread = threading.Thread(target=self.realtime_loop, daemon=True,
-                                           name='simulator_loop')
-            self.thread.start()
+            self.loop = DeadlineLoop(self.period, self.loop_tick, self.own_sigma,
+                                     self.on_sigma, self.on_resync, name='simulator_loop')
+            self.context.on_shutdown(self.loop.stop)
+            self.loop.start()
         self.get_logger().info(
             f'{self.arm.type} arm n = {self.arm.n}, synergy {self.synergy.describe()}, '
             f'{self.plant.publish_rate_hz:g} Hz ({self.substeps} × {self.plant.h:g} s steps), '
@@ -166,12 +171,12 @@ class SimulatorNode(SoftArmNode):
         js.position, js.velocity = as_array(self.plant.q), as_array(self.plant.v)
         js.effort = as_array(self.tau_held)
         js.header.stamp = stamp
-        self.pub_wall = time.monotonic()
+        wall, late = time.monotonic(), None
         if not self.lockstep:
             if self.t_origin is None:
-                self.t_origin = self.pub_wall
-            self.lateness.append(self.pub_wall - self.t_origin - self.published * self.period)
-        self.answered = False
+                self.t_origin = wall
+            late = wall - self.t_origin - self.published * self.period
+        self.stats.published(stamp.sec * 1_000_000_000 + stamp.nanosec, wall, late)
         self.pub_state.publish(js)
         x = self.arm.tip(self.plant.q)
         tip = PointStamped()
@@ -205,8 +210,12 @@ class SimulatorNode(SoftArmNode):
         self.diverge_message = message
         self.get_logger().error(f'stopping: {message}')
         self.publish_diagnostics()
-        self._stop.set()
+        self.stop_loop()
         self.finish(3)
+
+    def stop_loop(self) -> None:
+        if self.loop is not None:
+            self.loop.stop()
 
     def next_state(self) -> None:
         """k ← k + 1 and publish it, or finish when max_steps states are done."""
@@ -217,7 +226,7 @@ class SimulatorNode(SoftArmNode):
             self.get_logger().info(f'{self.published} states published: done; ' + ', '.join(
                 f'{k} = {v:.4g}' if isinstance(v, float) else f'{k} = {v}'
                 for k, v in vals.items()))
-            self._stop.set()
+            self.stop_loop()
             self.finish(0)
             return
         self.publish_state()
@@ -237,14 +246,13 @@ class SimulatorNode(SoftArmNode):
                 return
             now = time.monotonic()
             self.count['sigma_received'] += 1
-            first = not self.answered
-            if first:
-                self.answered = True
-                self.latency.append(now - self.pub_wall)
-                self.count['states_answered_in_time'] += 1
-            elif self.lockstep:
-                self.count['sigma_extra'] += 1       # a second σ for one state: ignored
-                return
+            if self.lockstep:
+                first = self.stats.first_after_publication(now)
+                if not first:
+                    return                           # a second σ for one state: ignored
+            else:                                    # paired by the stamp in its label
+                first = self.stats.pair(msg.layout.dim[0].label if msg.layout.dim else None,
+                                        now)
             self.sigma = data
             self.tau = self.synergy.matrix(self.arm.jacobian(self.plant.q)) @ data \
                 if self.synergy.state_dependent else self.synergy.S @ data
@@ -252,6 +260,9 @@ class SimulatorNode(SoftArmNode):
             if self.watchdog_active:
                 self.watchdog_active = False
                 self.get_logger().info('σ received again: watchdog released')
+            if first and self.own_sigma is not None and self.started and \
+                    not self.skip_integration and not self.integrated:
+                self.integrated = self.integrate()     # state k+1 ready before its deadline
             if self.lockstep and self.awaiting:
                 if self.skip_integration:            # reset: publish the rest pose instead
                     self.skip_integration = False
@@ -280,6 +291,7 @@ class SimulatorNode(SoftArmNode):
             self.sigma, self.tau = np.zeros(self.arm.m), np.zeros(self.arm.n)
             self.tau_held = self.tau.copy()
             self.skip_integration = True     # the next state published is the reset pose
+            self.integrated = False
         response.success = True
         response.message = f'reset to the initial pose; stamps continue at k = {self.k}'
         self.get_logger().info(response.message)
@@ -297,8 +309,8 @@ class SimulatorNode(SoftArmNode):
 
     def lockstep_watchdog(self) -> None:
         with self.lock:
-            if self.awaiting and not self.answered and self.exit_code is None and \
-                    time.monotonic() - self.pub_wall > self.timeout:
+            if self.awaiting and not self.stats.answered and self.exit_code is None and \
+                    time.monotonic() - self.stats.pub_wall > self.timeout:
                 self.count['states_republished'] += 1
                 self.get_logger().warning(
                     f'no σ for state {self.k} within {self.timeout} s: publishing it again',
@@ -307,8 +319,8 @@ class SimulatorNode(SoftArmNode):
 
     # -- real time -----------------------------------------------------------------------
     def realtime_tick(self, now: float) -> None:
-        """At the deadline of state k: integrate the past period (unless k = 0 or reset),
-        then publish state k. Caller holds the lock."""
+        """At the deadline of state k: integrate the past period (unless k = 0, a reset, or
+        done already when its σ arrived), then publish state k. Caller holds the lock."""
         if self.exit_code is not None:
             return
         if not self.started:
@@ -321,38 +333,21 @@ class SimulatorNode(SoftArmNode):
         if self.skip_integration:
             self.skip_integration = False
             self.tau_held = np.zeros(self.arm.n)
-        elif not self.integrate():
+        elif not self.integrated and not self.integrate():
             return
+        self.integrated = False
         self.next_state()
 
-    def realtime_loop(self) -> None:
-        """Dedicated thread: absolute deadlines on the steady clock (no drift)."""
-        t_next = None
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if t_next is not None:
-                if t_next - now > 2e-4:
-                    time.sleep(t_next - now - 1e-4)
-                while time.monotonic() < t_next:
-                    pass
-            with self.lock:
-                was_started = self.started
-                try:
-                    self.realtime_tick(time.monotonic())
-                except Exception:                  # noqa: BLE001 - shutdown under our feet
-                    if self.context.ok() and not self._stop.is_set():
-                        raise
-                    return
-                if self.started and not was_started:
-                    t_next = self.t_origin
-            if not self.started:
-                time.sleep(0.005)
-                continue
-            t_next += self.period
-            if time.monotonic() - t_next > self.period:   # behind: resync, no burst of states
-                t_next = time.monotonic()
-                self.t_origin = t_next - (self.published + 1) * self.period
-                self.count['resyncs'] += 1
+    def loop_tick(self) -> bool:
+        """The :class:`DeadlineLoop`'s tick: True once started."""
+        with self.lock:
+            self.realtime_tick(time.monotonic())
+            return self.started
+
+    def on_resync(self) -> None:
+        with self.lock:
+            self.t_origin = time.monotonic() - self.published * self.period
+            self.count['resyncs'] += 1
 
     def timer_tick(self) -> None:
         with self.lock:
@@ -360,26 +355,19 @@ class SimulatorNode(SoftArmNode):
 
     # -- visualisation and diagnostics ---------------------------------------------------
     def publish_markers(self) -> None:
-        with self.lock:
+        with self.lock:                  # copies only: the loop must not wait for this
             if self.exit_code is not None:
                 return
-            msg = arm_markers(self.arm, self.plant.q, self.tau_held,
-                              self.stamp(max(self.k, 0)), topics.BASE_FRAME,
-                              self.arm.params['arm.link_radius'])
-        self.pub_markers.publish(msg)
+            q, tau, stamp = self.plant.q.copy(), self.tau_held.copy(), self.stamp(self.k)
+        self.marker_arm = self.marker_arm or ArmModel(self.p)
+        self.pub_markers.publish(arm_markers(self.marker_arm, q, tau, stamp, topics.BASE_FRAME,
+                                             self.arm.params['arm.link_radius']))
 
     def values(self) -> dict:
         """Cumulative counters and latency figures (what /diagnostics reports)."""
-        lat = np.asarray(self.latency) * 1e3
-        vals = dict(self.count)
+        vals = {**self.count, **self.stats.figures()}
         for reason in ('sigma_dropped_wrong_length', 'sigma_dropped_nonfinite'):
             vals[reason] = self.dropped[reason]
-        vals['latency_median_ms'] = float(np.median(lat)) if lat.size else float('nan')
-        vals['latency_p99_ms'] = float(np.percentile(lat, 99)) if lat.size else float('nan')
-        late = np.asarray(self.lateness) * 1e3
-        if late.size:
-            vals['late_median_ms'] = float(np.median(late))
-            vals['late_p99_ms'] = float(np.percentile(late, 99))
         vals['diverged'] = self.diverged
         vals['sim_time_s'] = self.k * self.period
         return vals
@@ -401,9 +389,9 @@ class SimulatorNode(SoftArmNode):
         self.pub_diag.publish(arr)
 
     def destroy_node(self):
-        self._stop.set()
-        if self.thread is not None and self.thread is not threading.current_thread():
-            self.thread.join(timeout=1.0)
+        self.stop_loop()
+        if self.own_sigma is not None:
+            self.own_sigma.destroy()
         return super().destroy_node()
 
 

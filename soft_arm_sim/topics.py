@@ -12,7 +12,7 @@ t_k = k × control period, exactly (from integer step counts).
 | ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
-| ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma`` | one per state | controller → simulator |
+| ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma@<stamp ns of the state it answers>`` (:func:`sigma_label`; a plain ``sigma`` or no dim: a σ of no state, applied all the same) | one per state | controller → simulator |
 | ``controller/tick`` | std_msgs/Float64MultiArray, rows × fields (dims ``tick``, ``field``): one row per σ, :data:`TICK_FIELDS`, the target used (m values), then σ (k values) | a batch per ``tick_batch`` σ | controller → recorder |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
@@ -69,3 +69,20 @@ def s_to_stamp(t: float) -> tuple[int, int]:
     """Seconds (≥ 0) → (sec, nanosec), rounded to the nanosecond."""
     ns = int(round(t * 1e9))
     return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+SIGMA_LABEL = 'sigma'
+
+
+def sigma_label(stamp_ns: int) -> str:
+    """The label of σ's dimension: ``sigma@<ns>``, the stamp of the state σ answers, so the
+    simulator pairs σ with its state exactly (a lost or late σ shifts nothing)."""
+    return f'{SIGMA_LABEL}@{stamp_ns}'
+
+
+def answered_stamp(label: str) -> int | None:
+    """The state stamp (ns) in a σ dimension label from :func:`sigma_label`, else None."""
+    head, sep, tail = label.partition('@')
+    if head != SIGMA_LABEL or not sep or not tail.isdigit():
+        return None
+    return int(tail)

@@ -14,7 +14,7 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -343,6 +343,41 @@ def test_watchdog_zeroes_effort(harness):
     assert zero.size and np.all(effort[zero[0]:] == 0)       # … then zero for good
     # the first zero-effort state follows the last σ by about the timeout (wall)
     assert arrival[zero[0]] - t_last < timeout + 0.2
+    vals = sim.values()                      # σ without a stamp label: applied, unpaired
+    assert vals['sigma_unpaired'] == 10 and vals['states_answered_in_time'] == 0
+
+
+def test_real_time_sigma_pairs_by_stamp_and_integrates_its_own_period(harness):
+    """A probe answers every state at once with a σ labelled with the state's stamp and
+    encoding its k; the effort of state k+1 (τ held over period k) must come from σ_k
+    whenever σ_k was in time, and never from a σ of a later state."""
+    sim = harness.add(SimulatorNode, marker_rate_hz=0.0, wait_for_subscribers=1,
+                      max_steps=300)
+    pub = harness.publisher(Float64MultiArray, topics.SIGMA)
+    states = []
+
+    def answer(msg):
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        k = round(ns / 1e6)
+        out = sigma_msg([1e-6 * k, -1e-6 * k])
+        out.layout.dim = [MultiArrayDimension(label=topics.sigma_label(ns), size=2, stride=2)]
+        pub.publish(out)
+        states.append((k, np.array(msg.effort)))
+    harness.probe.create_subscription(JointState, topics.JOINT_STATES, answer, STATE_QOS)
+    harness.wait_matched(pub)
+    assert harness.spin_until(lambda: sim.exit_code is not None, 20.0)
+    vals = sim.values()
+    assert vals['sigma_unpaired'] == 0 and vals['sigma_extra'] == 0
+    assert vals['states_answered_in_time'] + vals['sigma_late'] == vals['sigma_received']
+    S = sim.synergy.S
+    src = []                                  # k of the σ behind each state's effort
+    for k, effort in states[1:]:
+        sigma = np.linalg.lstsq(S, effort, rcond=None)[0]
+        np.testing.assert_allclose(S @ sigma, effort, atol=1e-18)
+        src.append((k, round(sigma[0] * 1e6)))
+    assert all(j < k for k, j in src)         # τ of period k−1 comes from σ_j, j ≤ k−1
+    own = sum(j == k - 1 for k, j in src)
+    assert own >= vals['states_answered_in_time'] - 1 and own > len(src) // 2
 
 
 def test_trajectory_timer_stamps_and_values(harness):
