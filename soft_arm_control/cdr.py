@@ -161,3 +161,41 @@ def fill_template(template, stamp_ns: np.ndarray | None, fields: dict) -> list[b
         block[:, :vals.shape[1]] = vals
         rows[:, off:off + 8 * n] = np.ascontiguousarray(block, '<f8').view(np.uint8)
     return [r.tobytes() for r in rows]
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    """Append a CDR string (u32 length with the NUL, characters, NUL) at 4-alignment."""
+    out.extend(b'\0' * (-(len(out) - 4) % 4))
+    data = text.encode() + b'\0'
+    out.extend(struct.pack('<I', len(data)) + data)
+
+
+class JointStateEncoder:
+    """Serialized JointStates of one layout (joint names, frame, n joints): encoded once,
+    then :meth:`encode` writes the stamp and the position / velocity / effort blocks in
+    place — what rclpy would serialize, without building a message per state (the
+    simulator publishes these bytes; ``test_analyze`` checks them against rclpy)."""
+
+    def __init__(self, names: list[str], frame_id: str):
+        n = len(names)
+        out = bytearray(b'\0\1\0\0' + bytes(8))            # CDR little endian, stamp
+        _cdr_string(out, frame_id)
+        out.extend(b'\0' * (-(len(out) - 4) % 4) + struct.pack('<I', n))
+        for name in names:
+            _cdr_string(out, name)
+        self.blocks = []
+        for _ in range(3):                                    # position, velocity, effort
+            out.extend(b'\0' * (-(len(out) - 4) % 4) + struct.pack('<I', n))
+            out.extend(b'\0' * (-(len(out) - 4) % 8))
+            self.blocks.append(len(out))
+            out.extend(bytes(8 * n))
+        self.n, self.buf = n, out
+
+    def encode(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
+        """The message's bytes (float64 vectors of n values; stamp sec / nanosec)."""
+        buf, n = self.buf, self.n
+        struct.pack_into('<iI', buf, 4, sec, nanosec)
+        for off, vec in zip(self.blocks, (position, velocity, effort)):
+            buf[off:off + 8 * n] = np.ascontiguousarray(vec, '<f8').tobytes()
+        return bytes(buf)
+

@@ -4,77 +4,21 @@ Runs ``soft-arm-launch planar_circle`` in real time and in lockstep (recorder on
 ``--duration`` s and prints per run: the fraction of states answered by a σ before the
 next state and the state → σ latency (median / p99, ms) from the simulator's
 /diagnostics and from the bag's log times, the RMS tip error, and the CPU of the stack
-(user + sys of the node processes / wall: % of one core and of both cores). Then a
-bare-rclpy floor: the round-trip latency of a 40-joint JointState between two processes.
+(user + sys of the node processes / wall: % of one core and of both cores). Then two
+bare-rclpy floors (:mod:`~soft_arm_sim.bench_floor`): the round-trip latency of a 40-joint
+JointState between two processes, and the real-time loop without physics.
 Numbers measured on a shared, loaded machine are noisy.
 """
 from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 import time
 
-import numpy as np
-
+from .bench_floor import paced_floor, rclpy_floor
 from .bringup import STACK_TARGETS, launch
-
-_ECHO = r'''
-import sys, rclpy
-from rclpy.node import Node
-from sensor_msgs.msg import JointState
-from soft_arm_sim.ros_util import STATE_QOS
-rclpy.init()
-n = Node('bench_echo')
-pub = n.create_publisher(JointState, 'bench/pong', STATE_QOS)
-n.create_subscription(JointState, 'bench/ping', pub.publish, STATE_QOS)
-try:
-    rclpy.spin(n)
-except (KeyboardInterrupt, Exception):
-    pass
-'''
-
-
-def rclpy_floor(count: int = 2000, joints: int = 40) -> tuple[float, float]:
-    """(median, p99) round trip, ms, of a JointState with ``joints`` joints to an echo
-    process and back (rclpy SingleThreadedExecutor on both sides)."""
-    import rclpy
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-
-    from .ros_util import STATE_QOS
-    echo = subprocess.Popen([sys.executable, '-c', _ECHO])
-    rclpy.init()
-    node = Node('bench_ping')
-    got = []
-    node.create_subscription(JointState, 'bench/pong', lambda m: got.append(time.perf_counter()),
-                             STATE_QOS)
-    pub = node.create_publisher(JointState, 'bench/ping', STATE_QOS)
-    msg = JointState(name=[f'j{i}' for i in range(joints)], position=[0.0] * joints,
-                     velocity=[0.0] * joints, effort=[0.0] * joints)
-    rtt = []
-    try:
-        deadline = time.monotonic() + 30.0
-        while (pub.get_subscription_count() < 1 or node.count_publishers('bench/pong') < 1) \
-                and time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        time.sleep(0.5)
-        for _ in range(count):
-            n0, t0 = len(got), time.perf_counter()
-            pub.publish(msg)
-            while len(got) == n0 and time.perf_counter() - t0 < 1.0:
-                rclpy.spin_once(node, timeout_sec=0.1)
-            if len(got) > n0:
-                rtt.append((got[-1] - t0) * 1e3)
-    finally:
-        echo.terminate()
-        echo.wait(timeout=10)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return float(np.median(rtt)), float(np.percentile(rtt, 99))
-
 
 def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
     m = res.metrics or {}
@@ -112,6 +56,9 @@ def main(argv=None) -> int:
     ap.add_argument('--duration', type=float, default=60.0, help='s of simulation time per run')
     ap.add_argument('--bag-dir', default=None, help='bags go here (default: a temp folder)')
     ap.add_argument('--floor-count', type=int, default=2000, help='round trips of the floor')
+    ap.add_argument('--floor-compute-us', type=float, default=150.0,
+                    help="busy work of the real-time floor's responder, µs (the controller's "
+                    'median tick)')
     ap.add_argument('--no-realtime', action='store_true',
                     help='the stack without SCHED_FIFO priorities (soft-arm-launch --no-realtime)')
     a = ap.parse_args(argv)
@@ -131,6 +78,12 @@ def main(argv=None) -> int:
     med, p99 = rclpy_floor(a.floor_count)
     print(f'bare rclpy floor, 40-joint JointState round trip between two processes: '
           f'median {med:.3f} ms, p99 {p99:.3f} ms ({a.floor_count} round trips)')
+    if not a.no_realtime:
+        f = paced_floor(int(a.duration * 1000), compute_s=a.floor_compute_us * 1e-6)
+        print(f'bare rclpy floor of the real-time loop (1 kHz 20-joint JointState, an answer '
+              f'after {a.floor_compute_us:g} µs of busy work, a 10-ms taker of both, SCHED_FIFO,'
+              f' no physics): answered before the next state {100 * f["in_time"]:.1f} %, '
+              f'latency median {f["latency_median_ms"]:.3f} ms, p99 {f["latency_p99_ms"]:.3f} ms')
     print('(shared machine: timings are noisy)')
     return code
 

@@ -41,6 +41,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from soft_arm_control.cdr import JointStateEncoder
 from soft_arm_control.synergies import SYNERGY_PARAMS, Synergy
 
 from . import topics
@@ -50,7 +51,7 @@ from .loop_stats import LoopStats
 from .pacing import DeadlineLoop
 from .markers import MarkerArray, arm_markers
 from .params import ConfigError, Param
-from .ros_util import (LATCHED_QOS, STATE_QOS, Dropped, OwnSubscription, SoftArmNode, as_array,
+from .ros_util import (LATCHED_QOS, STATE_QOS, Dropped, OwnSubscription, SoftArmNode,
                        declare_params, run_node, steady_clock)
 
 NODE_PARAMS = [
@@ -115,8 +116,7 @@ class SimulatorNode(SoftArmNode):
         self.dropped = Dropped(self)
 
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
-        self._js = JointState(name=self.arm.joint_names)
-        self._js.header.frame_id = topics.BASE_FRAME
+        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
         self.pub_tip = self.create_publisher(PointStamped, topics.TIP, STATE_QOS)
         self.pub_clock = (self.create_publisher(Clock, topics.CLOCK, STATE_QOS)
                           if p['clock_rate_hz'] > 0 else None)
@@ -165,25 +165,25 @@ class SimulatorNode(SoftArmNode):
 
     def publish_state(self) -> None:
         """Publish state k (q, q̇, τ held) with stamp k·period; caller holds the lock.
-        joint_states goes first: it is on the lockstep's critical path."""
+        joint_states goes first, as bytes encoded in place (cdr.JointStateEncoder): it is
+        on the loop's critical path. ``tip`` only when someone listens."""
         stamp = self.stamp(self.k)
-        js = self._js                    # one message, refilled: publish() copies it out
-        js.position, js.velocity = as_array(self.plant.q), as_array(self.plant.v)
-        js.effort = as_array(self.tau_held)
-        js.header.stamp = stamp
+        raw = self._js.encode(stamp.sec, stamp.nanosec, self.plant.q, self.plant.v,
+                              self.tau_held)
         wall, late = time.monotonic(), None
         if not self.lockstep:
             if self.t_origin is None:
                 self.t_origin = wall
             late = wall - self.t_origin - self.published * self.period
         self.stats.published(stamp.sec * 1_000_000_000 + stamp.nanosec, wall, late)
-        self.pub_state.publish(js)
-        x = self.arm.tip(self.plant.q)
-        tip = PointStamped()
-        tip.header = js.header
-        tip.point.x, tip.point.y = float(x[0]), float(x[1])
-        tip.point.z = float(x[2]) if x.size > 2 else 0.0
-        self.pub_tip.publish(tip)
+        self.pub_state.publish(raw)
+        if self.pub_tip.get_subscription_count():
+            x = self.arm.tip(self.plant.q)
+            tip = PointStamped()
+            tip.header.stamp, tip.header.frame_id = stamp, topics.BASE_FRAME
+            tip.point.x, tip.point.y = float(x[0]), float(x[1])
+            tip.point.z = float(x[2]) if x.size > 2 else 0.0
+            self.pub_tip.publish(tip)
         if self.pub_clock is not None and self.k % self.clock_every == 0:
             self.pub_clock.publish(Clock(clock=stamp))
         self.count['states_published'] += 1

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from soft_arm_control import analyze, experiment
-from soft_arm_control.cdr import decode_many, multiarray_rows
+from soft_arm_control.cdr import JointStateEncoder, decode_many, multiarray_rows
 from soft_arm_sim import bagio
 from soft_arm_sim import topics as T
 
@@ -81,6 +81,32 @@ def test_a_lost_sigma_message_shifts_nothing(offline, bag):
     log, loop = analyze.bag_to_runlog(bag, offline.params, data)
     assert loop['missed_cycles'] == 1 and loop['states_answered'] == 2000
     np.testing.assert_array_equal(log.sigma, offline.sigma)
+
+
+def test_joint_state_encoder_bytes_deserialize_to_the_message():
+    names = [f'joint_{i}' for i in range(7)]
+    rng = np.random.default_rng(0)
+    for frame in ('base', '', 'a_frame'):
+        enc = JointStateEncoder(names, frame)
+        q, v, tau = rng.normal(size=(3, 7))
+        msg = bagio.deserialize(enc.encode(12, 345_000_000, q, v, tau), T.TYPES[T.JOINT_STATES])
+        assert list(msg.name) == names and msg.header.frame_id == frame
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (12, 345_000_000)
+        for got, want in ((msg.position, q), (msg.velocity, v), (msg.effort, tau)):
+            np.testing.assert_array_equal(got, want)
+        assert bagio.serialize(msg, T.TYPES[T.JOINT_STATES]) == enc.encode(12, 345_000_000,
+                                                                          q, v, tau)
+
+
+def test_sigma_with_stamp_labels_decodes_in_bulk():
+    ts, ty = bagio.typestore().types, T.TYPES[T.SIGMA]
+    Dim, Layout = ts['std_msgs/msg/MultiArrayDimension'], ts['std_msgs/msg/MultiArrayLayout']
+    stamps = [0, 5, 995 * 10**6, 10**9, 10**10 + 7]          # labels of 7 … 17 characters
+    raws = [bagio.serialize(ts[ty](layout=Layout(dim=[Dim(label=T.sigma_label(s), size=2,
+                                                          stride=2)], data_offset=0),
+                                   data=np.array([s * 1e-9, -1.0])), ty) for s in stamps]
+    np.testing.assert_array_equal(decode_many(raws, ty)['data'][:, 0],
+                                  np.array(stamps) * 1e-9)
 
 
 def test_decoder_rejects_mixed_structure(bag):
