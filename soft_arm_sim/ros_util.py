@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import array
+import gc
 import os
 import signal
 import time
@@ -300,6 +301,16 @@ def _stop_on_signal(node) -> None:
         signal.signal(sig, handler)
 
 
+def freeze_startup_objects() -> None:
+    """Collect once, then move every object alive (modules, the model, the node) out of
+    the cyclic garbage collector's reach (``gc.freeze``). Why: a full collection of a
+    node's ~60 000 start-up objects takes 10–16 ms on this machine (idle), and one in
+    the 1-kHz loop showed up as a 31-state burst of late σ; afterwards a full collection
+    scans only what the loop itself keeps."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node_cls, args=None, executor_cls=None) -> int:
     """``main()`` of a node: init, construct (ConfigError ⇒ exit 2), spin until the node
     finishes or Ctrl-C / external shutdown, destroy, shut down; return the exit code.
@@ -319,6 +330,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
             return 2
         if graceful:
             _stop_on_signal(node)
+        freeze_startup_objects()
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
         set_fifo_priority(node, getattr(node, 'sched_priority', 0))

@@ -110,7 +110,7 @@ class SimulatorNode(SoftArmNode):
         self.stats = LoopStats()         # which σ answered which state, latencies
         self.skip_integration = False    # real time: the next tick publishes the reset pose
         self.integrated = False          # real time: the period is integrated already
-        self.t_origin = None                   # real time: steady time of the first state
+        self.t_origin = None             # pacing: timer: steady time of the first state
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
                       'states_republished': 0, 'resyncs': 0}
         self.dropped = Dropped(self)
@@ -172,9 +172,11 @@ class SimulatorNode(SoftArmNode):
                               self.tau_held)
         wall, late = time.monotonic(), None
         if not self.lockstep:
-            if self.t_origin is None:
-                self.t_origin = wall
-            late = wall - self.t_origin - self.published * self.period
+            if self.loop is not None and self.loop.deadline is not None:
+                late = wall - self.loop.deadline     # the deadline of this state's tick
+            else:                                    # pacing: timer (or the first state)
+                self.t_origin = wall if self.t_origin is None else self.t_origin
+                late = wall - self.t_origin - self.published * self.period
         self.stats.published(stamp.sec * 1_000_000_000 + stamp.nanosec, wall, late)
         self.pub_state.publish(raw)
         if self.pub_tip.get_subscription_count():
@@ -346,7 +348,6 @@ class SimulatorNode(SoftArmNode):
 
     def on_resync(self) -> None:
         with self.lock:
-            self.t_origin = time.monotonic() - self.published * self.period
             self.count['resyncs'] += 1
 
     def timer_tick(self) -> None:
