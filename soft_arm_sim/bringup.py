@@ -74,6 +74,10 @@ STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
 # before the next one (the simulator's count) 69-79 % -> 85-93 %.
 SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
+# ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
+# (ros_util.hold_cpu_latency): idle CPUs poll instead of halting. Same runs: 90-93 % ->
+# 95-98 % answered in time, state -> sigma latency median 0.7 -> 0.55 ms.
+CPU_LATENCY_US = {'simulator': 0}
 DDS_PROFILE = 'fastdds_discovery.xml'  # config/: faster Fast DDS discovery (set unless given)
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
@@ -105,7 +109,8 @@ def stack_params(duration: float, lockstep: bool, record: bool,
                  realtime: bool = True) -> dict[str, dict]:
     """The parameters the stack sets on simulator, controller and trajectory (on top of
     the experiment's files): also used by ``launch/soft_arm.launch.py``. ``realtime``:
-    the SCHED_FIFO priorities of :data:`SCHED_PRIORITY`."""
+    the SCHED_FIFO priorities of :data:`SCHED_PRIORITY` and the PM QoS request of
+    :data:`CPU_LATENCY_US`."""
     subscribers = 1 + int(record)                      # controller, recorder
     params = {
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
@@ -120,6 +125,7 @@ def stack_params(duration: float, lockstep: bool, record: bool,
     }
     for node in params:
         params[node]['sched_priority'] = SCHED_PRIORITY[node] if realtime else 0
+        params[node]['cpu_latency_us'] = CPU_LATENCY_US.get(node, -1) if realtime else -1
     return params
 
 

@@ -16,6 +16,7 @@ import array
 import gc
 import os
 import signal
+import struct
 import time
 from collections import Counter
 from typing import Any, Iterable, Iterator
@@ -159,7 +160,11 @@ def after_discovery(node: Node, topics: Iterable[str], subscribers: Iterable[str
 #: Every soft_arm node: its scheduling (applied by :func:`run_node`).
 SCHED_PARAMS = [Param('sched_priority', 0, 'SCHED_FIFO priority of every thread of the node '
                       'process (needs root, CAP_SYS_NICE or an rtprio limit; else a warning '
-                      'and the normal scheduler); 0: the normal scheduler', lo=0, hi=99)]
+                      'and the normal scheduler); 0: the normal scheduler', lo=0, hi=99),
+                Param('cpu_latency_us', -1, 'while the node runs, ask the kernel (PM QoS, '
+                      '/dev/cpu_dma_latency) for CPU wake-up latency at most this, µs: idle '
+                      'CPUs then poll instead of sleeping (needs root; else a warning); '
+                      '-1: no request', lo=-1, hi=10**6)]
 
 
 def set_fifo_priority(node: Node, priority: int) -> bool:
@@ -185,6 +190,32 @@ def set_fifo_priority(node: Node, priority: int) -> bool:
     return True
 
 
+PM_QOS_DEVICE = '/dev/cpu_dma_latency'
+
+
+def hold_cpu_latency(node: Node, latency_us: int) -> int | None:
+    """Hold a PM QoS request for CPU wake-up latency ≤ ``latency_us`` µs until the returned
+    file descriptor is closed (at the latest when the process ends); warn and return None
+    where that is not permitted. The knob cyclictest uses.
+
+    Why: an idle vCPU of this VM halts (cpuidle ``haltpoll``: it polls 50 µs, then halts)
+    and every DDS message that wakes a thread on it pays the hypervisor's wake-up. With 0
+    µs the idle CPUs poll instead. Measured (20-s real-time planar circle, alternating
+    runs): states answered in time 92.5 / 90.5 % → 98.3 / 94.8 %, the state → σ latency
+    median 0.67 / 0.72 → 0.55 / 0.56 ms, p99 1.29 / 1.35 → 0.82 / 1.17 ms. The cost: the
+    idle CPUs spin (the host sees them busy; the nodes' own CPU time does not change)."""
+    if latency_us < 0:
+        return None
+    try:
+        fd = os.open(PM_QOS_DEVICE, os.O_WRONLY)
+        os.write(fd, struct.pack('i', latency_us))
+    except OSError as exc:
+        node.get_logger().warning(f'cpu_latency_us {latency_us}: no PM QoS request ({exc})')
+        return None
+    node.get_logger().info(f'PM QoS: CPU wake-up latency ≤ {latency_us} µs while running')
+    return fd
+
+
 class SoftArmNode(Node):
     """Base of the soft_arm nodes: ``exit_code`` (None while running) and ``done``, a
     future that :func:`run_node` spins until; :meth:`finish` completes it;
@@ -194,7 +225,9 @@ class SoftArmNode(Node):
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.done = rclpy.task.Future()
-        self.sched_priority = declare_params(self, SCHED_PARAMS)['sched_priority']
+        sched = declare_params(self, SCHED_PARAMS)
+        self.sched_priority, self.cpu_latency_us = sched['sched_priority'], \
+            sched['cpu_latency_us']
 
     def finish(self, code: int) -> None:
         """Stop the node's main loop with exit status ``code`` (0 ok)."""
@@ -320,7 +353,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
     shutdown of the context, and its ``on_stop()`` runs before it is destroyed."""
     graceful = getattr(node_cls, 'STOP_ON_SIGNAL', False)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if graceful else None)
-    node = None
+    node = pm_qos = None
     try:
         try:
             node = node_cls()
@@ -334,6 +367,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
         set_fifo_priority(node, getattr(node, 'sched_priority', 0))
+        pm_qos = hold_cpu_latency(node, getattr(node, 'cpu_latency_us', -1))
         done = getattr(node, 'done', rclpy.task.Future())
         while not done.done():
             # a finite timeout: the EventsExecutor of rclpy 7.1 hangs without callbacks
@@ -346,6 +380,8 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
             if graceful and hasattr(node, 'on_stop'):
                 node.on_stop()
             node.destroy_node()
+        if pm_qos is not None:
+            os.close(pm_qos)
         rclpy.try_shutdown()
     code = getattr(node, 'exit_code', None)
     return 0 if code is None else int(code)

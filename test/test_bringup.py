@@ -46,8 +46,11 @@ def test_commands_layer_arm_file_then_experiment():
     assert 'controller:sync_target:=true' in cmds['controller']
     assert 'controller:sched_priority:=20' in cmds['controller']     # SCHED_FIFO by default
     assert 'trajectory:sched_priority:=10' in cmds['trajectory']
+    assert 'simulator:cpu_latency_us:=0' in sim and 'controller:cpu_latency_us:=-1' in \
+        cmds['controller']                                          # PM QoS: the simulator
     plain = node_commands('planar_circle', 2.0, realtime=False)
     assert 'simulator:sched_priority:=0' in plain['simulator']
+    assert 'simulator:cpu_latency_us:=-1' in plain['simulator']
     assert 'controller:gains.kp:=[2.0]' in cmds['controller']
     assert 'trajectory:sync_to_state:=true' in cmds['trajectory']
     assert 'trajectory:sync_topic:=/clock' in cmds['trajectory']
@@ -60,6 +63,7 @@ def test_real_time_run(tmp_path, ros_domain):
     assert f'bag: {bag}' in proc.stdout and '[simulator]' in proc.stdout
     # SCHED_FIFO applied, or a warning that it is not permitted here: never silent
     assert sum('SCHED_FIFO' in line for line in proc.stdout.splitlines()) >= 4
+    assert sum('PM QoS' in line for line in proc.stdout.splitlines()) == 1   # simulator
     topics = bagio.bag_info(bag)['topics']
     for topic in (JOINT_STATES, SIGMA, 'target', '/diagnostics', 'robot_description'):
         assert topics[topic][1] > 0, topic

@@ -102,3 +102,30 @@ def test_deadline_loop_hands_messages_before_the_next_tick_and_resyncs():
     assert kinds.count('tick') == n_ticks and resyncs == [1]  # behind once: one resync
     ticks = [t for kind, t in log if kind == 'tick']
     assert ticks[-1] - ticks[0] > (n_ticks - 1) * 0.01 - 0.002  # paced, never early
+
+
+def test_pm_qos_request_is_held_until_closed():
+    import os
+    import struct
+
+    import rclpy.logging
+
+    from soft_arm_sim.ros_util import PM_QOS_DEVICE, hold_cpu_latency
+
+    class Stub:
+        def get_logger(self):
+            return rclpy.logging.get_logger('test_pm_qos')
+
+    assert hold_cpu_latency(Stub(), -1) is None
+    fd = hold_cpu_latency(Stub(), 7)
+    if fd is None:
+        pytest.skip(f'{PM_QOS_DEVICE} not writable here')
+
+    def current() -> int:
+        with open(PM_QOS_DEVICE, 'rb') as f:
+            return struct.unpack('i', f.read(4))[0]
+    try:
+        assert current() <= 7
+    finally:
+        os.close(fd)
+    assert current() > 7, 'request not released'
