@@ -225,6 +225,7 @@ def loop_metrics(state_log: np.ndarray, answer: np.ndarray, sigma_log: np.ndarra
     out.update({
         'watchdog_events': sim.get('watchdog_events'),
         'states_answered_in_time': sim.get('states_answered_in_time'),
+        'sim_states_published': sim.get('states_published'),     # of the same snapshot
         'sim_latency_median_ms': sim.get('latency_median_ms'),
         'sim_latency_p99_ms': sim.get('latency_p99_ms'),
         'controller_ticks': ctrl.get('ticks'),

@@ -224,6 +224,7 @@ class SimulatorNode(SoftArmNode):
         self.k += 1
         self.published += 1
         if self.max_steps and self.published >= self.max_steps:
+            self.publish_diagnostics()               # the final counts, for the bag
             vals = self.values()
             self.get_logger().info(f'{self.published} states published: done; ' + ', '.join(
                 f'{k} = {v:.4g}' if isinstance(v, float) else f'{k} = {v}'

@@ -77,6 +77,7 @@ def test_real_time_run(tmp_path, ros_domain):
     assert start > 0.3                                   # from rest at (1, 0): ≈ 0.47 m
     assert err[log.t > log.t[-1] - 0.5].mean() < 0.5 * start    # converging
     assert not metrics['diverged']
+    assert metrics['loop']['sim_states_published'] == n      # the final /diagnostics
 
 
 def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
