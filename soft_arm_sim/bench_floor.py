@@ -4,8 +4,9 @@
 * :func:`paced_floor` — the real-time loop without any physics: a 1-kHz paced
   JointState to a responder that busy-waits ``compute_s`` (the controller's arithmetic)
   and answers with a 2-value Float64MultiArray, a third process taking both topics every
-  10 ms (the recorder), on SCHED_FIFO like the stack. Its fraction of states answered
-  before the next one bounds what the stack can reach on this machine with rclpy.
+  10 ms (the recorder), on SCHED_FIFO and with the PM QoS request, like the stack. Its
+  fraction of states answered before the next one bounds what the stack can reach on
+  this machine with rclpy.
 """
 from __future__ import annotations
 
@@ -119,7 +120,7 @@ def paced_floor(count: int = 20000, period: float = 1e-3, compute_s: float = 150
     from std_msgs.msg import Float64MultiArray
 
     from .pacing import DeadlineLoop
-    from .ros_util import STATE_QOS, OwnSubscription
+    from .ros_util import STATE_QOS, OwnSubscription, hold_cpu_latency
     helpers = [_helper(compute_s, prio, 'answer'), _helper(0.0, min(prio, 5), 'listen')]
     rclpy.init()
     node = Node('bench_loop')
@@ -127,7 +128,7 @@ def paced_floor(count: int = 20000, period: float = 1e-3, compute_s: float = 150
     pong = OwnSubscription(node, Float64MultiArray, 'bench/pong', STATE_QOS)
     msg = JointState(name=[f'joint_{i}' for i in range(joints)], position=[0.0] * joints,
                      velocity=[0.0] * joints, effort=[0.0] * joints)
-    sent, got = [], []
+    sent, got, pm_qos = [], [], None
 
     def tick() -> bool:
         if len(sent) < count:
@@ -142,12 +143,15 @@ def paced_floor(count: int = 20000, period: float = 1e-3, compute_s: float = 150
         _wait_matched(node, pub, 'bench/pong')
         while pub.get_subscription_count() < 2:
             time.sleep(0.05)
-        if prio:
+        if prio:                                      # as the stack: SCHED_FIFO, PM QoS
             for tid in os.listdir('/proc/self/task'):
                 os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+            pm_qos = hold_cpu_latency(node, 0)
         loop.start()
         loop.thread.join()
     finally:
+        if pm_qos is not None:
+            os.close(pm_qos)
         for h in helpers:
             h.terminate()
             h.wait(timeout=10)
