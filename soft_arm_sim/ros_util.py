@@ -9,6 +9,8 @@
 * :class:`PollingExecutor`, :func:`take_all` — batched takes for nodes that need no
   per-message wake-up (the recorder); :class:`OwnSubscription` — one that a node's own
   thread waits on (the simulator's real-time loop).
+* :func:`set_fifo_priority`, :func:`hold_cpu_latency` — SCHED_FIFO and the PM QoS CPU
+  wake-up latency request of a real-time node (``sched_priority``, ``cpu_latency_us``).
 """
 from __future__ import annotations
 
@@ -201,8 +203,8 @@ def hold_cpu_latency(node: Node, latency_us: int) -> int | None:
     Why: an idle vCPU of this VM halts (cpuidle ``haltpoll``: it polls 50 µs, then halts)
     and every DDS message that wakes a thread on it pays the hypervisor's wake-up. With 0
     µs the idle CPUs poll instead. Measured (20-s real-time planar circle, alternating
-    runs): states answered in time 92.5 / 90.5 % → 98.3 / 94.8 %, the state → σ latency
-    median 0.67 / 0.72 → 0.55 / 0.56 ms, p99 1.29 / 1.35 → 0.82 / 1.17 ms. The cost: the
+    runs): states answered in time 96.6 / 95.1 % → 99.7 / 99.6 %, the state → σ latency
+    median 0.66 / 0.67 → 0.52 / 0.55 ms, p99 1.31 / 1.32 → 0.82 / 0.85 ms. The cost: the
     idle CPUs spin (the host sees them busy; the nodes' own CPU time does not change)."""
     if latency_us < 0:
         return None
