@@ -226,6 +226,8 @@ def loop_metrics(state_log: np.ndarray, answer: np.ndarray, sigma_log: np.ndarra
         'watchdog_events': sim.get('watchdog_events'),
         'states_answered_in_time': sim.get('states_answered_in_time'),
         'sim_states_published': sim.get('states_published'),     # of the same snapshot
+        'sim_in_time_fraction': (sim['states_answered_in_time'] / sim['states_published']
+                                 if sim.get('states_published') else None),
         'sim_latency_median_ms': sim.get('latency_median_ms'),
         'sim_latency_p99_ms': sim.get('latency_p99_ms'),
         'controller_ticks': ctrl.get('ticks'),

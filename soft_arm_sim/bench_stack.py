@@ -25,8 +25,7 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
     loop = m.get('loop') or {}
     states = loop.get('states') or 0
     answered = (states - 1 - loop.get('missed_cycles', 0)) / max(states - 1, 1) if states else None
-    in_time = loop.get('states_answered_in_time')
-    published = loop.get('sim_states_published') or states      # the same /diagnostics
+    in_time = loop.get('sim_in_time_fraction')                   # of one /diagnostics
     cores = os.cpu_count() or 1
     cpu = 100.0 * res.cpu_s / max(res.wall_s, 1e-9)
     print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall (start-up '
@@ -38,7 +37,7 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
             print(f'  the loop: first → last state in {(max(logs) - min(logs)) * 1e-9:.1f} s wall '
                   '(recorder log times)')
     print(f'  states {states}; answered before the next state: simulator /diagnostics '
-          + (f'{100 * in_time / max(published, 1):.1f} %' if in_time is not None else 'n/a')
+          + (f'{100 * in_time:.1f} %' if in_time is not None else 'n/a')
           + ', bag log times (includes the recorder\'s own lag) '
           + (f'{100 * answered:.1f} %' if answered is not None else 'n/a'))
     print(f'  state→σ latency, simulator /diagnostics: median '

@@ -315,7 +315,8 @@ def _analyze(bag: Path, out) -> dict | None:
     shown = {k: metrics[k] for k in keys if k in metrics}
     loop = metrics.get('loop') or {}
     shown.update({f'loop.{k}': loop[k] for k in ('states', 'missed_cycles',
-                                                 'latency_median_ms', 'latency_p99_ms')
+                                                 'latency_median_ms', 'latency_p99_ms',
+                                                 'sim_in_time_fraction')
                   if k in loop})
     out.write('[launch] metrics: ' + json.dumps(shown, default=str) + '\n')
     return metrics

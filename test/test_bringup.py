@@ -78,6 +78,7 @@ def test_real_time_run(tmp_path, ros_domain):
     assert err[log.t > log.t[-1] - 0.5].mean() < 0.5 * start    # converging
     assert not metrics['diverged']
     assert metrics['loop']['sim_states_published'] == n      # the final /diagnostics
+    assert 0.0 < metrics['loop']['sim_in_time_fraction'] <= 1.0
 
 
 def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
