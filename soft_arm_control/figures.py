@@ -225,7 +225,7 @@ def loop_figure(log: RunLog, path: Path, title: str = 'state → σ latency') ->
     a2.set_yscale('log')
     a2.set_xlabel('state → σ (ms)')
     a2.set_ylabel('states')
-    a2.set_title(f'{100 * in_time:.1f} % within one period', fontsize=9)
+    a2.set_title(f'σ within one period of its state: {100 * in_time:.1f} %', fontsize=9)
     a1.set_title(title, fontsize=9)
     return _save(fig, path)
 

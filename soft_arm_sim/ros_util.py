@@ -175,10 +175,12 @@ def set_fifo_priority(node: Node, priority: int) -> bool:
 
     Why: on 2 cores four processes and their DDS threads compete, and a controller or
     simulator preempted for a millisecond misses its state. Measured (20-s real-time
-    planar circle, alternating runs): states answered before the next one (the
-    simulator's count) 69–79 % with the normal scheduler, 85–93 % with simulator and
-    controller at 20, the trajectory at 10 and the recorder at 5. The kernel still
-    reserves 5 % for the rest (sched_rt_runtime_us)."""
+    planar circle, alternating runs, the PM QoS request on): states answered before the
+    next one 98.9 / 98.1 % with the normal scheduler (latency median 0.42 ms, p99
+    1.1–1.7 ms), 99.8 / 99.8 % with simulator and controller at 20, the trajectory at 10
+    and the recorder at 5 (median 0.50–0.55 ms, p99 0.78–0.85 ms): FIFO cuts the tail.
+    Simulator 30 / controller 20 or 20 / 30 were no better. The kernel still reserves 5 %
+    for the rest (sched_rt_runtime_us)."""
     if not priority:
         return False
     try:
