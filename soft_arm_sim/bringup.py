@@ -72,7 +72,7 @@ STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # SCHED_FIFO priorities: the loop, then the trajectory, then the recorder (on the normal
 # scheduler its receive times, the bag's log times, lag behind the loop); a node that may
 # not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
-# before the next one (the simulator's count) 69-79 % -> 85-93 %.
+# before the next one 98.1-98.9 % -> 99.8 % (PM QoS on; the p99 latency 1.1-1.7 -> 0.8 ms).
 SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
 # ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
 # (ros_util.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
