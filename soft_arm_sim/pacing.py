@@ -18,16 +18,20 @@ from typing import Callable
 
 class DeadlineLoop:
     """``tick() -> bool`` (False: not started yet, retried every ``idle_s``) at deadlines
-    ``period`` s apart from the first True; ``on_resync()`` after falling behind."""
+    ``period`` s apart from the first True; ``on_resync()`` after falling behind. An error
+    in the thread once ``alive()`` is False (the ROS context shut down under it) ends the
+    loop quietly."""
 
     FINAL_SPIN_S = 2e-4
 
     def __init__(self, period: float, tick: Callable[[], bool], sub,
                  on_message: Callable[[object], None], on_resync: Callable[[], None],
-                 name: str = 'deadline_loop', idle_s: float = 0.005):
+                 name: str = 'deadline_loop', idle_s: float = 0.005,
+                 alive: Callable[[], bool] = lambda: True):
         self.period, self.idle_s = period, idle_s
         self._tick, self._sub, self._on_message, self._on_resync = tick, sub, on_message, \
             on_resync
+        self._alive = alive
         self._stop = threading.Event()
         self.deadline: float | None = None           # the next one, steady s
         self.thread = threading.Thread(target=self.run, daemon=True, name=name)
@@ -58,7 +62,7 @@ class DeadlineLoop:
                     self.deadline = now
                     self._on_resync()
         except Exception:                  # noqa: BLE001 - shut down under our feet
-            if not self._stop.is_set():
+            if not self._stop.is_set() and self._alive():
                 raise
 
     def take_until(self, deadline: float | None) -> None:

@@ -148,7 +148,8 @@ class SimulatorNode(SoftArmNode):
             # the loop thread must get the GIL within a fraction of a period (default 5 ms)
             sys.setswitchinterval(min(sys.getswitchinterval(), self.period / 5))
             self.loop = DeadlineLoop(self.period, self.loop_tick, self.own_sigma,
-                                     self.on_sigma, self.on_resync, name='simulator_loop')
+                                     self.on_sigma, self.on_resync, name='simulator_loop',
+                                     alive=self.context.ok)
             self.context.on_shutdown(self.loop.stop)
             self.loop.start()
         self.get_logger().info(

@@ -1,8 +1,10 @@
 """soft-arm-launch end to end: four real node processes, a real bag, read back."""
 import py_compile
+import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -111,3 +113,19 @@ def test_lockstep_run_without_recorder(tmp_path, ros_domain):
     assert "'simulator': 0" in proc.stdout
     cpu = next(line for line in proc.stdout.splitlines() if 'CPU per node' in line)
     assert 'controller' in cpu and 'simulator' in cpu
+
+
+def test_real_time_simulator_stops_quietly_on_ctrl_c(ros_domain):
+    """Ctrl-C shuts the context down under the running loop thread: exit 0, no traceback."""
+    cfg = ROOT / 'config'
+    proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_sim.simulator_node', '--ros-args',
+                             '--params-file', str(cfg / 'arm_planar.yaml'),
+                             '--params-file', str(cfg / 'planar_circle.yaml'),
+                             '-p', 'marker_rate_hz:=0.0'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = proc.stdout.readline()                  # constructed: the loop thread runs
+    assert 'real time' in first, first
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out = first + proc.communicate(timeout=20)[0]
+    assert proc.returncode == 0 and 'Traceback' not in out, out
