@@ -4,7 +4,7 @@
 
 Starts simulator, controller and trajectory with the experiment's parameter files from the
 package share folder (the ``arm_file`` it names first, then ``config/<experiment>.yaml``)
-and the parameters of :func:`soft_arm_sim.bringup.stack_params` (the trajectory synced to
+and the parameters of :func:`soft_arm_control.stack.bringup.stack_params` (the trajectory synced to
 /clock, a target every 10 ms; the discovery waits; with ``lockstep:=true``
 ``use_sim_time``, ``lockstep`` and ``sync_target``), and the recorder (bag in
 ``bag_dir``).
@@ -22,7 +22,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-from soft_arm_sim.bringup import DDS_PROFILE, SCHED_PRIORITY, stack_params
+from soft_arm_control.stack.bringup import DDS_PROFILE, SCHED_PRIORITY, stack_params
 
 PACKAGE = 'soft_arm'
 

@@ -26,7 +26,7 @@ def ros_domain(monkeypatch):
 
 def arm_params(kind: str, **extra) -> dict:
     """The arm parameters of config/arm_<kind>.yaml, with ``extra`` on top."""
-    from soft_arm_sim.params import find_config, load_param_files
+    from soft_arm_sim.core.params import find_config, load_param_files
     params = load_param_files([find_config(f'arm_{kind}.yaml')], 'simulator')
     params.update(extra)
     return params
@@ -35,7 +35,7 @@ def arm_params(kind: str, **extra) -> dict:
 @pytest.fixture(scope='session', params=['planar', 'spatial'])
 def arm(request):
     """The planar (n = 20) and the spatial (n = 40) arm of the SPEC."""
-    from soft_arm_sim.arm_model import ArmModel
+    from soft_arm_sim.core.arm_model import ArmModel
     return ArmModel(arm_params(request.param))
 
 

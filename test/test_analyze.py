@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from soft_arm_control import analyze, experiment
-from soft_arm_control.cdr import JointStateEncoder, decode_many, multiarray_rows
-from soft_arm_sim import bagio
-from soft_arm_sim import topics as T
+from soft_arm_control.analysis import analyze
+
+from soft_arm_control.studies import experiment
+from soft_arm_sim.io.cdr import JointStateEncoder, decode_many, multiarray_rows
+from soft_arm_sim.io import bagio
+from soft_arm_sim.io import topics as T
 
 
 @pytest.fixture(scope='module')
@@ -226,9 +228,9 @@ def test_offline_runs_and_bags_in_one_table(offline, bag, tmp_path):
 def test_targets_at_a_lower_rate_are_carried_to_each_state():
     """Real time: one target per 10 states; the analysis evaluates x_d(t_k) as the
     controller does (feed-forward extrapolation), not a staircase."""
-    from soft_arm_control.analyze import target_at_states
-    from soft_arm_control.experiment import load
-    from soft_arm_control.targets import Trajectory
+    from soft_arm_control.analysis.analyze import target_at_states
+    from soft_arm_control.studies.experiment import load
+    from soft_arm_control.core.targets import Trajectory
     traj = Trajectory(2, load('planar_circle'))
     stamps = np.arange(200) * 1_000_000                     # states at 1 kHz, ns
     ts = stamps[::10]

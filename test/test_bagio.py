@@ -7,8 +7,8 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 
-from soft_arm_sim import bagio
-from soft_arm_sim.topics import JOINT_STATES, ROBOT_DESCRIPTION, SIGMA, TYPES
+from soft_arm_sim.io import bagio
+from soft_arm_sim.io.topics import JOINT_STATES, ROBOT_DESCRIPTION, SIGMA, TYPES
 
 TYPES = {JOINT_STATES: TYPES[JOINT_STATES], SIGMA: TYPES[SIGMA],
          ROBOT_DESCRIPTION: TYPES[ROBOT_DESCRIPTION]}

@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from soft_arm_sim import bagio
-from soft_arm_sim.bringup import STACK_TARGETS, node_commands
-from soft_arm_sim.topics import JOINT_STATES, SIGMA, TIP
+from soft_arm_sim.io import bagio
+from soft_arm_control.stack.bringup import STACK_TARGETS, node_commands
+from soft_arm_sim.io.topics import JOINT_STATES, SIGMA, TIP
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 1000.0          # sim.publish_rate_hz of planar_circle
-analyze = pytest.importorskip('soft_arm_control.analyze', reason='helper C analysis missing')
+analyze = pytest.importorskip('soft_arm_control.analysis.analyze', reason='helper C analysis missing')
 
 
 def launch(tmp_path, run, *args, timeout=240):
-    proc = subprocess.run([sys.executable, '-m', 'soft_arm_sim.bringup', 'planar_circle',
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.stack.bringup', 'planar_circle',
                            '--bag-dir', str(tmp_path), '--run-name', run, *args],
                           capture_output=True, text=True, timeout=timeout)
     return proc, tmp_path / run
@@ -94,7 +94,7 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     log, metrics = analyze.analyze_bag(bag)
     assert metrics['loop']['states_answered'] == metrics['loop']['states']
     # the lockstep stack is the offline closed loop (experiment.run), state for state
-    from soft_arm_control import experiment
+    from soft_arm_control.studies import experiment
     offline = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS}, duration)
     assert len(log.t) == len(offline.t)
     np.testing.assert_allclose(log.x, offline.x, atol=1e-6)
@@ -118,7 +118,7 @@ def test_lockstep_run_without_recorder(tmp_path, ros_domain):
 def test_real_time_simulator_stops_quietly_on_ctrl_c(ros_domain):
     """Ctrl-C shuts the context down under the running loop thread: exit 0, no traceback."""
     cfg = ROOT / 'config'
-    proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_sim.simulator_node', '--ros-args',
+    proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_sim.ros.simulator_node', '--ros-args',
                              '--params-file', str(cfg / 'arm_planar.yaml'),
                              '--params-file', str(cfg / 'planar_circle.yaml'),
                              '-p', 'marker_rate_hz:=0.0'],

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import arm_params
-from soft_arm_control.controller import SynergyController
-from soft_arm_control.experiment import load
-from soft_arm_sim.arm_model import ArmModel
-from soft_arm_sim.params import ConfigError, find_config, read_param_file
+from soft_arm_control.core.controller import SynergyController
+from soft_arm_control.studies.experiment import load
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import ConfigError, find_config, read_param_file
 
 
 @pytest.mark.parametrize('overrides,key', [
@@ -48,7 +48,7 @@ def test_explicit_matrix_synergy_is_used_as_given():
 
 
 def test_every_shipped_experiment_loads():
-    from soft_arm_sim.params import config_dir
+    from soft_arm_sim.core.params import config_dir
     names = [p.stem for p in config_dir().glob('*.yaml') if not p.stem.startswith('arm_')]
     assert 'planar_circle' in names
     for name in names:
@@ -64,7 +64,7 @@ def test_param_files_are_ros_parameter_files():
 
 
 def test_cli_reports_configuration_errors_with_exit_code_2(tmp_path):
-    out = subprocess.run([sys.executable, '-m', 'soft_arm_control.experiment', 'planar_circle',
+    out = subprocess.run([sys.executable, '-m', 'soft_arm_control.studies.experiment', 'planar_circle',
                           '--out', str(tmp_path), '--set', 'gains.kp=[-1.0]', '--no-figures'],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2

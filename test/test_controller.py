@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from conftest import arm_params
-from soft_arm_control.controller import SynergyController, saturate_radius
-from soft_arm_control.experiment import load, run
-from soft_arm_sim.arm_model import ArmModel
+from soft_arm_control.core.controller import SynergyController, saturate_radius
+from soft_arm_control.studies.experiment import load, run
+from soft_arm_sim.core.arm_model import ArmModel
 
 FAMILIES = ['identity', 'jacobian', 'ramp', 'cosine']
 
@@ -96,7 +96,7 @@ def test_spatial_closed_loop_follows_ideal_26():
     ctrl = SynergyController(arm, {'synergy.family': 'jacobian',
                                    'synergy.q_bar': [np.pi / 40, -np.pi / 360],
                                    'singularity.ratio': 0.0, 'sampling.hold_s': 0.001})
-    from soft_arm_sim.integrator import Plant
+    from soft_arm_sim.core.integrator import Plant
     plant = Plant(arm, {'sim.initial_q': [0.05]})
     target = np.array([0.6, 0.2, 0.3])
     e = []
@@ -104,7 +104,7 @@ def test_spatial_closed_loop_follows_ideal_26():
         cmd = ctrl.command(plant.q, plant.v, target)
         e.append(target - cmd.x)
         plant.step(cmd.tau)
-    from soft_arm_control.metrics import ideal_error
+    from soft_arm_control.core.metrics import ideal_error
     J0 = arm.jacobian(np.full(40, 0.05))
     ideal = ideal_error(np.arange(2000) * 1e-3, e[0], -J0 @ np.zeros(40), ctrl.Kp, ctrl.Kd)
     assert np.max(np.linalg.norm(np.array(e) - ideal, axis=1)) < 1e-2   # 0.26 m uncompensated

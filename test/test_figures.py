@@ -3,13 +3,13 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from soft_arm_control import experiment
-from soft_arm_control.figures import (all_figures, comparison_figure, ideal_run_error,
+from soft_arm_control.studies import experiment
+from soft_arm_control.analysis.figures import (all_figures, comparison_figure, ideal_run_error,
                                       sigma_unit, snapshot_indices)
-from soft_arm_control.metrics import rms
-from soft_arm_control.runlog import RunLog
-from soft_arm_sim.arm_model import ArmModel
-from soft_arm_sim.params import find_config, load_param_files
+from soft_arm_control.core.metrics import rms
+from soft_arm_control.core.runlog import RunLog
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import find_config, load_param_files
 
 
 @pytest.fixture(scope='module')

@@ -1,5 +1,5 @@
 """Lockstep: simulator + controller + trajectory on real DDS reproduce the offline runner
-(soft_arm_control.experiment.run) to rounding, and two runs are identical."""
+(soft_arm_control.studies.experiment.run) to rounding, and two runs are identical."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,12 +7,12 @@ import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from soft_arm_control.controller_node import ControllerNode
-from soft_arm_control.experiment import load, run
-from soft_arm_control.trajectory_node import TrajectoryNode
-from soft_arm_sim import topics
-from soft_arm_sim.bringup import STACK_TARGETS
-from soft_arm_sim.simulator_node import SimulatorNode
+from soft_arm_control.ros.controller_node import ControllerNode
+from soft_arm_control.studies.experiment import load, run
+from soft_arm_control.ros.trajectory_node import TrajectoryNode
+from soft_arm_sim.io import topics
+from soft_arm_control.stack.bringup import STACK_TARGETS
+from soft_arm_sim.ros.simulator_node import SimulatorNode
 
 from test_nodes import Harness
 

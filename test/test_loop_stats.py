@@ -6,9 +6,9 @@ from collections import deque
 
 import pytest
 
-from soft_arm_sim.loop_stats import LoopStats
-from soft_arm_sim.pacing import DeadlineLoop
-from soft_arm_sim.topics import answered_stamp, sigma_label
+from soft_arm_sim.core.loop_stats import LoopStats
+from soft_arm_sim.ros.pacing import DeadlineLoop
+from soft_arm_sim.io.topics import answered_stamp, sigma_label
 
 MS = 1_000_000
 
@@ -110,7 +110,7 @@ def test_pm_qos_request_is_held_until_closed():
 
     import rclpy.logging
 
-    from soft_arm_sim.ros_util import PM_QOS_DEVICE, hold_cpu_latency
+    from soft_arm_sim.ros.ros_util import PM_QOS_DEVICE, hold_cpu_latency
 
     class Stub:
         def get_logger(self):

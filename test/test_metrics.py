@@ -1,7 +1,7 @@
 """The model-free yardstick: the ideal error (26) and the tracking metrics."""
 import numpy as np
 
-from soft_arm_control.metrics import ideal_error, target_jumps, tracking_metrics
+from soft_arm_control.core.metrics import ideal_error, target_jumps, tracking_metrics
 
 
 def test_ideal_error_solves_26():

@@ -18,16 +18,16 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from soft_arm_control.controller import SynergyController
-from soft_arm_control.controller_node import ControllerNode
-from soft_arm_control.experiment import load
-from soft_arm_control.targets import Trajectory
-from soft_arm_control.trajectory_node import TrajectoryNode
-from soft_arm_sim import topics
-from soft_arm_sim.arm_model import ArmModel
-from soft_arm_sim.params import find_config
-from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS, after_discovery
-from soft_arm_sim.simulator_node import SimulatorNode, main as simulator_main
+from soft_arm_control.core.controller import SynergyController
+from soft_arm_control.ros.controller_node import ControllerNode
+from soft_arm_control.studies.experiment import load
+from soft_arm_control.core.targets import Trajectory
+from soft_arm_control.ros.trajectory_node import TrajectoryNode
+from soft_arm_sim.io import topics
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import find_config
+from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, after_discovery
+from soft_arm_sim.ros.simulator_node import SimulatorNode, main as simulator_main
 
 PARAM_FILES = [str(find_config('arm_planar')), str(find_config('planar_circle'))]
 

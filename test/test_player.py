@@ -13,9 +13,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from soft_arm_sim import bagio
-from soft_arm_sim.ros_util import LATCHED_QOS, STATE_QOS
-from soft_arm_sim.topics import CLOCK, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
+from soft_arm_sim.io import bagio
+from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.io.topics import CLOCK, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
 
 TICKS = 200
 SPACING_NS = 5_000_000     # 5 ms of log time between ticks: a 1 s bag
@@ -75,7 +75,7 @@ def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
     spinner.start()
     try:
         proc = subprocess.run(
-            [sys.executable, '-m', 'soft_arm_sim.player_node', '--ros-args',
+            [sys.executable, '-m', 'soft_arm_sim.ros.player_node', '--ros-args',
              '-p', f'bag:={bag}', '-p', f'rate:={RATE}', '-p', 'wait_for_subscribers:=1',
              '-p', 'start_delay_s:=0.5'],
             capture_output=True, text=True, timeout=WAIT_S)

@@ -4,7 +4,9 @@ import csv
 import numpy as np
 import pytest
 
-from soft_arm_control import experiment, reach
+from soft_arm_control.studies import experiment
+
+from soft_arm_control.studies import reach
 
 
 @pytest.fixture(scope='module')

@@ -12,16 +12,16 @@ from rclpy.duration import Duration
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from soft_arm_sim import bagio
-from soft_arm_sim.ros_util import STATE_QOS
-from soft_arm_sim.topics import JOINT_STATES, TYPES
+from soft_arm_sim.io import bagio
+from soft_arm_sim.ros.ros_util import STATE_QOS
+from soft_arm_sim.io.topics import JOINT_STATES, TYPES
 
 N_MESSAGES = 300
 WAIT_S = 20.0            # bound of every wait for discovery / the recorder (loaded machine)
 
 
 def start_recorder(tmp_path, run, *params):
-    cmd = [sys.executable, '-m', 'soft_arm_sim.recorder_node', '--ros-args',
+    cmd = [sys.executable, '-m', 'soft_arm_sim.ros.recorder_node', '--ros-args',
            '-p', f'bag_dir:={tmp_path}', '-p', f'run_name:={run}',
            '-p', f'topics:=[{JOINT_STATES}]']
     for p in params:

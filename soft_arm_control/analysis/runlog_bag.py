@@ -1,0 +1,133 @@
+"""A RunLog written as the bag the ROS stack records (exact topic contract; no rclpy).
+
+:func:`runlog_to_bag` turns an offline run into ``joint_states``, ``tip``, ``target``,
+``target/velocity``, ``sigma``, ``controller/tick`` and ``/diagnostics`` messages with
+the stamps and log times of a lockstep run, encoded in bulk from rosbags-serialised
+templates (:func:`~.cdr.fill_template`). Used by the tests and benchmarks of the bag
+analysis (:mod:`.analyze`): a bag of an offline run must give that run's metrics.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from soft_arm_sim.io import bagio
+from soft_arm_sim.io import topics as T
+from soft_arm_sim.core.arm_model import ArmModel
+
+from soft_arm_sim.io.cdr import cdr_layout, fill_template, multiarray_layout
+from soft_arm_control.core.runlog import RunLog
+
+LOG_EPOCH_NS = 1_700_000_000 * 10**9     # log time of the first state, ns since the epoch
+TICK_BATCH = 10                          # controller/tick rows per message
+
+
+def _tick_batches(rows: np.ndarray) -> list[bytes]:
+    """``controller/tick`` messages of TICK_BATCH rows each (dims ``tick``, ``field``)."""
+    ts = bagio.typestore().types
+    dim, w = ts['std_msgs/msg/MultiArrayDimension'], rows.shape[1]
+    out = []
+    for i in range(0, len(rows), TICK_BATCH):
+        r = rows[i:i + TICK_BATCH]
+        layout = ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim(label='tick', size=len(r), stride=len(r) * w),
+                 dim(label='field', size=w, stride=w)], data_offset=0)
+        out.append(bagio.serialize(ts[T.TYPES[T.TICK]](layout=layout, data=r.ravel()),
+                                   T.TYPES[T.TICK]))
+    return out
+
+
+def _templates(arm: ArmModel, k: int) -> dict:
+    """One rosbags-serialised example per written type, and its layout (numbers zero)."""
+    ts = bagio.typestore().types
+    hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
+                                    frame_id=T.BASE_FRAME)
+    zero_n = np.zeros(arm.n)
+    msgs = {
+        T.JOINT_STATES: ts[T.TYPES[T.JOINT_STATES]](header=hdr, name=list(arm.joint_names),
+                                                       position=zero_n, velocity=zero_n,
+                                                       effort=zero_n),
+        T.TIP: ts[T.TYPES[T.TIP]](header=hdr, point=ts['geometry_msgs/msg/Point'](0., 0., 0.)),
+        T.TARGET_VELOCITY: ts[T.TYPES[T.TARGET_VELOCITY]](
+            header=hdr, vector=ts['geometry_msgs/msg/Vector3'](0., 0., 0.)),
+    }
+    msgs[T.TARGET] = msgs[T.TIP]
+
+    def array(label, size):
+        dim = ts['std_msgs/msg/MultiArrayDimension'](label=label, size=size, stride=size)
+        return ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim], data_offset=0), data=np.zeros(size))
+
+    msgs[T.SIGMA] = array('sigma', k)
+    out = {}
+    for topic, msg in msgs.items():
+        raw = bagio.serialize(msg, T.TYPES[topic])
+        lay = multiarray_layout(raw) if topic == T.SIGMA else \
+            cdr_layout(raw, T.TYPES[topic])
+        out[topic] = (np.frombuffer(raw, np.uint8), lay)
+    return out
+
+
+def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9) -> Path:
+    """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
+    benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
+    sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
+    default), +220 µs after the batch's last state; segments split every ``segment_s``;
+    one final /diagnostics per node. Provenance ``config.params`` = the run's params."""
+    arm = ArmModel(log.params)
+    N, m, k = len(log), arm.m, log.sigma.shape[1]
+    tpl = _templates(arm, k)
+    stamp = np.round(np.asarray(log.t) * 1e9).astype(np.int64)
+    effort = np.vstack([np.zeros((1, arm.n)), log.tau[:-1]])
+    tick = np.zeros((N, len(T.TICK_FIELDS) + m + k))
+    tick[:, 0], tick[:, 1] = log.t, np.linalg.norm(log.xd - log.x, axis=1)
+    tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
+    tick[:, 3], tick[:, len(T.TICK_FIELDS):-k], tick[:, -k:] = log.clamped, log.xd, log.sigma
+    us = 1000
+    last_row = np.minimum(np.arange(TICK_BATCH - 1, N + TICK_BATCH - 1, TICK_BATCH), N - 1)
+    streams = [
+        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
+            'position': log.q, 'velocity': log.v, 'effort': effort})),
+        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x})),
+        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd})),
+        (T.TARGET_VELOCITY, stamp - 49 * us,
+         fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd})),
+        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma})),
+        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick)),
+    ]
+    events = sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
+                    for i, (topic, times, raws) in enumerate(streams)
+                    for t, raw in zip(times, raws))
+    end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * us
+    diag = _diagnostics(end, N, log)
+    now = [events[0][0]]
+    meta = bagio.provenance({'params': log.params})
+    meta['experiment'] = log.params.get('experiment.name', '')
+    wanted = {t: T.TYPES[t] for t in [s[0] for s in streams] + [T.DIAGNOSTICS]}
+    with bagio.SegmentedBagWriter(path, storage, segment_s, wanted, meta,
+                                  clock=lambda: now[0] * 1e-9) as w:
+        for log_ns, _, topic, raw in events + [(end, 0, T.DIAGNOSTICS, diag)]:
+            now[0] = log_ns
+            w.write(topic, log_ns, raw)
+    return Path(path)
+
+
+def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:
+    ts = bagio.typestore().types
+    sec, nsec = divmod(int(round(log.t[-1] * 1e9)), 10**9)
+    vals = {'simulator': {'states_published': N, 'sigma_received': N, 'watchdog_events': 0,
+                          'states_answered_in_time': N, 'sigma_dropped_wrong_length': 0,
+                          'sigma_dropped_nonfinite': 0, 'latency_median_ms': 0.21,
+                          'latency_p99_ms': 0.21, 'diverged': log.diverged},
+            'controller': {'ticks': N, 'targets_rejected_nonfinite': 0,
+                           'targets_rejected_frame': 0, 'states_rejected_names': 0,
+                           'states_rejected_length': 0, 'states_rejected_nonfinite': 0}}
+    status = [ts['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=0, name=name, message='runlog_to_bag', hardware_id='soft_arm',
+        values=[ts['diagnostic_msgs/msg/KeyValue'](key=key, value=str(v)) for key, v in kv.items()])
+        for name, kv in vals.items()]
+    hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec),
+                                    frame_id='')
+    return bagio.serialize(ts[T.TYPES[T.DIAGNOSTICS]](header=hdr, status=status),
+                           T.TYPES[T.DIAGNOSTICS])

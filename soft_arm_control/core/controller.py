@@ -1,0 +1,193 @@
+"""Operational-space control through the dynamically consistent synergy projector.
+
+The task-space law (22) with gravity (28),
+    f = Λ(a_des) + η + J_B^{+T}(Kq + Dq̇ + G),  a_des = ẍ_d + K_d(ẋ_d − ẋ) + K_p(x_d − x),
+mapped through the projector (19)/(20), σ = P_{S,B} Jᵀ f, τ = S σ, is computed without
+Λ, η or any explicit inverse, using J_B^{+T} Jᵀ = I and (25):
+
+    (J B⁻¹ S) σ = a_des − J̇q̇ + J B⁻¹ (C q̇ + G + K q + D q̇).
+
+With B = crba(q) Cholesky-factorised (Pinocchio's sparse factorisation) and
+Y = B⁻¹ Jᵀ (m solves), J B⁻¹ S = Yᵀ S and J B⁻¹ h = Yᵀ h. The closed loop is then the
+linear task dynamics (26), ë + K_d ė + K_p e = 0, exactly — as long as condition (12),
+rank(J B⁻¹ S) = m, holds.
+
+Singularities. At the straight pose (q = 0, where the paper starts) J loses rank and so
+does J B⁻¹ S. The m×m system is solved by damped least squares on its SVD,
+σ = Σ v_i s_i/(s_i² + λ²) u_iᵀ b, with a damping that is zero when the matrix is well
+conditioned and grows smoothly as it becomes singular (Nakamura & Hanafusa, Maciejewski):
+λ² = (λ_max s_max)² (1 − (ρ/ρ_0)²) for ρ = s_min/s_max < ρ_0, else 0. σ stays bounded
+through q = 0; away from singularities the law is exact.
+
+Sampled data. The law is continuous; the loop is not: σ is computed at t_k and held
+(zero-order hold) for the control period Δ while the arm's fast internal modes
+(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar) relax within that period, so the task acceleration
+averaged over the hold differs from a_des by O(Δ·‖B⁻¹D‖) — for the spatial arm
+(eig B⁻¹D ≈ 3.8·10⁵ s⁻¹, Δ‖B⁻¹D‖ ≈ 380) that alone moves the tip centimetres off (26).
+With ``sampling.hold_s`` = Δ > 0 the controller asks for a_des as the *mean* acceleration
+over the hold of one linearly implicit Euler step of eq. (1) with B frozen and the elastic
+forces implicit: (B + Δ D + Δ² K) ā = τ − h − Δ K q̇. This replaces B by
+B̃ = B + Δ D + Δ² K (dense Cholesky) and h by h + Δ K q̇ in the formula above, and is
+the exact law again as Δ → 0. Measured at 1 kHz from a bent pose (test_controller.py,
+max deviation from (26) over 2 s): planar 1.1 mm → 0.14 mm (identity), spatial
+0.26 m → 6 mm (J(q̄)ᵀ). (B + Δ/2 D + Δ²/8 K, the small-Δ midpoint rule, is worse for
+the stiff spatial modes: 14 mm.)
+``sampling.hold_s = 0`` gives the paper's continuous law unchanged.
+
+Reach. (27) leaves the 1 m arm's reach for ≈ 15 % of every period, where exact tracking
+is impossible. The target's distance r from the base is saturated smoothly, r ↦ φ(r)
+(identity up to R − w, then R − w + w·tanh((r − R + w)/w) < R, C² at the junction),
+R = ``reach.clamp_ratio`` × arm length, w = ``reach.blend_m``; its velocity and
+acceleration are mapped exactly (chain rule), so the controller tracks a C² reference
+that stays in reach and eq. (26) holds for it. Targets beyond R − w are flagged.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack
+
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import Param, check_spd, matrix_param, resolve
+
+from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
+
+CONTROL_PARAMS = [
+    Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values', lo=-1e6,
+          hi=1e6),
+    Param('gains.kd', [math.sqrt(2.0)], 'K_d, 1/s: 1, m or m·m values', lo=-1e6, hi=1e6),
+    Param('singularity.ratio', 0.002, 'ρ_0: damping starts below s_min/s_max = ρ_0 of J B⁻¹ S',
+          lo=0.0, hi=1.0),
+    Param('singularity.damping', 0.01, 'λ_max / s_max: damping at the exact singularity',
+          lo=0.0, hi=10.0),
+    Param('reach.clamp_ratio', 0.995, 'R / arm length: targets are kept within radius R',
+          lo=0.1, hi=1.0),
+    Param('reach.blend_m', 0.02, 'width of the smooth (C²) saturation below R, m', lo=1e-4,
+          hi=1.0),
+    Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
+    Param('sampling.hold_s', 0.0, 'zero-order-hold period Δ of σ, s, compensated as in the '
+          'module doc; 0: the continuous law', lo=0.0, hi=1.0),
+]
+
+
+@dataclass
+class Command:
+    """One tick's output. ``sigma`` is never NaN: a non-finite result gives zeros and
+    ``finite = False``."""
+
+    sigma: np.ndarray
+    tau: np.ndarray
+    x: np.ndarray
+    x_target: np.ndarray     # the (possibly clamped) target used, m
+    clamped: bool
+    saturated: bool
+    cond: float              # s_max/s_min of J B⁻¹ S (inf when singular)
+    damping: float           # λ used, units of J B⁻¹ S
+    finite: bool
+
+
+def gain_matrix(value, m: int, key: str) -> np.ndarray:
+    return check_spd(matrix_param(value, m, key), key)
+
+
+class SynergyController:
+    """σ from (q, q̇) and (x_d, ẋ_d, ẍ_d), eqs. (19), (20), (22), (28)."""
+
+    def __init__(self, arm: ArmModel, params: dict | None = None):
+        p = resolve(CONTROL_PARAMS, params)
+        self.arm = arm
+        self.synergy = Synergy(arm, params)
+        m = arm.m
+        self.Kp = gain_matrix(p['gains.kp'], m, 'gains.kp')
+        self.Kd = gain_matrix(p['gains.kd'], m, 'gains.kd')
+        self.rho0 = p['singularity.ratio']
+        self.lam_rel = p['singularity.damping']
+        self.reach = p['reach.clamp_ratio'] * arm.length
+        self.blend = min(p['reach.blend_m'], 0.5 * self.reach)
+        self.sigma_max = p['limits.sigma_max']
+        hold = p['sampling.hold_s']
+        self.hold = hold
+        self._B_shift = hold * arm.D + hold * hold * arm.K              # B̃ − B
+        Kv = hold * arm.K                                                 # h̃ − h = Δ K q̇
+        self._kv = np.diag(Kv).copy() if np.count_nonzero(Kv - np.diag(np.diag(Kv))) == 0 else Kv
+        self.params = {**p, **resolve(SYNERGY_PARAMS, params)}
+
+    # -- target --------------------------------------------------------------------
+    def clamp(self, xd, vd, ad):
+        """The target mapped into the reach sphere by :func:`saturate_radius`."""
+        return saturate_radius(xd, vd, ad, self.reach, self.blend)
+
+    # -- the law -------------------------------------------------------------------
+    def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
+        if not math.isfinite(float(A.sum() + b.sum())):        # NaN/inf anywhere
+            return np.full(len(b), np.nan), math.inf, 0.0
+        U, s, Vt, info = lapack.dgesvd(A)                     # m×m: LAPACK, no wrapper cost
+        smax, smin = s[0], s[-1]
+        rho = smin / smax if smax > 0 else 0.0
+        lam2 = 0.0
+        if rho < self.rho0:
+            lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
+        if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
+            return np.full(len(b), np.nan), math.inf, 0.0
+        sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
+        cond = smax / smin if smin > 0 else math.inf
+        return sigma, cond, math.sqrt(lam2)
+
+    def command(self, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
+                vd: np.ndarray | None = None, ad: np.ndarray | None = None) -> Command:
+        """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s²)."""
+        arm = self.arm
+        zero = np.zeros(arm.m)
+        vd = zero if vd is None else vd
+        ad = zero if ad is None else ad
+        xd, vd, ad, clamped = self.clamp(xd, vd, ad)
+        t = arm.task_terms(q, v, factorise=self.hold == 0.0)
+        h = t.nle + arm.elastic(q, v)                    # C q̇ + G + K q + D q̇
+        if self.hold == 0.0:
+            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
+        else:                                            # B̃⁻¹ Jᵀ, see "Sampled data"
+            c, info = lapack.dpotrf(arm.data.M + self._B_shift, lower=0, clean=0)
+            Y = lapack.dpotrs(c, t.J.T)[0] if info == 0 else np.full(t.J.T.shape, np.nan)
+            h = h + (self._kv * v if self._kv.ndim == 1 else self._kv @ v)
+        S = self.synergy.matrix(t.J)
+        A = Y.T @ S                                      # J B⁻¹ S, eq. (12)
+        a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
+        sigma, cond, lam = self.solve(A, a_des - t.Jdot_qdot + Y.T @ h)
+        saturated = False
+        if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
+            sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)
+            saturated = True
+        finite = bool(np.all(np.isfinite(sigma)))
+        if not finite:
+            sigma = np.zeros(arm.m)
+        return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite)
+
+    def projector(self, q: np.ndarray) -> np.ndarray:
+        """P_{S,B}(q) = (J B⁻¹ S)⁻¹ J B⁻¹, eq. (19) (for tests and analysis; k×n)."""
+        J = self.arm.jacobian(q)
+        B = self.arm.mass_matrix(q)
+        S = self.synergy.matrix(J)
+        JBinv = np.linalg.solve(B, J.T).T
+        return np.linalg.solve(JBinv @ S, JBinv)
+
+
+def saturate_radius(xd: np.ndarray, vd: np.ndarray, ad: np.ndarray, R: float, w: float):
+    """(x_c, ẋ_c, ẍ_c, flagged): x_c = φ(|x_d|) x_d/|x_d| with φ as in the module doc."""
+    r = math.sqrt(float(xd @ xd))
+    r0 = R - w
+    if r <= r0:
+        return xd, vd, ad, False
+    th = math.tanh((r - r0) / w)
+    phi, d1, d2 = r0 + w * th, 1.0 - th * th, -2.0 * th * (1.0 - th * th) / w
+    u = xd / r
+    rd = u @ vd                                   # ṙ
+    ud = (vd - u * rd) / r                        # u̇
+    rdd = ud @ vd + u @ ad                        # r̈
+    udd = (ad - ud * rd - u * rdd) / r - (vd - u * rd) * rd / (r * r)
+    xc = phi * u
+    vc = d1 * rd * u + phi * ud
+    ac = (d2 * rd * rd + d1 * rdd) * u + 2.0 * d1 * rd * ud + phi * udd
+    return xc, vc, ac, True

@@ -1,0 +1,78 @@
+"""A run as arrays — what the offline runner logs and what the bag analysis rebuilds.
+
+Both producers fill the same :class:`RunLog`; metrics and figures take only a RunLog,
+so an offline run and a recorded bag are measured by the same code.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from soft_arm_sim.core.arm_model import ArmModel
+
+from soft_arm_control.core.controller import gain_matrix
+from soft_arm_control.core.metrics import finite_or_none, tracking_metrics
+
+ARRAYS = ('t', 'q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')
+
+
+@dataclass
+class RunLog:
+    """Samples at the control instants. t (s); q (rad), v (rad/s): len×n; x tip, xd
+    target (unclamped), vd target velocity: len×m (m, m/s); sigma: len×k; tau: len×n
+    (N·m); cond of J B⁻¹ S; clamped flag. ``params``: the merged parameters of the run."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    xd: np.ndarray
+    vd: np.ndarray
+    sigma: np.ndarray
+    tau: np.ndarray
+    cond: np.ndarray
+    clamped: np.ndarray
+    params: dict = field(default_factory=dict)
+    diverged: bool = False
+    message: str = ''
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def arm(self) -> ArmModel:
+        return ArmModel(self.params)
+
+    def metrics(self, arm: ArmModel | None = None) -> dict:
+        """Tracking metrics (see :func:`tracking_metrics`) plus loop facts of the run."""
+        arm = arm or self.arm()
+        Kp = gain_matrix(self.params.get('gains.kp', [1.0]), arm.m, 'gains.kp')
+        Kd = gain_matrix(self.params.get('gains.kd', [2 ** 0.5]), arm.m, 'gains.kd')
+        xdot0 = arm.jacobian(self.q[0]) @ self.v[0]
+        out = tracking_metrics(self.t, self.x, self.xd, self.vd[0] - xdot0, Kp, Kd, arm.length,
+                               vd=self.vd)
+        dt = np.diff(self.t)
+        out.update({
+            'control_rate_hz': float(1.0 / np.median(dt)) if len(dt) else None,
+            'diverged': bool(self.diverged),
+            'synergy': self.params.get('synergy.family', 'jacobian'),
+            'max_abs_sigma': float(np.max(np.abs(self.sigma))),
+            'max_abs_tau_Nm': float(np.max(np.abs(self.tau))),
+            'clamped_fraction': float(np.mean(self.clamped)),
+            'median_cond_JBinvS': finite_or_none(float(np.median(self.cond))),
+        })
+        if self.message:
+            out['message'] = self.message
+        return out
+
+    def save(self, path) -> None:
+        np.savez_compressed(path, **{k: getattr(self, k) for k in ARRAYS},
+                            params=json.dumps(self.params), diverged=self.diverged,
+                            message=self.message)
+
+    @classmethod
+    def load(cls, path) -> 'RunLog':
+        z = np.load(path, allow_pickle=False)
+        return cls(**{k: z[k] for k in ARRAYS}, params=json.loads(str(z['params'])),
+                   diverged=bool(z['diverged']), message=str(z['message']))

@@ -1,0 +1,92 @@
+"""``soft-arm-bench-stack``: figures of the process stack (prints, asserts nothing).
+
+Runs ``soft-arm-launch planar_circle`` in real time and in lockstep (recorder on) for
+``--duration`` s and prints per run: the fraction of states answered by a σ before the
+next state and the state → σ latency (median / p99, ms) from the simulator's
+/diagnostics and from the bag's log times, the RMS tip error, and the CPU of the stack
+(user + sys of the node processes / wall: % of one core and of both cores). Then two
+bare-rclpy floors (:mod:`~soft_arm_control.stack.bench_floor`): the round-trip latency of a 40-joint
+JointState between two processes, and the real-time loop without physics.
+Numbers measured on a shared, loaded machine are noisy.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+from soft_arm_control.stack.bench_floor import paced_floor, rclpy_floor
+from soft_arm_control.stack.bringup import STACK_TARGETS, launch
+
+def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
+    m = res.metrics or {}
+    loop = m.get('loop') or {}
+    states = loop.get('states') or 0
+    answered = (states - 1 - loop.get('missed_cycles', 0)) / max(states - 1, 1) if states else None
+    in_time = loop.get('sim_in_time_fraction')                   # of one /diagnostics
+    cores = os.cpu_count() or 1
+    cpu = 100.0 * res.cpu_s / max(res.wall_s, 1e-9)
+    print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall (start-up '
+          f'included), bag {res.bag}')
+    if res.bag is not None:
+        from soft_arm_sim.io.bagio import iter_raw
+        logs = [t for *_, t, _ in iter_raw(res.bag, ['joint_states'])]
+        if logs:
+            print(f'  the loop: first → last state in {(max(logs) - min(logs)) * 1e-9:.1f} s wall '
+                  '(recorder log times)')
+    print(f'  states {states}; answered before the next state: simulator /diagnostics '
+          + (f'{100 * in_time:.1f} %' if in_time is not None else 'n/a')
+          + ', bag log times (includes the recorder\'s own lag) '
+          + (f'{100 * answered:.1f} %' if answered is not None else 'n/a'))
+    print(f'  state→σ latency, simulator /diagnostics: median '
+          f'{loop.get("sim_latency_median_ms")} ms, p99 {loop.get("sim_latency_p99_ms")} ms')
+    print(f'  state→σ latency, bag log times: median {loop.get("latency_median_ms")} ms, '
+          f'p99 {loop.get("latency_p99_ms")} ms')
+    print(f'  RMS tip error {m.get("rms_error_m")} m (ideal (26): {m.get("ideal_rms_error_m")} m'
+          + (f'; offline runner {offline_rms} m, ratio {m["rms_error_m"] / offline_rms:.6f}'
+             if offline_rms and m.get('rms_error_m') is not None else '') + ')')
+    print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores; '
+          'per node (s): ' + ', '.join(f'{n} {c:.1f}' for n, c in res.node_cpu_s.items()))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='soft-arm-bench-stack', description=__doc__.split('\n')[0])
+    ap.add_argument('--duration', type=float, default=60.0, help='s of simulation time per run')
+    ap.add_argument('--bag-dir', default=None, help='bags go here (default: a temp folder)')
+    ap.add_argument('--floor-count', type=int, default=2000, help='round trips of the floor')
+    ap.add_argument('--floor-compute-us', type=float, default=150.0,
+                    help="busy work of the real-time floor's responder, µs (the controller's "
+                    'median tick)')
+    ap.add_argument('--no-realtime', action='store_true',
+                    help='the stack without SCHED_FIFO priorities (soft-arm-launch --no-realtime)')
+    a = ap.parse_args(argv)
+    bag_dir = a.bag_dir or tempfile.mkdtemp(prefix='soft_arm_bench_')
+    stamp = time.strftime('%Y%m%d_%H%M%S')
+    code = 0
+    from soft_arm_control.studies import experiment         # the same config offline
+    offline_rms = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS},
+                                 a.duration).metrics()['rms_error_m']
+    for label, lockstep in (('real time', False), ('lockstep', True)):
+        res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,
+                     realtime=not a.no_realtime,
+                     run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',
+                     out=open(os.devnull, 'w'))
+        report(label, res, a.duration, offline_rms)
+        code = code or res.code
+    med, p99 = rclpy_floor(a.floor_count)
+    print(f'bare rclpy floor, 40-joint JointState round trip between two processes: '
+          f'median {med:.3f} ms, p99 {p99:.3f} ms ({a.floor_count} round trips)')
+    if not a.no_realtime:
+        f = paced_floor(int(a.duration * 1000), compute_s=a.floor_compute_us * 1e-6)
+        print(f'bare rclpy floor of the real-time loop (1 kHz 20-joint JointState, an answer '
+              f'after {a.floor_compute_us:g} µs of busy work, a 10-ms taker of both, SCHED_FIFO,'
+              f' no physics): answered before the next state {100 * f["in_time"]:.1f} %, '
+              f'latency median {f["latency_median_ms"]:.3f} ms, p99 {f["latency_p99_ms"]:.3f} ms')
+    print('(shared machine: timings are noisy)')
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

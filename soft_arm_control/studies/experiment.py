@@ -1,0 +1,133 @@
+"""Offline closed loop — the ROS stack's loop without ROS (no rclpy import).
+
+``soft-arm-experiment NAME --out DIR`` runs experiment ``config/NAME.yaml`` the way the
+nodes do: the controller computes σ once per published state (``sim.publish_rate_hz``),
+the simulator holds τ = Sσ (zero-order hold) over ``sim.step_s`` plant steps. It writes
+``DIR/metrics.json``, ``DIR/run.npz`` (the :class:`RunLog`) and the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import Divergence, Plant
+from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
+
+from soft_arm_control.core.controller import SynergyController
+from soft_arm_control.core.runlog import RunLog
+from soft_arm_control.core.targets import Trajectory
+
+EXPERIMENT_PARAMS = [Param('experiment.duration_s', 60.0, 'run length, s', lo=0.0, hi=1e6),
+                     Param('experiment.name', '', 'experiment name (set by the loader)')]
+
+
+def load(name: str, overrides: dict | None = None) -> dict:
+    """Merged, namespaced parameters of every component of experiment ``name``."""
+    merged: dict = {}
+    for node in ('experiment', 'trajectory', 'simulator', 'controller'):
+        merged.update(experiment_params(name, node, overrides))
+    merged['experiment.name'] = str(name)
+    return merged
+
+
+def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
+    """Run the closed loop; a diverging plant or controller stops the run and says so.
+
+    ``stop(i, t, x, xd) -> bool``, if given, is asked after each control tick i (time t s,
+    tip x and target x_d, m); True ends the run there (e.g. a reached target)."""
+    arm = ArmModel(params)
+    plant = Plant(arm, params)
+    ctrl = SynergyController(ArmModel(params), params)
+    traj = Trajectory(arm.m, params)
+    if duration is None:
+        duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
+    period = 1.0 / plant.publish_rate_hz
+    substeps = int(round(period / plant.h))
+    if abs(substeps * plant.h - period) > 1e-9:
+        raise ConfigError(f'sim.publish_rate_hz: the control period {period} s must be a whole '
+                          f'number of plant steps sim.step_s = {plant.h} s')
+    N = int(round(duration / period))
+    period_ns = int(round(period * 1e9))       # state stamps k·period, as the simulator
+    n, m = arm.n, arm.m
+    log = {k: np.zeros((N, d)) for k, d in (('q', n), ('v', n), ('x', m), ('xd', m), ('vd', m),
+                                            ('sigma', m), ('tau', n))}
+    cond, clamped, t = np.zeros(N), np.zeros(N, dtype=bool), np.arange(N) * period
+    diverged, message, i = False, '', 0
+    try:
+        for i in range(N):
+            xd, vd, ad = traj.at_state(i * period_ns)
+            cmd = ctrl.command(plant.q, plant.v, xd, vd, ad)
+            if not cmd.finite:
+                raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
+            log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, cmd.x
+            log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, cmd.tau
+            cond[i], clamped[i] = cmd.cond, cmd.clamped
+            if stop is not None and stop(i, t[i], cmd.x, xd):
+                i += 1
+                break
+            for _ in range(substeps):
+                plant.step(cmd.tau)
+        else:
+            i = N
+    except Divergence as exc:
+        diverged, message = True, str(exc)
+    keep = slice(0, max(i, 1))
+    return RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
+                  diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
+
+
+def run_and_report(name: str, out: Path, overrides: dict | None = None,
+                   duration: float | None = None, figures: bool = True) -> dict:
+    """Run experiment ``name``, write metrics.json, run.npz and figures into ``out``."""
+    params = load(name, overrides)
+    t0 = time.perf_counter()
+    log = run(params, duration)
+    wall = time.perf_counter() - t0
+    metrics = log.metrics()
+    metrics.update({'experiment': str(name), 'wall_time_s': wall,
+                    'integrator': params.get('sim.integrator', 'ros2')})
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    log.save(out / 'run.npz')
+    if figures:
+        from soft_arm_control.analysis.figures import all_figures
+        all_figures(log, out)
+    return metrics
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='soft-arm-experiment', description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('name', help='experiment: a config/<name>.yaml or a path')
+    ap.add_argument('--out', type=Path, required=True, help='output folder')
+    ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                    help='override a parameter, e.g. synergy.family=identity (repeatable)')
+    ap.add_argument('--duration', type=float, help='override experiment.duration_s, s')
+    ap.add_argument('--no-figures', action='store_true')
+    ap.add_argument('--urdf', type=Path, metavar='PATH',
+                    help='also write the URDF of the experiment\'s arm (robot_description)')
+    args = ap.parse_args(argv)
+    try:
+        if args.urdf:
+            args.urdf.parent.mkdir(parents=True, exist_ok=True)
+            args.urdf.write_text(ArmModel(load(args.name, parse_overrides(args.set))).urdf)
+        metrics = run_and_report(args.name, args.out, parse_overrides(args.set), args.duration,
+                                 not args.no_figures)
+    except ConfigError as exc:
+        print(f'soft-arm-experiment: configuration error: {exc}', file=sys.stderr)
+        return 2
+    print(json.dumps(metrics, indent=2))
+    if metrics['diverged']:
+        print(f'soft-arm-experiment: run diverged: {metrics.get("message")}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

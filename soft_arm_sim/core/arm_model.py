@@ -1,0 +1,166 @@
+"""Pseudo-rigid-body soft arm, eq. (1): B(q)q̈ + C(q,q̇)q̇ + G(q) + Kq + Dq̇ = τ.
+
+The arm is built from its ``arm.*`` parameters into a URDF (:mod:`soft_arm_sim.core.urdf`)
+and from that URDF into a Pinocchio model: one model for the simulator, the
+controller and ``robot_description``. The task is the tip position, eq. (2):
+x = h(q) ∈ R^m (m = 2 planar: x, y; m = 3 spatial: x, y, z), in the base frame, m.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from soft_arm_sim.core.params import ConfigError, Param, check_spd, matrix_param, resolve
+from soft_arm_sim.core.urdf import arm_urdf, joint_names
+
+ARM_PARAMS = [
+    Param('arm.type', 'planar', 'planar (Sec. IV) or spatial (Sec. V)', choices=('planar', 'spatial')),
+    Param('arm.n_links', 20, 'number of rigid links N', lo=1, hi=500),
+    Param('arm.link_length', 0.05, 'length of each link, m', lo=1e-4, hi=10.0),
+    Param('arm.link_mass', 0.05, 'mass of each link (uniform thin rod), kg', lo=1e-6, hi=100.0),
+    Param('arm.stiffness', [0.05], 'K, N·m/rad: 1 value (·I), n (diagonal) or n·n (full)'),
+    Param('arm.damping', [0.005], 'D, N·m·s/rad: 1 value (·I), n (diagonal) or n·n (full)'),
+    Param('arm.gravity', [0.0, 0.0, 0.0], 'gravity acceleration in the base frame, m/s²', length=3,
+          lo=-100.0, hi=100.0),
+    Param('arm.joint_order', 'pitch_first', 'spatial arm: which joint of a segment comes first',
+          choices=('pitch_first', 'yaw_first')),
+    Param('arm.link_radius', 0.01, 'link radius for visualisation only, m', lo=0.0, hi=1.0),
+]
+
+
+@dataclass
+class TaskTerms:
+    """Everything one control tick needs at (q, q̇); B is factorised in ``arm.data``."""
+
+    x: np.ndarray          # tip position h(q), m
+    xdot: np.ndarray       # tip velocity J q̇, m/s
+    J: np.ndarray          # task Jacobian ∂h/∂q, m×n, m/rad
+    Jdot_qdot: np.ndarray  # J̇ q̇, m/s²
+    nle: np.ndarray        # C(q,q̇)q̇ + G(q), N·m
+
+
+class ArmModel:
+    """The arm's dynamics through Pinocchio. Units: rad, rad/s, N·m, m."""
+
+    def __init__(self, params: dict | None = None):
+        p = resolve(ARM_PARAMS, params)
+        self.params = p
+        self.type = p['arm.type']
+        self.n_links = p['arm.n_links']
+        self.link_length = p['arm.link_length']
+        self.length = self.n_links * self.link_length
+        self.joint_order = p['arm.joint_order']
+        self.urdf = arm_urdf(self.type, self.n_links, self.link_length, p['arm.link_mass'],
+                             self.joint_order, p['arm.link_radius'])
+        self.model = pin.buildModelFromXML(self.urdf)
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        self.m = 2 if self.type == 'planar' else 3
+        self.joint_names = joint_names(self.type, self.n_links, self.joint_order)
+        assert list(self.model.names)[1:] == self.joint_names, 'URDF joint order changed'
+        self.K = check_spd(matrix_param(p['arm.stiffness'], self.n, 'arm.stiffness'), 'arm.stiffness')
+        self.D = check_spd(matrix_param(p['arm.damping'], self.n, 'arm.damping'), 'arm.damping',
+                           allow_zero=True)
+        diagonal = not (np.count_nonzero(self.K - np.diag(np.diag(self.K))) or
+                        np.count_nonzero(self.D - np.diag(np.diag(self.D))))
+        self._kd = (np.diag(self.K).copy(), np.diag(self.D).copy()) if diagonal else None
+        g = np.asarray(p['arm.gravity'])
+        if self.type == 'planar' and abs(g[2]) > 0:
+            raise ConfigError('arm.gravity: the planar arm moves in the x-y plane; a z '
+                              'component would act on no joint (use 0)')
+        self.model.gravity = pin.Motion(g, np.zeros(3))
+        self.tip_frame = self.model.getFrameId('tip')
+        self._rows = slice(0, self.m)
+        self._zero = np.zeros(self.n)
+        self._link_frames = [self.model.getFrameId(f'link_{i}') for i in range(self.n_links)]
+
+    # -- kinematics -----------------------------------------------------------------
+    def tip(self, q: np.ndarray) -> np.ndarray:
+        """x = h(q), eq. (2), m."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tip_frame].translation[self._rows].copy()
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J(q) = ∂h/∂q (m×n), eq. (2)."""
+        Jf = pin.computeFrameJacobian(self.model, self.data, q, self.tip_frame,
+                                      pin.LOCAL_WORLD_ALIGNED)
+        return Jf[self._rows].copy()
+
+    def jdot_qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """J̇(q,q̇) q̇ (m,), the tip's classical acceleration at q̈ = 0, m/s²."""
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero)
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, self.tip_frame,
+                                                pin.LOCAL_WORLD_ALIGNED)
+        return acc.linear[self._rows].copy()
+
+    def points(self, q: np.ndarray) -> np.ndarray:
+        """Base, every joint and the tip in the base frame ((N+1)×3), m."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        pts = [np.zeros(3)] + [self.data.oMf[f].translation.copy() for f in self._link_frames[1:]]
+        pts.append(self.data.oMf[self.tip_frame].translation.copy())
+        return np.array(pts)
+
+    # -- dynamics -------------------------------------------------------------------
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """B(q) (n×n), symmetric positive definite, kg·m²."""
+        M = pin.crba(self.model, self.data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def nle(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """C(q,q̇)q̇ + G(q), N·m."""
+        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q), N·m."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """C(q,q̇) with Ḃ − 2C skew-symmetric (Pinocchio's factorisation)."""
+        return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+
+    def elastic(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """K q + D q̇ (N·m); elementwise when K and D are diagonal (the usual case)."""
+        if self._kd is not None:
+            return self._kd[0] * q + self._kd[1] * v
+        return self.K @ q + self.D @ v
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """q̈ from eq. (1), rad/s²."""
+        return pin.aba(self.model, self.data, q, v, tau - self.K @ q - self.D @ v).copy()
+
+    def energy(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+        """(kinetic, potential) energy, J; potential = gravity + elastic ½qᵀKq."""
+        kin = 0.5 * v @ self.mass_matrix(q) @ v
+        grav = pin.computePotentialEnergy(self.model, self.data, q)
+        return float(kin), float(grav + 0.5 * q @ self.K @ q)
+
+    def task_terms(self, q: np.ndarray, v: np.ndarray, factorise: bool = True) -> TaskTerms:
+        """x, ẋ, J, J̇q̇ and C q̇ + G at (q, q̇); B = crba(q) is computed (upper triangle in
+        ``self.data.M``) and, with ``factorise``, left Cholesky-factorised in ``self.data``
+        for :meth:`solve_B` (the fewest Pinocchio calls for one tick)."""
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v, self._zero)
+        pin.updateFramePlacement(model, data, self.tip_frame)
+        x = data.oMf[self.tip_frame].translation[self._rows].copy()
+        xdot = pin.getFrameVelocity(model, data, self.tip_frame, pin.LOCAL_WORLD_ALIGNED).linear
+        jdq = pin.getFrameClassicalAcceleration(model, data, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)
+        J = pin.computeFrameJacobian(model, data, q, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)
+        nle = pin.nonLinearEffects(model, data, q, v).copy()
+        pin.crba(model, data, q)
+        if factorise:
+            pin.cholesky.decompose(model, data)
+        return TaskTerms(x, xdot[self._rows].copy(), J[self._rows].copy(),
+                         jdq.linear[self._rows].copy(), nle)
+
+    def solve_B(self, rhs: np.ndarray) -> np.ndarray:
+        """B⁻¹ rhs (vector or n×k) with the factorisation left by :meth:`task_terms`."""
+        if rhs.ndim == 1:
+            return pin.cholesky.solve(self.model, self.data, rhs)
+        return np.column_stack([pin.cholesky.solve(self.model, self.data, np.ascontiguousarray(c))
+                                for c in rhs.T])
+
+    def rest_reach(self) -> float:
+        """Distance from the base the tip can reach at most (arm length), m."""
+        return self.length

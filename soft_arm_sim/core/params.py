@@ -1,0 +1,241 @@
+"""Configuration as data: parameter specs, ROS parameter files, validation.
+
+Every physical and control constant of the stack is a ROS parameter. Each module that
+needs constants declares them once as a list of :class:`Param` specs (key, default,
+unit, allowed range). The same specs are used
+
+* by the ROS nodes, which declare every spec as a ROS parameter, and
+* by the offline tools, which read the same ``config/*.yaml`` ROS parameter files
+  with :func:`load_param_files` (``/**`` wildcard section first, then the node's own
+  section; later files override earlier ones, as ``--params-file`` does).
+
+:func:`resolve` checks every value against its spec and raises :class:`ConfigError`
+naming the bad key and the allowed range.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type or out of range."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """Spec of one parameter: ``key`` (dotted), ``default``, ``doc`` with unit.
+
+    ``lo``/``hi`` bound a number (or each element of a list), ``choices`` a string,
+    ``length`` a list (an int, or a tuple of allowed lengths; ``None``: any).
+    """
+
+    key: str
+    default: Any
+    doc: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    length: Any = None
+
+    def allowed(self) -> str:
+        parts = []
+        if self.choices is not None:
+            parts.append('one of ' + ', '.join(self.choices))
+        if self.lo is not None or self.hi is not None:
+            lo = '-inf' if self.lo is None else repr(self.lo)
+            hi = 'inf' if self.hi is None else repr(self.hi)
+            parts.append(f'in [{lo}, {hi}]')
+        if self.length is not None:
+            parts.append(f'length {self.length}')
+        return ' and '.join(parts) or 'any value'
+
+
+def _check_number(spec: Param, value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{where}: expected a number ({spec.allowed()}), got {value!r}')
+    x = float(value)
+    if not math.isfinite(x) or (spec.lo is not None and x < spec.lo) or \
+            (spec.hi is not None and x > spec.hi):
+        raise ConfigError(f'{where} = {value!r} is out of range: must be {spec.allowed()}')
+    return x
+
+
+def check_value(spec: Param, value: Any) -> Any:
+    """Return ``value`` checked against ``spec`` (ints kept, lists as float lists)."""
+    key = spec.key
+    if spec.choices is not None:
+        if value not in spec.choices:
+            raise ConfigError(f'{key} = {value!r} is not allowed: must be {spec.allowed()}')
+        return value
+    if isinstance(spec.default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f'{key}: expected a string, got {value!r}')
+        return value
+    if isinstance(spec.default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f'{key}: expected true or false, got {value!r}')
+        return value
+    if isinstance(spec.default, (list, tuple)):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f'{key}: expected a list of numbers, got {value!r}')
+        if isinstance(spec.length, int) and len(value) != spec.length or \
+                isinstance(spec.length, tuple) and len(value) not in spec.length:
+            raise ConfigError(f'{key} has {len(value)} elements: must have {spec.length}')
+        if value and isinstance(value[0], str):
+            return list(value)
+        return [_check_number(spec, v, f'{key}[{i}]') for i, v in enumerate(value)]
+    x = _check_number(spec, value, key)
+    if isinstance(spec.default, int):
+        if x != int(x):
+            raise ConfigError(f'{key} = {value!r}: must be a whole number {spec.allowed()}')
+        return int(x)
+    return x
+
+
+def resolve(specs: Iterable[Param], values: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Validated ``{key: value}`` for ``specs``, defaults filled in.
+
+    Keys of other namespaces (the first dotted component) are ignored, so one merged
+    parameter set can feed every component. Raises :class:`ConfigError` for a key of one
+    of ``specs``' namespaces that no spec names (a typo must not be silently ignored)
+    or for a value out of its allowed range.
+    """
+    specs = list(specs)
+    values = dict(values or {})
+    known = {s.key for s in specs}
+    spaces = {s.key.split('.')[0] for s in specs}
+    unknown = sorted(k for k in values if k not in known and k.split('.')[0] in spaces)
+    if unknown:
+        raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
+                          + ', '.join(sorted(known)))
+    return {s.key: check_value(s, values.get(s.key, s.default)) for s in specs}
+
+
+def flatten(tree: dict, prefix: str = '') -> dict[str, Any]:
+    """Nested YAML mapping to ROS-style dotted keys."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f'{prefix}{k}'
+        if isinstance(v, dict):
+            out.update(flatten(v, key + '.'))
+        else:
+            out[key] = v
+    return out
+
+
+def config_dir() -> Path:
+    """The ``config/`` folder: the source tree's, else the installed share folder."""
+    here = Path(__file__).resolve().parents[2] / 'config'
+    if here.is_dir():
+        return here
+    for prefix in [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        cand = Path(prefix) / 'share' / 'soft_arm' / 'config'
+        if prefix and cand.is_dir():
+            return cand
+    raise ConfigError('cannot find the soft_arm config/ folder')
+
+
+def find_config(name: str | os.PathLike) -> Path:
+    """A config file by path, or by name (with or without ``.yaml``) in config_dir()."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    cand = config_dir() / (p.name if p.suffix == '.yaml' else p.name + '.yaml')
+    if cand.is_file():
+        return cand
+    raise ConfigError(f'config file {name!s} not found (looked in {config_dir()})')
+
+
+def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """``{node_name: {dotted_key: value}}`` of one ROS parameter file."""
+    with open(path, encoding='utf-8') as fh:
+        tree = yaml.safe_load(fh) or {}
+    out = {}
+    for node, section in tree.items():
+        if not isinstance(section, dict) or 'ros__parameters' not in section:
+            raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
+        out[str(node).lstrip('/')] = flatten(section['ros__parameters'] or {})
+    return out
+
+
+def load_param_files(paths: Sequence[str | os.PathLike], node: str) -> dict[str, Any]:
+    """Parameters ``node`` receives from ``paths`` (as ``--params-file`` in order)."""
+    merged: dict[str, Any] = {}
+    for path in paths:
+        sections = read_param_file(path)
+        merged.update(sections.get('**', {}))
+        merged.update(sections.get(node, {}))
+    return merged
+
+
+def experiment_files(name: str | os.PathLike) -> list[Path]:
+    """Parameter files of an experiment: its ``arm_file`` first, then itself."""
+    path = find_config(name)
+    shared = read_param_file(path).get('**', {})
+    files = [path]
+    if shared.get('arm_file'):
+        files.insert(0, find_config(shared['arm_file']))
+    return files
+
+
+def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:
+    """An n×n matrix from a parameter: 1 value ⇒ value·I, n values ⇒ diagonal,
+    n·n values ⇒ full row-major matrix."""
+    v = np.asarray(value, dtype=float).ravel()
+    if v.size == 1:
+        return float(v[0]) * np.eye(n)
+    if v.size == n:
+        return np.diag(v)
+    if v.size == n * n:
+        return v.reshape(n, n)
+    raise ConfigError(f'{key} has {v.size} values: must have 1 (scalar·I), {n} (diagonal) '
+                      f'or {n * n} (full {n}×{n}, row-major)')
+
+
+def check_spd(mat: np.ndarray, key: str, allow_zero: bool = False) -> np.ndarray:
+    """``mat`` if symmetric positive (semi-)definite, else ConfigError naming ``key``."""
+    if not np.allclose(mat, mat.T, rtol=1e-12, atol=1e-12):
+        raise ConfigError(f'{key} must be symmetric')
+    w = np.linalg.eigvalsh(mat)
+    if w.min() < 0 or (not allow_zero and w.min() <= 0):
+        kind = 'positive semi-definite' if allow_zero else 'positive definite'
+        raise ConfigError(f'{key} must be {kind}: smallest eigenvalue {w.min():.3g}')
+    return mat
+
+
+def check_shape(mat: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """``mat`` as a float array of ``shape``, else ValueError naming the matrix."""
+    arr = np.asarray(mat, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f'{name} must have shape {shape}, got {arr.shape}')
+    return arr
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["key=value", …]`` (value in YAML syntax) to a dict, for ``--set`` options."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            raise ConfigError(f'--set {item!r}: expected key=value')
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def experiment_params(name: str | os.PathLike, node: str,
+                      overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What ``node`` receives from experiment ``name`` (arm file + experiment file),
+    with ``overrides`` on top."""
+    params = load_param_files(experiment_files(name), node)
+    params.update(overrides or {})
+    return params
