@@ -6,7 +6,7 @@ import pytest
 
 from soft_arm_control.studies import experiment
 
-from soft_arm_control.studies import reach
+from soft_arm_control.studies import reach, reach_report
 
 
 @pytest.fixture(scope='module')
@@ -41,16 +41,16 @@ def test_tiny_study(params, tmp_path):
         axis = got[(0.5, 0.0, syn)]
         assert not axis.reached and axis.stalled and axis.max_abs_sigma < 1e-9
         assert axis.final_error_m == pytest.approx(0.5, abs=1e-9)
-    reach.write_csv(tmp_path / 'reach.csv', outcomes, CRIT, 'planar_circle')
+    reach_report.write_csv(tmp_path / 'reach.csv', outcomes, CRIT, 'planar_circle')
     lines = (tmp_path / 'reach.csv').read_text().splitlines()
     assert lines[0].startswith('#') and 'reached =' in lines[0]
     rows = list(csv.DictReader(line for line in lines if not line.startswith('#')))
     assert len(rows) == 4 and set(rows[0]) >= set(reach.CSV_FIELDS)
-    table = reach.fraction_table(outcomes)
+    table = reach_report.fraction_table(outcomes)
     assert '| identity | 1 | 2 | 0.50 |' in table
-    assert reach.read_csv(tmp_path / 'reach.csv') == outcomes
+    assert reach_report.read_csv(tmp_path / 'reach.csv') == outcomes
     np.savez(tmp_path / 'reach.npz', **{f'path_{i}': p for i, p in enumerate(paths)})
-    assert reach.replot(tmp_path) == table
+    assert reach_report.replot(tmp_path) == table
     assert (tmp_path / 'reach.png').stat().st_size > 10_000
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.arm_model import ArmModel, plant_params
 
 from soft_arm_control.core.controller import gain_matrix
 from soft_arm_control.core.metrics import finite_or_none, tracking_metrics
@@ -42,7 +42,8 @@ class RunLog:
         return len(self.t)
 
     def arm(self) -> ArmModel:
-        return ArmModel(self.params)
+        """The plant's model (the tip is where the simulated arm's kinematics put it)."""
+        return ArmModel(plant_params(self.params))
 
     def metrics(self, arm: ArmModel | None = None) -> dict:
         """Tracking metrics (see :func:`tracking_metrics`) plus loop facts of the run."""

@@ -4,6 +4,13 @@
 nodes do: the controller computes σ once per published state (``sim.publish_rate_hz``),
 the simulator holds τ = Sσ (zero-order hold) over ``sim.step_s`` plant steps. It writes
 ``DIR/metrics.json``, ``DIR/run.npz`` (the :class:`RunLog`) and the figures.
+
+Model error: ``--plant-set KEY=VALUE`` (repeatable) gives the *simulated arm* a value
+while the controller keeps its model, e.g. ``--plant-set arm.stiffness=[0.06]`` (K +20 %)
+or ``--plant-set actuation.gain=[1.1,0.9]`` (the plant applies τ = S diag(g) σ). The tip
+is the plant's. With ``adaptation.enabled`` (the shipped experiments) the controller
+identifies the plant online (:mod:`soft_arm_control.core.adaptation`); its estimates go
+into ``metrics.json`` (``adaptation``) and ``DIR/adaptation.csv`` (one row per refit).
 """
 from __future__ import annotations
 
@@ -15,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.core.integrator import Divergence, Plant
 from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
+from soft_arm_sim.core.synergies import Synergy, actuation_gain
 
-from soft_arm_control.core.controller import SynergyController
+from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
 
@@ -27,12 +35,19 @@ EXPERIMENT_PARAMS = [Param('experiment.duration_s', 60.0, 'run length, s', lo=0.
                      Param('experiment.name', '', 'experiment name (set by the loader)')]
 
 
-def load(name: str, overrides: dict | None = None) -> dict:
-    """Merged, namespaced parameters of every component of experiment ``name``."""
+KINEMATIC_KEYS = ('arm.type', 'arm.n_links', 'arm.link_length', 'arm.joint_order')
+
+
+def load(name: str, overrides: dict | None = None, plant: dict | None = None) -> dict:
+    """Merged, namespaced parameters of every component of experiment ``name``;
+    ``plant``: overrides of the simulated arm only (kept under ``params['plant']``)."""
     merged: dict = {}
     for node in ('experiment', 'trajectory', 'simulator', 'controller'):
         merged.update(experiment_params(name, node, overrides))
     merged['experiment.name'] = str(name)
+    if plant:
+        merged[PLANT_KEY] = dict(plant)
+        plant_params(merged)                       # an unknown namespace fails here
     return merged
 
 
@@ -41,9 +56,19 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
 
     ``stop(i, t, x, xd) -> bool``, if given, is asked after each control tick i (time t s,
     tip x and target x_d, m); True ends the run there (e.g. a reached target)."""
-    arm = ArmModel(params)
-    plant = Plant(arm, params)
-    ctrl = SynergyController(ArmModel(params), params)
+    return closed_loop(params, duration, stop)[0]
+
+
+def closed_loop(params: dict, duration: float | None = None, stop=None
+                ) -> tuple[RunLog, Adaptation]:
+    """:func:`run`, also returning the control law (its estimates and their history)."""
+    pp = plant_params(params)
+    arm = ArmModel(pp)                                  # the plant's arm
+    plant = Plant(arm, pp)
+    actuation = Synergy(arm, pp)                        # τ = S diag(g) σ as the plant applies it
+    actuation.set_gain(actuation_gain(pp, arm.m))
+    law = Adaptation(ArmModel(params), params)
+    own_tip = any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
@@ -62,39 +87,47 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
     try:
         for i in range(N):
             xd, vd, ad = traj.at_state(i * period_ns)
-            cmd = ctrl.command(plant.q, plant.v, xd, vd, ad)
+            cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
-            log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, cmd.x
-            log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, cmd.tau
+            x = arm.tip(plant.q) if own_tip else cmd.x
+            tau = actuation.matrix(arm.jacobian(plant.q) if actuation.state_dependent
+                                   else None) @ cmd.sigma
+            log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, x
+            log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, tau
             cond[i], clamped[i] = cmd.cond, cmd.clamped
-            if stop is not None and stop(i, t[i], cmd.x, xd):
+            if stop is not None and stop(i, t[i], x, xd):
                 i += 1
                 break
             for _ in range(substeps):
-                plant.step(cmd.tau)
+                plant.step(tau)
         else:
             i = N
     except Divergence as exc:
         diverged, message = True, str(exc)
     keep = slice(0, max(i, 1))
     return RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
-                  diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
+                  diverged=diverged, message=message,
+                  **{k: v[keep] for k, v in log.items()}), law
 
 
 def run_and_report(name: str, out: Path, overrides: dict | None = None,
-                   duration: float | None = None, figures: bool = True) -> dict:
-    """Run experiment ``name``, write metrics.json, run.npz and figures into ``out``."""
-    params = load(name, overrides)
+                   duration: float | None = None, figures: bool = True,
+                   plant: dict | None = None) -> dict:
+    """Run experiment ``name``, write metrics.json, run.npz, adaptation.csv and figures
+    into ``out``."""
+    params = load(name, overrides, plant)
     t0 = time.perf_counter()
-    log = run(params, duration)
+    log, law = closed_loop(params, duration)
     wall = time.perf_counter() - t0
     metrics = log.metrics()
     metrics.update({'experiment': str(name), 'wall_time_s': wall,
-                    'integrator': params.get('sim.integrator', 'ros2')})
+                    'integrator': params.get('sim.integrator', 'ros2'),
+                    'plant_set': params.get(PLANT_KEY, {}), 'adaptation': law.estimates()})
     out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     log.save(out / 'run.npz')
+    law.write_history(out / 'adaptation.csv')
     if figures:
         from soft_arm_control.analysis.figures import all_figures
         all_figures(log, out)
@@ -108,6 +141,9 @@ def main(argv=None) -> int:
     ap.add_argument('--out', type=Path, required=True, help='output folder')
     ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                     help='override a parameter, e.g. synergy.family=identity (repeatable)')
+    ap.add_argument('--plant-set', action='append', default=[], metavar='KEY=VALUE',
+                    help='give the simulated arm only a value (model error), e.g. '
+                    'arm.stiffness=[0.06] or actuation.gain=[1.1,0.9] (repeatable)')
     ap.add_argument('--duration', type=float, help='override experiment.duration_s, s')
     ap.add_argument('--no-figures', action='store_true')
     ap.add_argument('--urdf', type=Path, metavar='PATH',
@@ -118,7 +154,7 @@ def main(argv=None) -> int:
             args.urdf.parent.mkdir(parents=True, exist_ok=True)
             args.urdf.write_text(ArmModel(load(args.name, parse_overrides(args.set))).urdf)
         metrics = run_and_report(args.name, args.out, parse_overrides(args.set), args.duration,
-                                 not args.no_figures)
+                                 not args.no_figures, parse_overrides(args.plant_set))
     except ConfigError as exc:
         print(f'soft-arm-experiment: configuration error: {exc}', file=sys.stderr)
         return 2

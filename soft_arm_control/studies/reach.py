@@ -25,7 +25,8 @@ the x axis: from the straight rest pose (a kinematic singularity) the error lies
 arm, the direction the tip cannot move, and the damped least-squares command is σ = 0
 exactly, by symmetry; the arm never leaves the rest pose.
 
-Outputs in ``--out``: ``reach.csv`` (x, y, synergy, reached, time_to_1cm_s,
+Runs go through :mod:`soft_arm_control.studies.sweep`: ``--jobs`` local processes, or a
+Ray instance / cluster with ``--ray ADDRESS``. Outputs in ``--out``: ``reach.csv`` (x, y, synergy, reached, time_to_1cm_s,
 final_error_m, diverged, max_abs_sigma, stalled), ``reach.npz`` (the decimated tip paths),
 ``reach.png`` (one panel per synergy: ○ reached with its tip path, × not reached, the
 arm's reach circle) and the table of reached fractions, printed and in ``reach.md``.
@@ -33,20 +34,18 @@ arm's reach circle) and the table of reached fractions, printed and in ``reach.m
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import multiprocessing as mp
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from soft_arm_sim.core.params import ConfigError, parse_overrides
 
-from soft_arm_control.studies import experiment
 from soft_arm_control.core.metrics import CONVERGENCE_TOL_M, error_norms
+from soft_arm_control.studies import experiment, sweep
 
 DEFAULT_SYNERGIES = ('identity', 'jacobian', 'ramp', 'cosine')
 SYNERGY_OVERRIDES = {'jacobian': {'synergy.q_bar': [math.pi / 40]}}  # q̄ = π/40 on every joint
@@ -155,150 +154,20 @@ def half_disc_grid(spacing: float, radius: float = 1.0) -> np.ndarray:
     return pts[np.hypot(pts[:, 0], pts[:, 1]) <= radius + 1e-9]
 
 
-_WORKER: dict = {}
-
-
-def _init_worker(params: dict, crit: Criterion) -> None:
-    _WORKER.update(params=params, crit=crit)
-
-
-def _work(task):
+def _work(shared, task):
+    params, crit = shared
     point, synergy = task
-    return run_target(_WORKER['params'], point, synergy, _WORKER['crit'])
+    return run_target(params, point, synergy, crit)
 
 
 def study(params: dict, points: np.ndarray, synergies, crit: Criterion, jobs: int = 2,
-          progress=sys.stderr) -> tuple[list[Outcome], list[np.ndarray]]:
-    """Every target × synergy, in parallel over ``jobs`` processes; results in task order."""
+          progress=sys.stderr, engine: str | None = None
+          ) -> tuple[list[Outcome], list[np.ndarray]]:
+    """Every target × synergy, in parallel (:func:`~soft_arm_control.studies.sweep.run_tasks`:
+    ``jobs`` local processes, or Ray with ``engine``); results in task order."""
     tasks = [(tuple(p), s) for s in synergies for p in points]
-    results = [None] * len(tasks)
-    done = 0
-
-    def tick():
-        if progress is not None:
-            progress.write(f'\r[{done:4d}/{len(tasks)}] {100 * done // max(len(tasks), 1):3d}%')
-            progress.flush()
-
-    tick()
-    if jobs <= 1:
-        _init_worker(params, crit)
-        for i, task in enumerate(tasks):
-            results[i] = _work(task)
-            done += 1
-            tick()
-    else:
-        # spawn, not fork: a forked child of a process with live DDS threads can deadlock
-        with mp.get_context('spawn').Pool(jobs, _init_worker, (params, crit)) as pool:
-            for i, res in pool.imap_unordered(_indexed, enumerate(tasks)):
-                results[i] = res
-                done += 1
-                tick()
-    if progress is not None:
-        progress.write('\n')
+    results = sweep.run_tasks(_work, tasks, (params, crit), jobs, engine, progress)
     return [r[0] for r in results], [r[1] for r in results]
-
-
-def _indexed(item):
-    i, task = item
-    return i, _work(task)
-
-
-def fraction_table(outcomes: list[Outcome], baseline: str = 'identity') -> str:
-    """Markdown table: reached count and fraction per synergy, and relative to the fully
-    actuated baseline (reached by this synergy / reached by the baseline)."""
-    names = list(dict.fromkeys(o.synergy for o in outcomes))
-    count = {s: sum(o.reached for o in outcomes if o.synergy == s) for s in names}
-    total = {s: sum(1 for o in outcomes if o.synergy == s) for s in names}
-    rows = ['| synergy | reached | targets | fraction | diverged | stalled '
-            '| relative to baseline |',
-            '|---|---|---|---|---|---|---|']
-    for s in names:
-        div = sum(o.diverged for o in outcomes if o.synergy == s)
-        stall = sum(o.stalled for o in outcomes if o.synergy == s)
-        rel = (f'{count[s] / count[baseline]:.2f}' if baseline in count and count[baseline]
-               else 'n/a')
-        rows.append(f'| {s} | {count[s]} | {total[s]} | {count[s] / total[s]:.2f} | {div} '
-                    f'| {stall} | '
-                    f'{rel} |')
-    return '\n'.join(rows)
-
-
-def write_csv(path: Path, outcomes: list[Outcome], crit: Criterion, experiment_name: str) -> None:
-    with open(path, 'w', newline='') as f:
-        f.write(f'# reachability study, experiment {experiment_name}; {crit.describe()}\n')
-        f.write('# units: x, y, final_error_m in m; time_to_1cm_s in s (empty: never); '
-                'max_abs_sigma in N (jacobian/identity) or N*m (ramp/cosine)\n')
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for o in outcomes:
-            row = asdict(o)
-            row['time_to_1cm_s'] = '' if o.time_to_1cm_s is None else repr(o.time_to_1cm_s)
-            w.writerow(row)
-
-
-def reach_figure(outcomes: list[Outcome], paths: list[np.ndarray], path: Path,
-                 radius: float = 1.0) -> Path:
-    """Fig. 4 style: one panel per synergy; ○ reached (with its tip path), × not reached."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    names = list(dict.fromkeys(o.synergy for o in outcomes))
-    cols = min(2, len(names))
-    rows = math.ceil(len(names) / cols)
-    fig, axs = plt.subplots(rows, cols, figsize=(6.2 * cols, 3.8 * rows), squeeze=False)
-    th = np.linspace(0, np.pi, 200)
-    for ax, name in zip(axs.flat, names):
-        sel = [(o, p) for o, p in zip(outcomes, paths) if o.synergy == name]
-        for o, p in sel:
-            if o.reached:
-                ax.plot(p[:, 0], p[:, 1], color='tab:blue', lw=0.4, alpha=0.5)
-        ok = np.array([[o.x, o.y] for o, _ in sel if o.reached]).reshape(-1, 2)
-        ax.plot(ok[:, 0], ok[:, 1], 'o', mfc='none', color='tab:blue', ms=5,
-                label=f'reached ({len(ok)})')
-        for what, colour, pick in (('not reached', 'tab:red', lambda o: not o.diverged
-                                    and not o.stalled),
-                                   ('diverged', 'tab:orange', lambda o: o.diverged),
-                                   ('stalled at rest', '0.5', lambda o: o.stalled)):
-            no = np.array([[o.x, o.y] for o, _ in sel if not o.reached and pick(o)])
-            if len(no):
-                ax.plot(no[:, 0], no[:, 1], 'x', color=colour, ms=5, label=f'{what} ({len(no)})')
-        ax.plot(radius * np.cos(th), radius * np.sin(th), 'k-', lw=0.8)
-        ax.plot([0, radius], [0, 0], color='0.4', lw=2.0, label='arm at rest')
-        ax.set_aspect('equal')
-        ax.set_xlim(-1.1 * radius, 1.1 * radius)
-        ax.set_ylim(-0.42 * radius, 1.1 * radius)
-        ax.set_xlabel('x (m)')
-        ax.set_ylabel('y (m)')
-        ax.set_title(f'{name}: {len(ok)}/{len(sel)} reached', fontsize=10)
-        ax.legend(loc='lower left', fontsize=7, ncol=3, columnspacing=0.8, handletextpad=0.3)
-        ax.grid(alpha=0.3)
-    for ax in list(axs.flat)[len(names):]:
-        ax.set_visible(False)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def read_csv(path: Path) -> list[Outcome]:
-    """Outcomes back from a ``reach.csv`` (comment lines skipped)."""
-    with open(path, newline='') as f:
-        rows = list(csv.DictReader(line for line in f if not line.startswith('#')))
-    flag = {'True': True, 'False': False}
-    return [Outcome(float(r['x']), float(r['y']), r['synergy'], flag[r['reached']],
-                    float(r['time_to_1cm_s']) if r['time_to_1cm_s'] else None,
-                    float(r['final_error_m']), flag[r['diverged']], float(r['max_abs_sigma']),
-                    flag[r.get('stalled', 'False')]) for r in rows]
-
-
-def replot(folder: Path, radius: float = 1.0) -> str:
-    """Redraw ``reach.png`` of a finished study from its reach.csv / reach.npz; the table."""
-    outcomes = read_csv(folder / 'reach.csv')
-    z = np.load(folder / 'reach.npz')
-    reach_figure(outcomes, [z[f'path_{i}'] for i in range(len(outcomes))],
-                 folder / 'reach.png', radius)
-    return fraction_table(outcomes)
 
 
 def main(argv=None) -> int:
@@ -317,14 +186,18 @@ def main(argv=None) -> int:
     ap.add_argument('--sigma-max', type=float, default=0.0, help='bound on max|σ| (0: none)')
     ap.add_argument('--stall', type=float, default=1.0,
                     help='stop a run whose tip stands still this long off target, s (0: off)')
-    ap.add_argument('--jobs', type=int, default=2, help='worker processes')
+    ap.add_argument('--jobs', type=int, default=2, help='worker processes (Ray: CPUs of a local '
+                    'instance)')
+    ap.add_argument('--ray', metavar='ADDRESS', help="run on Ray: 'local' (a new instance "
+                    "here), 'auto' or host:port / ray://host:port of a cluster")
     ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                     help='override a parameter of the experiment (repeatable)')
     ap.add_argument('--replot', action='store_true',
                     help='only redraw reach.png from the reach.csv / reach.npz in --out')
     args = ap.parse_args(argv)
+    from soft_arm_control.studies import reach_report as report
     if args.replot:
-        print(replot(args.out, args.radius))
+        print(report.replot(args.out, args.radius))
         return 0
     if args.spacing <= 0 or args.horizon <= 0 or args.hold < 0 or args.jobs < 1:
         print('soft-arm-reach: --spacing, --horizon must be > 0, --hold >= 0, --jobs >= 1',
@@ -342,18 +215,18 @@ def main(argv=None) -> int:
           f'{args.jobs} jobs; {crit.describe()}', file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        outcomes, paths = study(params, points, synergies, crit, args.jobs)
+        outcomes, paths = study(params, points, synergies, crit, args.jobs, engine=args.ray)
     except ConfigError as exc:
         print(f'soft-arm-reach: configuration error: {exc}', file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
-    write_csv(args.out / 'reach.csv', outcomes, crit, args.experiment)
+    report.write_csv(args.out / 'reach.csv', outcomes, crit, args.experiment)
     np.savez_compressed(args.out / 'reach.npz', **{f'path_{i}': p for i, p in enumerate(paths)})
-    reach_figure(outcomes, paths, args.out / 'reach.png', args.radius)
-    table = fraction_table(outcomes)
+    report.reach_figure(outcomes, paths, args.out / 'reach.png', args.radius)
+    table = report.fraction_table(outcomes)
     (args.out / 'reach.md').write_text(f'{crit.describe()}\n\n{table}\n\nwall time {wall:.1f} s, '
-                                       f'{args.jobs} jobs\n')
+                                       f'{args.jobs} jobs{", Ray " + args.ray if args.ray else ""}\n')
     print(table)
     print(f'wall time {wall:.1f} s ({len(outcomes)} runs, {args.jobs} jobs); '
           f'outputs in {args.out}')

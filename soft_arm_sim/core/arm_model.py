@@ -29,6 +29,29 @@ ARM_PARAMS = [
     Param('arm.link_radius', 0.01, 'link radius for visualisation only, m', lo=0.0, hi=1.0),
 ]
 
+#: ``params[PLANT_KEY]``: ``{key: value}`` the simulated arm (plant) gets on top of the shared
+#: parameters while the controller keeps its model — a model error made explicit.
+PLANT_KEY = 'plant'
+PLANT_NAMESPACES = ('arm', 'actuation', 'sim', 'synergy')
+
+
+def plant_params(params: dict) -> dict:
+    """The parameters the plant is built from: ``params`` with ``params['plant']`` on top."""
+    extra = params.get(PLANT_KEY) or {}
+    bad = sorted(k for k in extra if k.split('.')[0] not in PLANT_NAMESPACES)
+    if bad:
+        raise ConfigError(f'plant override(s) {", ".join(bad)}: only '
+                          f'{", ".join(n + ".*" for n in PLANT_NAMESPACES)} keys describe the plant')
+    return {**params, **extra}
+
+
+def _diagonal(values, n: int, name: str, above: float) -> np.ndarray:
+    """diag(values) (n values, each > ``above``), else ValueError naming ``name``."""
+    v = np.asarray(values, dtype=float)
+    if v.shape != (n,) or not np.all(v > above):
+        raise ValueError(f'{name} must be {n} values > {above:g}, got {values}')
+    return np.diag(v)
+
 
 @dataclass
 class TaskTerms:
@@ -60,12 +83,10 @@ class ArmModel:
         self.m = 2 if self.type == 'planar' else 3
         self.joint_names = joint_names(self.type, self.n_links, self.joint_order)
         assert list(self.model.names)[1:] == self.joint_names, 'URDF joint order changed'
-        self.K = check_spd(matrix_param(p['arm.stiffness'], self.n, 'arm.stiffness'), 'arm.stiffness')
-        self.D = check_spd(matrix_param(p['arm.damping'], self.n, 'arm.damping'), 'arm.damping',
-                           allow_zero=True)
-        diagonal = not (np.count_nonzero(self.K - np.diag(np.diag(self.K))) or
-                        np.count_nonzero(self.D - np.diag(np.diag(self.D))))
-        self._kd = (np.diag(self.K).copy(), np.diag(self.D).copy()) if diagonal else None
+        self._set_kd(check_spd(matrix_param(p['arm.stiffness'], self.n, 'arm.stiffness'),
+                               'arm.stiffness'),
+                     check_spd(matrix_param(p['arm.damping'], self.n, 'arm.damping'),
+                               'arm.damping', allow_zero=True))
         g = np.asarray(p['arm.gravity'])
         if self.type == 'planar' and abs(g[2]) > 0:
             raise ConfigError('arm.gravity: the planar arm moves in the x-y plane; a z '
@@ -75,6 +96,38 @@ class ArmModel:
         self._rows = slice(0, self.m)
         self._zero = np.zeros(self.n)
         self._link_frames = [self.model.getFrameId(f'link_{i}') for i in range(self.n_links)]
+        #: joint index (in ``model``) carrying each link's inertia, base to tip
+        self.link_joints = [j for j in range(1, self.model.njoints)
+                            if self.model.inertias[j].mass > 0]
+        assert len(self.link_joints) == self.n_links, 'one massive body per link expected'
+        #: nominal dynamic parameters π_l (10 per link: m, m·c, I about the joint) as built
+        self.link_params = np.array([self.model.inertias[j].toDynamicParameters()
+                                     for j in self.link_joints])
+
+    def _set_kd(self, K: np.ndarray, D: np.ndarray) -> None:
+        self.K, self.D = K, D
+        diagonal = not (np.count_nonzero(K - np.diag(np.diag(K))) or
+                        np.count_nonzero(D - np.diag(np.diag(D))))
+        self._kd = (np.diag(K).copy(), np.diag(D).copy()) if diagonal else None
+
+    def set_dynamics(self, stiffness: np.ndarray | None = None, damping: np.ndarray | None = None,
+                     link_scale: np.ndarray | None = None) -> None:
+        """Change the dynamic constants of eq. (1) in place (the kinematics stay).
+
+        ``stiffness`` K (positive) and ``damping`` D (non-negative): n values (diagonal,
+        N·m/rad and N·m·s/rad); ``link_scale``: one factor per link (or one for all)
+        multiplying the link's nominal mass, first and second moments
+        (:attr:`link_params`) — a denser or lighter link of the same shape. Used by online
+        identification to update a controller's model."""
+        K = self.K if stiffness is None else _diagonal(stiffness, self.n, 'stiffness', 0.0)
+        D = self.D if damping is None else _diagonal(damping, self.n, 'damping', -1e-300)
+        self._set_kd(K, D)
+        if link_scale is not None:
+            scale = np.broadcast_to(np.asarray(link_scale, dtype=float), (self.n_links,))
+            if not np.all(scale > 0):
+                raise ValueError(f'link_scale must be positive, got {scale}')
+            for j, pi, s in zip(self.link_joints, self.link_params, scale):
+                self.model.inertias[j] = pin.Inertia.FromDynamicParameters(s * pi)
 
     # -- kinematics -----------------------------------------------------------------
     def tip(self, q: np.ndarray) -> np.ndarray:

@@ -15,6 +15,12 @@ segment (first axis of the segment for even columns, second for odd ones) so tha
 bending planes are actuated. Every column is scaled to max |S_ij| = 1: a unit synergy
 input is a unit peak torque (N·m) — the convention of the paper's Fig. 3. The Jacobian
 families are not rescaled (σ is then a force, N). k must equal the task dimension m.
+
+Actuation error. A real actuator delivers its synergy with a calibration error (tendon
+tension, pressure gain): τ = S diag(g) σ. ``actuation.gain`` is that g for the *plant*
+(the simulated arm; the controller keeps g = 1 unless it identifies it), and
+:meth:`Synergy.set_gain` applies a g to a Synergy: :attr:`Synergy.S` and
+:meth:`Synergy.matrix` then return S diag(g).
 """
 from __future__ import annotations
 
@@ -33,6 +39,19 @@ SYNERGY_PARAMS = [
           lo=-math.pi, hi=math.pi),
     Param('synergy.matrix', [0.0], 'matrix: S row-major (n·k values), N·m per unit σ'),
 ]
+
+ACTUATION_PARAMS = [
+    Param('actuation.gain', [1.0], 'gain g_j of synergy column j actually delivered, '
+          'τ = S diag(g) σ (plant only): 1 value (all columns) or k', lo=0.0, hi=10.0),
+]
+
+
+def actuation_gain(params: dict | None, k: int) -> np.ndarray:
+    """g (k,) of ``actuation.gain``; ConfigError naming the key for a wrong length."""
+    g = np.asarray(resolve(ACTUATION_PARAMS, params)['actuation.gain'], dtype=float)
+    if g.size not in (1, k):
+        raise ConfigError(f'actuation.gain has {g.size} values: must have 1 or k = {k}')
+    return np.full(k, g[0]) if g.size == 1 else g
 
 
 class Synergy:
@@ -58,10 +77,27 @@ class Synergy:
             self.S = vals.reshape(self.n, self.k)
         if self.S is not None:
             check_rank(self.S, 'synergy.' + ('matrix' if self.family == 'matrix' else 'family'))
+        self._S1 = self.S                 # S with unit gains
+        self.gain: np.ndarray | None = None
+
+    def set_gain(self, gain: np.ndarray | None) -> None:
+        """Column gains g (k,): from now on S diag(g) (None or all ones: S itself)."""
+        g = None if gain is None else np.asarray(gain, dtype=float).copy()
+        if g is not None and (g.shape != (self.k,) or not np.all(g > 0)):
+            raise ValueError(f'synergy gain must be {self.k} positive values, got {gain}')
+        self.gain = None if g is None or np.all(g == 1.0) else g
+        if self._S1 is not None:
+            self.S = self._S1 if self.gain is None else self._S1 * self.gain
 
     def matrix(self, J: np.ndarray) -> np.ndarray:
-        """S at the current state (J = J(q), used by the ``identity`` family)."""
-        return J.T if self.S is None else self.S
+        """S (diag(g)) at the current state (J = J(q), used by the ``identity`` family)."""
+        if self.S is not None:
+            return self.S
+        return J.T if self.gain is None else J.T * self.gain
+
+    def torque(self, sigma: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
+        """τ = S diag(g) σ, eq. (20) (J = J(q) for the ``identity`` family only)."""
+        return self.matrix(J) @ sigma
 
     def describe(self) -> str:
         return self.family
