@@ -44,6 +44,8 @@ setup(
             'soft-arm-experiment = soft_arm_control.studies.experiment:main',
             'soft-arm-analyze = soft_arm_control.analysis.analyze:main',
             'soft-arm-reach = soft_arm_control.studies.reach:main',
+            'soft-arm-robustness = soft_arm_control.studies.robustness:main',
+            'soft-arm-bench-robustness = soft_arm_control.studies.bench_robustness:main',
             'soft-arm-benchmark = soft_arm_control.studies.benchmark:main',
         ],
     },

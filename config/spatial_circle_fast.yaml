@@ -29,6 +29,8 @@ controller:
       sigma_max: 0.0            # |sigma_i| limit, N; 0: none
     sampling:
       hold_s: 0.001             # s, ZOH compensation for one control period; 0: continuous law
+    adaptation:                 # online identification of K, D, link inertia, synergy gains (soft_arm_control/core/adaptation.py)
+      enabled: true             # false: the paper's law on the nominal model (other keys: their defaults)
 trajectory:
   ros__parameters:
     trajectory:

@@ -102,8 +102,8 @@ class Adaptation:
             raise ConfigError(f'adaptation.bounds = {[self.lo, self.hi]}: must be [low < 1, '
                               'high > 1]')
         self.uniform = p['adaptation.links'] == 'uniform'
-        if np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or \
-                np.count_nonzero(arm.D - np.diag(np.diag(arm.D))):
+        if self.enabled and (np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or
+                             np.count_nonzero(arm.D - np.diag(np.diag(arm.D)))):
             raise ConfigError('adaptation.enabled: identification needs a diagonal '
                               'arm.stiffness and arm.damping (n values)')
         self.k0 = np.diag(arm.K).copy()

@@ -59,9 +59,10 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
     return closed_loop(params, duration, stop)[0]
 
 
-def closed_loop(params: dict, duration: float | None = None, stop=None
-                ) -> tuple[RunLog, Adaptation]:
-    """:func:`run`, also returning the control law (its estimates and their history)."""
+def closed_loop(params: dict, duration: float | None = None, stop=None,
+                tick_s: list | None = None) -> tuple[RunLog, Adaptation]:
+    """:func:`run`, also returning the control law (its estimates and their history);
+    ``tick_s``, if given, receives the wall time of every control-law call, s."""
     pp = plant_params(params)
     arm = ArmModel(pp)                                  # the plant's arm
     plant = Plant(arm, pp)
@@ -87,7 +88,12 @@ def closed_loop(params: dict, duration: float | None = None, stop=None
     try:
         for i in range(N):
             xd, vd, ad = traj.at_state(i * period_ns)
-            cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
+            if tick_s is None:
+                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
+            else:
+                t0 = time.perf_counter()
+                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
+                tick_s.append(time.perf_counter() - t0)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
             x = arm.tip(plant.q) if own_tip else cmd.x

@@ -1,0 +1,155 @@
+"""Model error and online identification: the plant differs from the controller's model.
+
+Physical facts of the planar circle (27) on 12-s offline runs; the tracking window is
+t ≥ 9 s where the target is within 0.97 m (the tip has converged and left the reach limit).
+"""
+import json
+
+import numpy as np
+import pytest
+
+from soft_arm_control.core.adaptation import Adaptation, zero_sum_basis
+from soft_arm_control.studies import experiment
+from soft_arm_sim.core.arm_model import ArmModel, plant_params
+from soft_arm_sim.core.params import ConfigError
+from soft_arm_sim.core.synergies import Synergy, actuation_gain
+
+DURATION = 12.0
+COMBINED = {'arm.stiffness': [0.06], 'arm.damping': [0.0035], 'arm.link_mass': 0.06,
+            'actuation.gain': [1.1, 0.9]}          # K +20 %, D −30 %, mass +20 %, g ±10 %
+
+
+def window_error(log) -> np.ndarray:
+    sel = (log.t >= 9.0) & (np.linalg.norm(log.xd, axis=1) <= 0.97)
+    assert sel.sum() > 1000 and not log.diverged
+    return np.linalg.norm(log.xd - log.x, axis=1)[sel]
+
+
+def circle(compensated: bool, plant: dict | None = None):
+    params = experiment.load('planar_circle', {'adaptation.enabled': compensated}, plant)
+    return experiment.closed_loop(params, DURATION)
+
+
+@pytest.fixture(scope='module')
+def plain_exact():
+    return circle(False)[0]
+
+
+def test_exact_model_compensation_changes_nothing_measurable(plain_exact):
+    log, law = circle(True)
+    assert law.refits > 0                            # it did identify and rebuild
+    est = law.values()
+    np.testing.assert_allclose(est['stiffness'], 0.05, rtol=1e-4)
+    np.testing.assert_allclose(est['gain'], 1.0, atol=1e-5)
+    a, b = window_error(plain_exact), window_error(log)
+    assert abs(np.median(a) - np.median(b)) < 2e-5 and np.median(b) < 1e-3
+    assert np.max(np.abs(log.x - plain_exact.x)) < 5e-4
+    assert abs(log.metrics()['rms_error_m'] / plain_exact.metrics()['rms_error_m'] - 1) < 0.002
+
+
+def test_mismatched_plant_tracks_below_1mm_and_identifies_it():
+    plain, _ = circle(False, COMBINED)
+    err = window_error(plain)
+    assert np.median(err) > 0.05                     # the paper's law: centimetres off
+    log, law = circle(True, COMBINED)
+    err = window_error(log)
+    assert np.median(err) < 1e-3 and np.max(err) < 2e-3
+    est = law.values()
+    np.testing.assert_allclose(est['stiffness'], 0.06, rtol=1e-3)
+    np.testing.assert_allclose(est['damping'], 0.0035, rtol=1e-2)
+    np.testing.assert_allclose(est['gain'], [1.1, 0.9], rtol=1e-3)
+    assert np.mean(est['link_scale']) == pytest.approx(1.2, rel=1e-2)
+    # the estimates are published as a flat dict and recorded per refit
+    flat = law.estimates()
+    assert flat['stiffness_rel_mean'] == pytest.approx(1.2, rel=1e-3)
+    assert flat['gain_0'] == pytest.approx(1.1, rel=1e-3) and flat['refits'] > 50
+    times = [t for t, applied, _ in law.history if applied]
+    assert times[0] == pytest.approx(0.05, abs=2e-3)
+
+
+def test_stiffness_error_alone_converges_below_1mm():
+    log, law = circle(True, {'arm.stiffness': [0.04]})       # K −20 %: the plain law diverges
+    assert np.median(window_error(log)) < 1e-3
+    np.testing.assert_allclose(law.values()['stiffness'], 0.04, rtol=1e-3)
+
+
+def test_unexcited_parameters_keep_their_prior():
+    """A constant target: once at rest, q̇ = q̈ = 0 carry no information about D or the
+    inertia; the estimates stay near nominal and the tip is no worse than the plain law's."""
+    over = {'trajectory.type': 'point', 'trajectory.point': [0.6, 0.5]}
+    p = experiment.load('planar_circle', over)
+    log, law = experiment.closed_loop(p, 10.0)
+    plain = experiment.run({**p, 'adaptation.enabled': False}, 10.0)
+    est = law.values()
+    assert np.all(np.abs(est['damping'] / 0.005 - 1) < 0.05)
+    assert np.all(np.abs(est['link_scale'] - 1) < 0.05)
+    e, e0 = (float(np.linalg.norm(lg.xd[-1] - lg.x[-1])) for lg in (log, plain))
+    assert e < max(1.05 * e0, 1e-4)
+
+
+def test_plain_law_is_one_switch_away():
+    p = experiment.load('planar_circle', {'adaptation.enabled': False})
+    law = Adaptation(ArmModel(p), p)
+    q, v = np.full(20, 0.05), np.zeros(20)
+    for k in range(200):
+        assert law.update(k * 1e-3, q, v, np.ones(2)) is False
+    assert law.samples == 0 and law.estimates()['enabled'] == 0.0
+    direct = law.controller.command(q, v, np.array([0.7, 0.3]))
+    assert np.array_equal(law.command(0.2, q, v, np.array([0.7, 0.3])).sigma, direct.sigma)
+
+
+def test_bad_adaptation_config_names_the_key():
+    p = experiment.load('planar_circle')
+    for over, key in (({'adaptation.estimate': ['stiffness', 'mass']}, 'adaptation.estimate'),
+                      ({'adaptation.bounds': [1.5, 2.0]}, 'adaptation.bounds'),
+                      ({'adaptation.refit_s': 0.0}, 'adaptation.refit_s'),
+                      ({'adaptation.enabeld': True}, 'adaptation.enabeld')):
+        with pytest.raises(ConfigError, match=key.replace('.', r'\.')):
+            Adaptation(ArmModel(p), {**p, **over})
+
+
+def test_gain_gauge_basis():
+    for k in (2, 3):
+        N = zero_sum_basis(k)
+        assert N.shape == (k, k - 1)
+        np.testing.assert_allclose(N.sum(axis=0), 0.0, atol=1e-12)
+        np.testing.assert_allclose(N.T @ N, np.eye(k - 1), atol=1e-12)
+
+
+def test_link_scale_equals_a_heavier_arm():
+    p = experiment.load('planar_circle')
+    arm, heavy = ArmModel(p), ArmModel({**p, 'arm.link_mass': 0.06})
+    arm.set_dynamics(np.full(20, 0.06), np.full(20, 0.001), 1.2)
+    q, v = np.linspace(-0.3, 0.4, 20), np.linspace(0.5, -0.2, 20)
+    np.testing.assert_allclose(arm.mass_matrix(q), heavy.mass_matrix(q), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(arm.nle(q, v), heavy.nle(q, v), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(arm.elastic(q, v), 0.06 * q + 0.001 * v, rtol=1e-14)
+    with pytest.raises(ValueError, match='stiffness'):
+        arm.set_dynamics(np.zeros(20))
+
+
+def test_actuation_gain_is_applied_by_the_plant_only():
+    p = experiment.load('planar_circle', {'adaptation.enabled': False},
+                        {'actuation.gain': [1.1, 0.9]})
+    log = experiment.run(p, 0.2)
+    arm = ArmModel(p)
+    S = Synergy(arm, p).S
+    np.testing.assert_allclose(log.tau, log.sigma @ (S * [1.1, 0.9]).T, rtol=1e-12,
+                               atol=1e-15)
+    assert actuation_gain(p, 2).tolist() == [1.0, 1.0]          # the controller's: nominal
+    assert actuation_gain(plant_params(p), 2).tolist() == [1.1, 0.9]
+    with pytest.raises(ConfigError, match='actuation.gain'):
+        actuation_gain({'actuation.gain': [1.0, 1.0, 1.0]}, 2)
+
+
+def test_cli_plant_set(tmp_path):
+    out = tmp_path / 'run'
+    rc = experiment.main(['planar_circle', '--out', str(out), '--no-figures', '--duration',
+                          '0.3', '--plant-set', 'arm.stiffness=[0.06]'])
+    assert rc == 0
+    m = json.loads((out / 'metrics.json').read_text())
+    assert m['plant_set'] == {'arm.stiffness': [0.06]} and m['adaptation']['refits'] > 0
+    rows = (out / 'adaptation.csv').read_text().splitlines()
+    assert rows[1].startswith('t_s,accepted,stiffness_0') and len(rows) >= 7
+    assert experiment.main(['planar_circle', '--out', str(out), '--plant-set',
+                            'gains.kp=[2.0]', '--no-figures']) == 2
