@@ -23,9 +23,11 @@ every force (k, d, ρ and g) by one factor leaves the motion under a given σ un
 Estimator: regularised (maximum a posteriori) least squares with the nominal model as
 the prior (weight ``prior_Nm``) and exponential forgetting (``memory_s``), in information
 form: Φ ← λΦ + AᵀA, r ← λr + Aᵀb per sample, x = (Φ + γI)⁻¹(r + γx₀), γ = prior_Nm²,
-solved every ``refit_s`` from ``start_s`` on and clipped to ``bounds``. A parameter the
-trajectory does not excite keeps (close to) its nominal value; a refit is applied only if
-it explains the data at least as well as the nominal model.
+solved every ``refit_s`` — every ``startup_refit_s``, with a sample every period, during
+the first ``startup_s``, when the arm leaves its rest pose and the estimate decides its
+path — and clipped to ``bounds``. A parameter the trajectory does not excite keeps (close
+to) its nominal value; a refit is applied only if it explains the data at least as well
+as the nominal model.
 Each refit updates the controller's :class:`ArmModel` in place (K, D, link inertias) and
 rebuilds the :class:`SynergyController` on it with S diag(ĝ).
 """
@@ -52,10 +54,14 @@ ADAPTATION_PARAMS = [
           + ', '.join(GROUPS)),
     Param('adaptation.links', 'per_link', 'link inertia: one density scale per link or one '
           'for the whole arm', choices=('per_link', 'uniform')),
-    Param('adaptation.sample_every', 10, 'one regression sample every this many control '
-          'periods', lo=1, hi=10000),
-    Param('adaptation.start_s', 0.05, 'first refit after this much run time, s', lo=0.0),
-    Param('adaptation.refit_s', 0.05, 'refit (and controller update) period, s', lo=1e-3),
+    Param('adaptation.startup_s', 1.0, 'start-up: for this long a regression sample every '
+          'control period and a refit every startup_refit_s, s', lo=0.0),
+    Param('adaptation.startup_refit_s', 0.01, 'refit period during the start-up (and the '
+          'first refit), s', lo=1e-4),
+    Param('adaptation.sample_every', 10, 'after the start-up: one regression sample every '
+          'this many control periods', lo=1, hi=10000),
+    Param('adaptation.refit_s', 0.05, 'after the start-up: refit (and controller update) '
+          'period, s', lo=1e-3),
     Param('adaptation.memory_s', 60.0, 'forgetting time constant of the data, s', lo=0.1),
     Param('adaptation.prior_Nm', 2e-4, 'weight of the prior (the nominal model): moving one '
           'parameter by 100 % costs as much as this torque residual in one joint of one '
@@ -94,7 +100,8 @@ class Adaptation:
                               + ', '.join(GROUPS))
         self.groups = tuple(g for g in GROUPS if g in groups)
         self.every = p['adaptation.sample_every']
-        self.start, self.refit_s = p['adaptation.start_s'], p['adaptation.refit_s']
+        self.refit_s = p['adaptation.refit_s']
+        self.startup, self.startup_refit = p['adaptation.startup_s'], p['adaptation.startup_refit_s']
         self.memory = p['adaptation.memory_s']
         self.gamma = p['adaptation.prior_Nm'] ** 2
         self.lo, self.hi = p['adaptation.bounds']
@@ -141,7 +148,7 @@ class Adaptation:
         self._prev = None                      # (t, q, v) of the previous state
         self._t_sample = 0.0
         self._count = 0
-        self._next_refit = self.start
+        self._next_refit = self.startup_refit
         self._sigma = np.zeros(self.k)         # σ commanded at the previous state
 
     # -- per state -----------------------------------------------------------------
@@ -158,13 +165,14 @@ class Adaptation:
         if not self.enabled:
             return False
         prev = self._prev
+        early = t < self.startup
         self._count += 1
-        if prev is not None and self._count >= self.every and t > prev[0]:
+        if prev is not None and (early or self._count >= self.every) and t > prev[0]:
             self._count = 0
             self._add_sample(prev, t, q, v, sigma)
         self._prev = (t, q.copy(), v.copy())
         if t + 1e-12 >= self._next_refit:
-            self._next_refit = t + self.refit_s
+            self._next_refit = t + (self.startup_refit if early else self.refit_s)
             return self.refit(t)
         return False
 

@@ -6,10 +6,11 @@ with the plain and the compensated law, 60-s offline runs. Targets: no divergenc
 error (median where |x_d| ≤ 0.97 m, t ≥ 20 s) ≤ 1 mm, the planar RMS within 3 % of the
 exact-model run; with the exact model the compensated figures equal the plain ones.
 
-``--tick``: the controller tick (σ from a state, with the compensation: identification
-sample every ``adaptation.sample_every`` ticks and refits included) in a closed loop on
-a mismatched plant (K +20 %), n = 20 and n = 40: median, mean, p99, plain beside
-compensated in the same run. Targets: median ≤ 60 µs (n = 20), ≤ 120 µs (n = 40).
+``--tick``: the controller tick (σ from a state; with the compensation its identification
+sample every ``adaptation.sample_every`` ticks and its refits included) on the states of a
+closed loop on a mismatched plant (K +20 %), n = 20 and n = 40: median, mean, p99, the
+plain and the compensated law timed alternately on each state. Targets: median ≤ 60 µs
+(n = 20), ≤ 120 µs (n = 40).
 
 ``--throughput``: ``--runs`` (≥ 100) 20-s runs of the robustness sweep of the planar
 circle on ``--jobs`` local processes, then the same tasks through a local Ray instance
@@ -24,6 +25,11 @@ import time
 
 import numpy as np
 
+from soft_arm_sim.core.arm_model import ArmModel
+
+from soft_arm_control.core.adaptation import Adaptation
+from soft_arm_control.core.controller import SynergyController
+from soft_arm_control.core.targets import Trajectory
 from soft_arm_control.studies import experiment, robustness, sweep
 from soft_arm_control.studies.robustness import Case, plant_overrides
 
@@ -75,26 +81,46 @@ def print_targets(jobs: int, engine: str | None) -> None:
         print('\n'.join(verdicts(results, rms_check)))
 
 
-def tick_times(name: str, compensated: bool, duration: float, plant: dict) -> np.ndarray:
-    """Per-tick wall time (µs) of the control law in a closed loop of ``duration`` s."""
-    ticks: list = []
-    params = experiment.load(name, {'adaptation.enabled': compensated}, plant)
-    experiment.closed_loop(params, duration, tick_s=ticks)
-    return np.array(ticks) * 1e6
+def tick_times(name: str, duration: float, plant: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tick wall times (µs) of the plain law and of the compensated one on the states
+    of a compensated closed loop of ``duration`` s, timed alternately on each state (the
+    same machine load for both). The compensated law sees the states and σ of the loop,
+    so its identification and refits are the loop's own."""
+    params = experiment.load(name, {'adaptation.enabled': True}, plant)
+    log = experiment.run(params, duration)
+    plain = SynergyController(ArmModel(params), params)
+    law = Adaptation(ArmModel(params), params)
+    traj = Trajectory(plain.arm.m, params)
+    period_ns = int(round((log.t[1] - log.t[0]) * 1e9))
+    out = np.empty((len(log.t), 2))
+    clock = time.perf_counter
+    for i, t in enumerate(log.t):
+        q, v = log.q[i], log.v[i]
+        xd, vd, ad = traj.at_state(i * period_ns)
+        for j in ((0, 1) if i % 2 else (1, 0)):
+            t0 = clock()
+            if j:
+                cmd = law.command(t, q, v, xd, vd, ad)
+            else:
+                plain.command(q, v, xd, vd, ad)
+            out[i, j] = clock() - t0
+        assert np.array_equal(cmd.sigma, log.sigma[i]), 'the replay left the loop'
+    return out[:, 0] * 1e6, out[:, 1] * 1e6
 
 
 def print_tick(duration: float) -> None:
-    print(f'\n## controller tick, closed loop on K +20 %, {duration:g} s (µs)\n')
+    print(f'\n## controller tick on the states of a compensated loop, K +20 %, {duration:g} s '
+          '(µs; plain and compensated timed alternately)\n')
     print('| experiment | n | law | median | mean | p99 | target (median) |')
     print('|---|---|---|---|---|---|---|')
-    for name, n, k, target in (('planar_circle', 20, 0.06, 60), ('spatial_circle_fast', 40,
-                                                                  6.0, 120)):
-        for comp in (False, True):
-            ts = tick_times(name, comp, duration, {'arm.stiffness': [k]})
-            verdict = ('PASS' if np.median(ts) <= target else 'MISS') if comp else ''
-            print(f'| {name} | {n} | {"compensated" if comp else "plain"} | '
-                  f'{np.median(ts):.1f} | {ts.mean():.1f} | {np.percentile(ts, 99):.0f} | '
-                  f'≤ {target} {verdict} |')
+    for name, n, k, target in (('planar_circle', 20, 0.06, 60),
+                               ('spatial_circle_fast', 40, 6.0, 120)):
+        for law, ts in zip(('plain', 'compensated'), tick_times(name, duration,
+                                                                {'arm.stiffness': [k]})):
+            verdict = ('PASS' if np.median(ts) <= target else 'MISS') \
+                if law == 'compensated' else ''
+            print(f'| {name} | {n} | {law} | {np.median(ts):.1f} | {ts.mean():.1f} | '
+                  f'{np.percentile(ts, 99):.0f} | ≤ {target} {verdict} |')
 
 
 def print_throughput(runs: int, jobs: int) -> None:

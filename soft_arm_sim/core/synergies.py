@@ -95,10 +95,6 @@ class Synergy:
             return self.S
         return J.T if self.gain is None else J.T * self.gain
 
-    def torque(self, sigma: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
-        """τ = S diag(g) σ, eq. (20) (J = J(q) for the ``identity`` family only)."""
-        return self.matrix(J) @ sigma
-
     def describe(self) -> str:
         return self.family
 
