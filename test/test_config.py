@@ -69,3 +69,49 @@ def test_cli_reports_configuration_errors_with_exit_code_2(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert 'gains.kp' in out.stderr
+
+
+def _experiment(tmp_path, *args):
+    return subprocess.run([sys.executable, '-m', 'soft_arm_control.studies.experiment', *args,
+                           '--out', str(tmp_path / 'out'), '--duration', '0.01', '--no-figures'],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize('override,key', [
+    ('gains.kp=["abc"]', 'gains.kp[0]'),          # a string where a number belongs
+    ('gains.kd=[nan]', 'gains.kd[0]'),            # YAML reads nan as the string 'nan'
+    ('gains.kd=[.inf]', 'gains.kd[0]'),           # YAML's infinity
+    ('gains.kd=inf', 'gains.kd'),
+    ('gains.kd=[1.0', 'gains.kd'),                # malformed YAML
+])
+def test_bad_values_are_one_line_naming_the_key_exit_2(tmp_path, override, key):
+    out = _experiment(tmp_path, 'planar_circle', '--set', override)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0] and 'Traceback' not in out.stderr, out.stderr
+
+
+@pytest.mark.parametrize('text,words', [
+    ('/**:\n  ros__parameters:\n    arm_file: arm_planar.yaml\n  bad: [\n',
+     ('malformed YAML', 'line 5')),
+    ('/**:\n  ros__parameters:\n    arm_file: arm_planar.yaml\nsimulatr:\n'
+     '  ros__parameters: {}\n', ("'simulatr'",)),                     # a node name typo
+    ('just text\n', ('not a ROS parameter file',)),
+    ('controller:\n  ros__parameters: [1, 2]\n', ('controller.ros__parameters',)),
+])
+def test_bad_files_are_one_line_naming_the_file_exit_2(tmp_path, text, words):
+    path = tmp_path / 'exp.yaml'
+    path.write_text(text)
+    out = _experiment(tmp_path, str(path))
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0], out.stderr
+    assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_string_lists_stay_strings_and_reject_numbers():
+    from soft_arm_sim.core.params import Param, check_value
+    spec = Param('topics', ['joint_states'], 'topics')
+    assert check_value(spec, ['a', 'b']) == ['a', 'b']
+    with pytest.raises(ConfigError, match='topics'):
+        check_value(spec, ['a', 3])

@@ -91,7 +91,10 @@ def check_value(spec: Param, value: Any) -> Any:
         if isinstance(spec.length, int) and len(value) != spec.length or \
                 isinstance(spec.length, tuple) and len(value) not in spec.length:
             raise ConfigError(f'{key} has {len(value)} elements: must have {spec.length}')
-        if value and isinstance(value[0], str):
+        if spec.default and isinstance(list(spec.default)[0], str):     # a list of strings
+            bad = [v for v in value if not isinstance(v, str)]
+            if bad:
+                raise ConfigError(f'{key}: expected a list of strings, got {bad[0]!r}')
             return list(value)
         return [_check_number(spec, v, f'{key}[{i}]') for i, v in enumerate(value)]
     x = _check_number(spec, value, key)
@@ -156,15 +159,51 @@ def find_config(name: str | os.PathLike) -> Path:
     raise ConfigError(f'config file {name!s} not found (looked in {config_dir()})')
 
 
+#: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
+#: and ``experiment`` (the offline runner's own keys). Any other top-level key is a typo.
+NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'trajectory', 'recorder',
+                 'player')
+
+
+def _yaml(text, where: str) -> Any:
+    """``yaml.safe_load(text)``; a syntax error is one ConfigError line naming ``where``
+    and the line / column of the problem."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ConfigError(f'{where}: malformed YAML{at}: {problem}') from None
+
+
 def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
-    """``{node_name: {dotted_key: value}}`` of one ROS parameter file."""
-    with open(path, encoding='utf-8') as fh:
-        tree = yaml.safe_load(fh) or {}
+    """``{node_name: {dotted_key: value}}`` of one ROS parameter file.
+
+    ConfigError (one line naming the file and the key) for malformed YAML, a file that is
+    not a mapping of node sections holding ``ros__parameters``, or a section that is no
+    node of the stack (:data:`NODE_SECTIONS`; a node in a namespace, ``/arm1/simulator``,
+    is named by its last component)."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            tree = _yaml(fh, str(path)) or {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'{path}: cannot read the parameter file ({exc})') from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f'{path}: not a ROS parameter file (a mapping of node names to '
+                          f'ros__parameters), got a {type(tree).__name__}')
     out = {}
     for node, section in tree.items():
+        name = str(node).lstrip('/')
+        if name.rsplit('/', 1)[-1] not in NODE_SECTIONS:
+            raise ConfigError(f'{path}: unknown top-level key {node!r}: must be one of '
+                              + ', '.join(NODE_SECTIONS))
         if not isinstance(section, dict) or 'ros__parameters' not in section:
             raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
-        out[str(node).lstrip('/')] = flatten(section['ros__parameters'] or {})
+        params = section['ros__parameters'] or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
+        out[name] = flatten(params)
     return out
 
 
@@ -228,7 +267,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         key, sep, value = item.partition('=')
         if not sep or not key:
             raise ConfigError(f'--set {item!r}: expected key=value')
-        out[key.strip()] = yaml.safe_load(value)
+        out[key.strip()] = _yaml(value, f'--set {key.strip()}')
     return out
 
 
