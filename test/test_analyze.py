@@ -28,6 +28,20 @@ def bag(offline, tmp_path_factory):
                                  segment_s=0.5)
 
 
+def raw_topics(bag) -> dict:
+    """Per topic: ``raw`` CDR list and ``type``, as recorded."""
+    got: dict = {}
+    for topic, msgtype, _, raw in bagio.iter_raw(bag):
+        got.setdefault(topic, {'type': msgtype, 'raw': []})['raw'].append(raw)
+    return got
+
+
+def columns(bag, params):
+    from soft_arm_sim.core.arm_model import ArmModel
+    arm = ArmModel(params)
+    return analyze.read_bag(bag, list(arm.joint_names), arm.m)[0]
+
+
 def _same_metrics(a: dict, b: dict, rel=1e-6):
     for key, va in a.items():
         vb = b[key]
@@ -38,7 +52,7 @@ def _same_metrics(a: dict, b: dict, rel=1e-6):
 
 
 def test_bulk_decoder_matches_rosbags(bag):
-    data = analyze.read_bag(bag)
+    data = raw_topics(bag)
     for topic in (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA):
         raws, msgtype = data[topic]['raw'], data[topic]['type']
         assert msgtype == T.TYPES[topic] and len(raws) == 2000
@@ -61,7 +75,7 @@ def test_bulk_decoder_matches_rosbags(bag):
 def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
     """controller/tick comes in batches (rows × fields, the last batch shorter): the rows
     concatenate, in order, to one per σ; equal to rosbags' decoding."""
-    raws = analyze.read_bag(bag)[T.TICK]['raw']
+    raws = raw_topics(bag)[T.TICK]['raw']
     w = len(T.TICK_FIELDS) + 2 + 2                  # fields, target used, σ
     assert len(raws) == 200
     rows = multiarray_rows(raws, w)
@@ -77,9 +91,8 @@ def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
 def test_a_lost_sigma_message_shifts_nothing(offline, bag):
     """σ is matched to its tick row by value: without the first sigma message only state 0
     counts as not answered in time; σ itself comes from the rows, equal to offline."""
-    data = analyze.read_bag(bag)
-    data[T.SIGMA] = {**data[T.SIGMA], 'raw': data[T.SIGMA]['raw'][1:],
-                     'log_ns': data[T.SIGMA]['log_ns'][1:]}
+    data = columns(bag, offline.params)
+    data[T.SIGMA] = {k: v[1:] for k, v in data[T.SIGMA].items()}
     log, loop = analyze.bag_to_runlog(bag, offline.params, data)
     assert loop['missed_cycles'] == 1 and loop['states_answered'] == 2000
     np.testing.assert_array_equal(log.sigma, offline.sigma)
@@ -112,7 +125,7 @@ def test_sigma_with_stamp_labels_decodes_in_bulk():
 
 
 def test_decoder_rejects_mixed_structure(bag):
-    raws = analyze.read_bag(bag)[T.TIP]['raw'][:3]
+    raws = raw_topics(bag)[T.TIP]['raw'][:3]
     other = bytearray(raws[1])
     other[16] ^= 0x20          # a letter of frame_id 'base' changes case: same length
     with pytest.raises(ValueError, match='different structure'):
@@ -184,7 +197,7 @@ def test_cli_two_bags(offline, bag, tmp_path):
 
 def test_tip_fallback_and_no_target(offline, tmp_path):
     """Without tip and target topics: x from forward kinematics, target = the first tip."""
-    full = analyze.read_bag(analyze.runlog_to_bag(offline, tmp_path / 'b'))
+    full = columns(analyze.runlog_to_bag(offline, tmp_path / 'b'), offline.params)
     data = {t: d for t, d in full.items() if t not in (T.TIP, T.TARGET, T.TARGET_VELOCITY)}
     log, _ = analyze.bag_to_runlog(tmp_path / 'b', offline.params, data)
     np.testing.assert_allclose(log.x[::200], offline.x[::200], atol=1e-12)

@@ -1,47 +1,49 @@
-"""``controller/tick`` rows in a bag: their width and the σ each row answered with.
+"""``controller/tick`` rows in a bag: the σ message each row answered with.
 
 A row is :data:`~soft_arm_sim.io.topics.TICK_FIELDS`, the target used (m values), then σ
-(k values); bags of older versions have rows without σ, and one row per message.
+(k values); the analysis keeps stamp_s, cond, clamped and σ (:mod:`.bag_read`).
 """
 from __future__ import annotations
 
-import warnings
-from collections import deque
-
 import numpy as np
 
-from soft_arm_sim.io import topics as T
 
-from soft_arm_sim.io.cdr import decode_many, multiarray_layout
+def _occurrence(keys: np.ndarray) -> np.ndarray:
+    """Per element: how many equal elements come before it (0 for the first)."""
+    order = np.argsort(keys, kind='stable')
+    sk = keys[order]
+    start = np.r_[0, np.flatnonzero(sk[1:] != sk[:-1]) + 1] if len(sk) else np.zeros(0, int)
+    group_start = np.repeat(start, np.diff(np.r_[start, len(sk)]))
+    occ = np.empty(len(keys), np.int64)
+    occ[order] = np.arange(len(keys)) - group_start
+    return occ
 
 
-def tick_width(raws: list, m: int) -> int:
-    """Values per controller/tick row: the ``field`` dim of a batched message, else the
-    fields and the target (rows of older bags carry no σ)."""
-    dims = multiarray_layout(raws[0])['dims']
-    return dims[1][1] if len(dims) == 2 else len(T.TICK_FIELDS) + m
+def match_in_order(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row of ``a``: the index of a row of ``b`` with the same bytes, the j-th of equal
+    rows of ``a`` paired with the j-th of equal rows of ``b`` (−1 where ``b`` has none
+    left), vectorised (sorts, no Python object per row)."""
+    if not len(a) or not len(b):
+        return -np.ones(len(a), np.int64)
+    row = np.dtype((np.void, a.dtype.itemsize * a.shape[1]))
+    va = np.ascontiguousarray(a).view(row)[:, 0]
+    vb = np.ascontiguousarray(b, dtype=a.dtype).view(row)[:, 0]
+    _, inv = np.unique(np.concatenate([va, vb]), return_inverse=True)
+    inv = inv.ravel().astype(np.int64)
+    ia, ib = inv[:len(va)], inv[len(va):]
+    oa, ob = _occurrence(ia), _occurrence(ib)
+    big = int(max(oa.max(), ob.max())) + 1
+    ka, kb = ia * big + oa, ib * big + ob
+    order = np.argsort(kb, kind='stable')
+    pos = np.minimum(np.searchsorted(kb[order], ka), len(kb) - 1)
+    return np.where(kb[order][pos] == ka, order[pos], -1)
 
 
-def sigma_of_rows(tick: np.ndarray, w0: int, sig: dict | None, path=''):
-    """(σ per tick row, log time of that σ's ``sigma`` message per row, −1: not recorded).
-
-    Rows that carry σ (columns w0…) are matched to the recorded ``sigma`` messages by
-    their exact values, in order, so a lost or unrecorded message shifts nothing; older
-    rows without σ are paired with the messages by order."""
-    if tick.shape[1] > w0:
-        rows, log = tick[:, w0:], -np.ones(len(tick), np.int64)
-        if sig:
-            pool: dict = {}
-            for j, row in enumerate(decode_many(sig['raw'], T.TYPES[T.SIGMA])['data']):
-                pool.setdefault(row.tobytes(), deque()).append(j)
-            for i, row in enumerate(rows):
-                queue = pool.get(row.tobytes())
-                if queue:
-                    log[i] = sig['log_ns'][queue.popleft()]
-        return rows, log
-    values = decode_many(sig['raw'], T.TYPES[T.SIGMA])['data']
-    n = min(len(values), len(tick))
-    if len(values) != len(tick):
-        warnings.warn(f'{path}: {len(values)} sigma but {len(tick)} controller/tick rows; '
-                      f'pairing the first {n}', stacklevel=3)
-    return values[:n], sig['log_ns'][:n]
+def sigma_log_of_rows(rows_sigma: np.ndarray, sig: dict | None) -> np.ndarray:
+    """Per tick row: the log time of the recorded ``sigma`` message carrying its σ (ns),
+    −1 where none is in the bag. Matched by exact values, in order, so a lost or
+    unrecorded message shifts nothing."""
+    if not sig:
+        return -np.ones(len(rows_sigma), np.int64)
+    j = match_in_order(rows_sigma, sig['data'])
+    return np.where(j >= 0, sig['log_ns'][np.maximum(j, 0)], -1)

@@ -4,9 +4,11 @@ ROS 2 messages travel and are recorded as CDR: a 4-byte encapsulation header (by
 little endian), then the fields, each aligned to its size relative to the byte after the
 header. For the stamped types of the bag analysis the layout (frame id, joint names, the
 float64 blocks) is the same for every message of a run, so one layout is parsed per
-distinct message length and all messages of that length are decoded at once with numpy —
-after checking that they share every non-numeric byte. ``test_analyze`` checks the result
-against rosbags' deserializer.
+distinct structure and all messages of it are decoded at once with numpy
+(:func:`decode_groups`: grouped by length, then by every non-numeric byte, so foreign
+frames, other joint names or lengths, unparseable bytes form groups of their own that the
+caller may skip and count). ``test_analyze`` checks the result against rosbags'
+deserializer.
 """
 from __future__ import annotations
 
@@ -85,9 +87,45 @@ def multiarray_layout(raw) -> dict:
     return {'dims': dims, 'labels': labels, 'data': c.doubles(), 'size': len(raw)}
 
 
-def decode_many(raws: list, msgtype: str) -> dict:
-    """Bulk decode messages of one type: ``stamp_ns`` (int64; Float64MultiArray: none) and
-    one float64 array (len × count) per numeric field, in the order of ``raws``."""
+def _layout(raw, msgtype: str) -> dict | None:
+    """The layout of one message, None if its bytes do not parse (truncated, big endian,
+    counts past the end)."""
+    try:
+        lay = (multiarray_layout(raw) if msgtype == 'std_msgs/msg/Float64MultiArray'
+               else cdr_layout(raw, msgtype))
+    except (ValueError, struct.error, UnicodeDecodeError):
+        return None
+    ends = [off + 8 * n for f, (off, n) in ((f, lay[f]) for f in FIELDS[msgtype])]
+    return lay if max(ends, default=0) <= len(raw) else None
+
+
+def _variable_mask(lay: dict, msgtype: str, L: int) -> np.ndarray:
+    """Bytes that may differ between messages of one structure: the stamp, the float64
+    blocks, and for Float64MultiArray the label characters (``sigma@<ns>``) and the
+    padding before the data (not zeroed by every serializer)."""
+    fixed = np.ones(L, dtype=bool)
+    if msgtype != 'std_msgs/msg/Float64MultiArray':
+        fixed[4:12] = False
+    else:
+        for off, n in lay['labels']:
+            fixed[off:off + n] = False
+        fixed[max(lay['data'][0] - 4, 0):lay['data'][0]] = False
+    for f in FIELDS[msgtype]:
+        off, n = lay[f]
+        fixed[off:off + 8 * n] = False
+    return fixed
+
+
+def decode_groups(raws: list, msgtype: str) -> list[dict]:
+    """Bulk decode messages of one type that may differ in structure (frame, names,
+    lengths): one dict per structure with ``idx`` (positions in ``raws``), ``layout``
+    (None: the messages do not parse) and, parsed, ``stamp_ns`` (stamped types) and one
+    float64 array (len(idx) × count) per numeric field of :data:`FIELDS`.
+
+    Messages are grouped by length (and, for Float64MultiArray, the first label's length,
+    which shifts the alignment); within a group those sharing every non-numeric byte with
+    the group's first message are decoded at once with numpy, the others form further
+    groups (a foreign frame of the same length, a renamed joint)."""
     fields = FIELDS[msgtype]
     stamped = msgtype != 'std_msgs/msg/Float64MultiArray'
     lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
@@ -95,38 +133,57 @@ def decode_many(raws: list, msgtype: str) -> dict:
     if not stamped:      # σ labels vary in length: the same size may align differently
         keys = lengths << 32 | np.fromiter((int.from_bytes(r[8:12], 'little') if len(r) >= 12
                                             else 0 for r in raws), np.int64, len(raws))
-    out: dict = {'layout': None}
+    out: list[dict] = []
     for key in np.unique(keys):
         idx = np.flatnonzero(keys == key)
         L = int(lengths[idx[0]])
         buf = b''.join(raws) if len(idx) == len(raws) else b''.join(raws[i] for i in idx)
         rows = np.frombuffer(buf, np.uint8).reshape(len(idx), L)
-        first = rows[0].tobytes()
-        lay = cdr_layout(first, msgtype) if stamped else multiarray_layout(first)
-        if out['layout'] is None:
-            out['layout'] = lay
-        elif lay.get('names', []) != out['layout'].get('names', []):
+        todo = np.arange(len(idx))
+        while len(todo):
+            first = rows[todo[0]].tobytes()
+            lay = _layout(first, msgtype)
+            if lay is None:                  # unparseable: the whole rest of this length
+                out.append({'idx': idx[todo], 'layout': None})
+                break
+            fixed = _variable_mask(lay, msgtype, L)
+            same = (rows[todo][:, fixed] == rows[todo[0], fixed]).all(axis=1)
+            sel, todo = todo[same], todo[~same]
+            part = rows[sel]
+            grp = {'idx': idx[sel], 'layout': lay}
+            if stamped:
+                sec = part[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+                nsec = part[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+                grp['stamp_ns'] = sec * 10**9 + nsec
+            for f in fields:
+                off, n = lay[f]
+                grp[f] = part[:, off:off + 8 * n].copy().view('<f8')
+            out.append(grp)
+    return out
+
+
+def decode_many(raws: list, msgtype: str) -> dict:
+    """Bulk decode messages of one type and one structure: ``stamp_ns`` (int64;
+    Float64MultiArray: none) and one float64 array (len × count) per numeric field, in
+    the order of ``raws``; ValueError if they differ in structure (see
+    :func:`decode_groups` for mixed traffic)."""
+    groups = decode_groups(raws, msgtype)
+    out: dict = {'layout': groups[0]['layout'] if groups else None}
+    for g in groups:
+        lay = g['layout']
+        if lay is None:
+            raise ValueError(f'{msgtype}: {len(g["idx"])} messages do not parse')
+        if lay.get('names', []) != out['layout'].get('names', []):
             raise ValueError(f'{msgtype}: messages with different joint names in one bag')
-        fixed = np.ones(L, dtype=bool)
-        if stamped:
-            fixed[4:12] = False
-        else:         # σ labels carry the answered stamp; the padding before data is not
-            for off, n in lay['labels']:             # zeroed by every serializer
-                fixed[off:off + n] = False
-            fixed[max(lay['data'][0] - 4, 0):lay['data'][0]] = False
-        for f in fields:
-            off, n = lay[f]
-            fixed[off:off + 8 * n] = False
-        if not (rows[:, fixed] == rows[0, fixed]).all():
-            raise ValueError(f'{msgtype}: messages of {L} bytes with different structure')
-        if stamped:
-            sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
-            nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
-            out.setdefault('stamp_ns', np.zeros(len(raws), np.int64))[idx] = sec * 10**9 + nsec
-        for f in fields:
-            off, n = lay[f]
-            vals = rows[:, off:off + 8 * n].copy().view('<f8')
-            out.setdefault(f, np.zeros((len(raws), n)))[idx] = vals
+        stamped = msgtype != 'std_msgs/msg/Float64MultiArray'
+        if (stamped and len(groups) > 1) or \
+                any(lay[f][1] != out['layout'][f][1] for f in FIELDS[msgtype]):
+            raise ValueError(f'{msgtype}: messages of {lay["size"]} bytes with different '
+                             'structure')
+        if 'stamp_ns' in g:
+            out.setdefault('stamp_ns', np.zeros(len(raws), np.int64))[g['idx']] = g['stamp_ns']
+        for f in FIELDS[msgtype]:
+            out.setdefault(f, np.zeros((len(raws), lay[f][1])))[g['idx']] = g[f]
     return out
 
 
