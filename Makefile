@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 export MPLBACKEND := Agg
 
-.PHONY: venv demo offline test bench clean
+.PHONY: venv demo offline test bench soak clean
 
 venv: $(STAMP)
 
@@ -38,6 +38,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/soft-arm-benchmark --accuracy --tables
 	$(BIN)/soft-arm-bench-stack
+
+# 10 minutes of the stack in real time: RSS per node, losses, the simulator's counters,
+# the analysis's wall time and peak memory (SOAK_S=120 for a shorter run).
+SOAK_S ?= 600
+soak: $(STAMP)
+	$(BIN)/python -m soft_arm_control.stack.soak --duration $(SOAK_S)
 
 clean:
 	rm -rf out build *.egg-info

@@ -13,13 +13,26 @@ State-rate topics are reliable, KEEP_LAST ``queue_depth``; ``robot_description``
 latched ``LATCHED_QOS``. A segment closes every ``segment_s`` s of wall time; SIGINT and
 SIGTERM first let the queued messages in (until none came for 50 ms, at most ``drain_s``),
 then close the open segment and write the final ``metadata.yaml``; a second signal stops
-at once. After SIGKILL at most the open segment is lost. Publishes nothing (a count log at debug level, 1 Hz).
+at once. After SIGKILL at most the open segment is lost.
+
+No silent loss: the stamps of the gridded topics are counts (:mod:`~soft_arm_sim.io.gaps`),
+so every message missing between two received ones is counted per topic; the counts go to
+``/diagnostics`` (status ``recorder``, ``diagnostics_rate_hz``), into every
+``metadata.yaml`` (``custom_data['soft_arm.recorder']``) and into the final log line.
+
+Full disk: when less than ``min_free_mb`` is free (or a write fails), the recorder closes
+what it has (every message written until then stays readable), says so in one line,
+stops recording (its subscriptions are destroyed: nothing waits on it) and goes on until
+it is stopped; then it exits with :data:`EXIT_WRITE_FAILED`. ``run_name`` is one folder
+name inside ``bag_dir`` (no separator, no ``..``); ``config_files`` must be ROS parameter
+files (``.yaml``), the only files whose text the provenance copies.
 
 Parameters: see :data:`RECORDER_PARAMS`.
 """
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
 import time
@@ -27,13 +40,16 @@ from datetime import datetime
 from pathlib import Path
 
 import rclpy.logging
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile
 
-from soft_arm_sim.io.bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
+from soft_arm_sim.io.bagio import RECORDER_KEY, STORAGES, SegmentedBagWriter, provenance, \
+    transient_local_qos
+from soft_arm_sim.io.gaps import STAMP_OF, GapCounter
 from soft_arm_sim.core.params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
 from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
     run_node, take_all
-from soft_arm_sim.io.topics import RECORDED, ROBOT_DESCRIPTION, TYPES
+from soft_arm_sim.io.topics import DIAGNOSTICS, RECORDED, ROBOT_DESCRIPTION, TYPES
 
 RECORDER_PARAMS = [
     Param('topics', list(RECORDED), 'topics to record (contract names); a topic outside '
@@ -51,7 +67,12 @@ RECORDER_PARAMS = [
           'stalls of the recorder (2 s at 1 kHz)', lo=1, hi=1_000_000),
     Param('drain_s', 3.0, 'on SIGINT/SIGTERM keep taking queued messages until none came '
           'for 50 ms, at most this long, s', lo=0.0, hi=60.0),
+    Param('min_free_mb', 3.0, 'stop recording (cleanly: the open segment closed) when less '
+          'than this is free on the bag\'s disk, MiB; 0: only on a write error', lo=0.0,
+          hi=1e6),
+    Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
 ]
+EXIT_WRITE_FAILED = 4    # exit status after the bag could not be written to its end
 
 LATCHED_TOPICS = {ROBOT_DESCRIPTION}
 DRAIN_IDLE_S = 0.05      # after a signal: stop once no message came for this long, s
@@ -84,10 +105,24 @@ def message_class(msgtype: str):
         raise ConfigError(f'topics: message type {msgtype} is not available: {exc}') from None
 
 
+def bag_path(bag_dir: str, run_name: str) -> Path:
+    """``bag_dir/run_name``; ConfigError if ``run_name`` is not one plain folder name (a
+    path separator, ``..``, an absolute path would put the bag elsewhere)."""
+    run = run_name or datetime.now().strftime('run_%Y%m%d_%H%M%S')
+    seps = {os.sep, '/'} | ({os.altsep} if os.altsep else set())
+    if any(c in run for c in seps) or run in ('.', '..') or run.startswith('~') or '\0' in run:
+        raise ConfigError(f'run_name: {run_name!r} must be one folder name inside bag_dir '
+                          '(no path separator, no .., not absolute)')
+    return Path(bag_dir).expanduser() / run
+
+
 def run_config(files: list[str], overrides: list[str]) -> dict:
     """The run's merged configuration per node section of ``files`` (as ``--params-file``
-    layers them), the overrides, and each file's text."""
+    layers them), the overrides, and each file's text (only ROS parameter files, .yaml)."""
     files = [f for f in files if f]
+    for f in files:
+        if Path(f).suffix not in ('.yaml', '.yml'):
+            raise ConfigError(f'config_files: {f!r} is not a ROS parameter file (.yaml)')
     nodes = set()
     for f in files:
         nodes.update(read_param_file(f))
@@ -108,8 +143,7 @@ class Recorder(SoftArmNode):
         self.p = p = declare_params(self, RECORDER_PARAMS)
         self.types = topic_types(p['topics'])
         self.POLL_PERIOD_S = p['poll_period_s']
-        run = p['run_name'] or datetime.now().strftime('run_%Y%m%d_%H%M%S')
-        self.bag_path = Path(p['bag_dir']).expanduser() / run
+        self.bag_path = bag_path(p['bag_dir'], p['run_name'])
         if self.bag_path.exists() and any(self.bag_path.iterdir()):
             raise ConfigError(f'run_name: bag {self.bag_path} exists already')
         try:
@@ -123,8 +157,14 @@ class Recorder(SoftArmNode):
         self.writer = SegmentedBagWriter(
             self.bag_path, storage=p['storage'], segment_s=p['segment_s'], topics=self.types,
             metadata=meta, qos={t: transient_local_qos() for t in self.types
-                                if t in LATCHED_TOPICS})
+                                if t in LATCHED_TOPICS},
+            min_free_bytes=int(p['min_free_mb'] * 2**20))
+        self.gaps = {t: GapCounter() for t in self.types if t in STAMP_OF}
         self.count = 0
+        self._failure_logged = False
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diag_period = 1.0 / p['diagnostics_rate_hz']
+        self._next_diag = time.monotonic() + self._diag_period
         self._stop_at = None
         self._count_at_check = 0
         for sig in (signal.SIGINT, signal.SIGTERM):   # replaces rclpy's handler: drain first
@@ -140,22 +180,75 @@ class Recorder(SoftArmNode):
                                f'({p["storage"]}, segments of {p["segment_s"]} s)')
 
     def poll(self) -> None:
-        """Write every queued message (log time = DDS receive time), close the segment if
-        it is due, drain or stop after a signal (called every POLL_PERIOD_S)."""
-        write, got = self.writer.write, 0
+        """Write every queued message (log time = DDS receive time), count the gaps in
+        its stamps, close the segment if it is due, publish /diagnostics, drain or stop
+        after a signal (called every POLL_PERIOD_S)."""
+        write, got, gaps = self.writer.write, 0, self.gaps
         for topic, sub in self._subs.items():
+            counter = gaps.get(topic)
+            stamp_of = STAMP_OF.get(topic)
             for raw, received_ns in take_all(sub):
                 write(topic, received_ns, raw)
+                if counter is not None:
+                    counter.add(stamp_of(raw))
                 got += 1
         self.count += got
         self.writer.poll()
+        if self.writer.failed is not None and not self._failure_logged:
+            self._on_write_failure()
         now = time.monotonic()
         if self._stop_at is not None:
             self._check_stop(now)
-        if now >= self._next_log:
-            self._next_log = now + 1.0
-            self.get_logger().debug(f'{self.count} messages, {len(self.writer.closed)} '
-                                    'closed segments')
+        if now >= self._next_diag:
+            self._next_diag = now + self._diag_period
+            self.writer.set_custom(RECORDER_KEY, self.status())
+            self.publish_diagnostics()
+
+    def status(self) -> dict:
+        """The recorder's account: messages written / dropped, gaps per gridded topic,
+        the write failure (None)."""
+        w = self.writer
+        return {'messages_received': self.count, 'messages_written': w.message_count,
+                'messages_dropped_after_failure': w.dropped,
+                'segments': len(w.closed), 'write_failed': w.failed,
+                'lost': {t: g.lost for t, g in self.gaps.items()},
+                'gaps': {t: g.figures() for t, g in self.gaps.items()}}
+
+    def publish_diagnostics(self) -> None:
+        """Status ``recorder`` on /diagnostics: counts, lost messages per topic, failure."""
+        st = self.status()
+        vals = {'messages_received': st['messages_received'],
+                'messages_written': st['messages_written'],
+                'messages_dropped_after_failure': st['messages_dropped_after_failure'],
+                'segments': st['segments'],
+                **{f'lost_{t}': g['lost'] for t, g in st['gaps'].items()},
+                **{f'gaps_{t}': g['gaps'] for t, g in st['gaps'].items()},
+                'lost_total': sum(st['lost'].values())}
+        msg = DiagnosticStatus(name=self.NODE_NAME, hardware_id='soft_arm')
+        if st['write_failed']:
+            msg.level, msg.message = DiagnosticStatus.ERROR, f'not recording: {st["write_failed"]}'
+        elif vals['lost_total']:
+            msg.level, msg.message = DiagnosticStatus.WARN, f'{vals["lost_total"]} messages lost'
+        else:
+            msg.level, msg.message = DiagnosticStatus.OK, 'recording'
+        msg.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
+        arr = DiagnosticArray(status=[msg])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+    def _on_write_failure(self) -> None:
+        """One line, no more subscriptions (nothing waits on the recorder), exit status
+        EXIT_WRITE_FAILED at the end; the node stays up until it is stopped."""
+        self._failure_logged = True
+        self.exit_code = EXIT_WRITE_FAILED
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs = {}
+        self.get_logger().error(
+            f'bag writing failed ({self.writer.failed}): {self.bag_path} closed with '
+            f'{self.writer.message_count} readable messages in {len(self.writer.closed)} '
+            f'segments; not recording any more (exit status {EXIT_WRITE_FAILED} at the end)')
+        self.publish_diagnostics()
 
     def _on_signal(self, signum, _frame) -> None:
         """First SIGINT/SIGTERM: drain the subscriptions' queues, then stop; second: stop."""
@@ -177,10 +270,16 @@ class Recorder(SoftArmNode):
         """Close the bag (final segment and metadata) before the node goes away."""
         writer = getattr(self, 'writer', None)
         if writer is not None:
+            writer.set_custom(RECORDER_KEY, self.status())
             writer.close()
+            lost = ', '.join(f'{t} {g.lost}' for t, g in self.gaps.items()) or 'none counted'
+            state = f'; FAILED: {writer.failed}' if writer.failed else ''
             # the context may be shut down already (SIGINT): log without /rosout
-            rclpy.logging.get_logger('recorder_bag').info(f'bag closed: {self.bag_path} ({writer.message_count} '
-                                   f'messages, {len(writer.closed)} segments)')
+            rclpy.logging.get_logger('recorder_bag').info(
+                f'bag closed: {self.bag_path} ({writer.message_count} messages, '
+                f'{len(writer.closed)} segments; lost in the stamps: {lost}{state})')
+            if writer.failed:
+                self.exit_code = EXIT_WRITE_FAILED
             self.writer = None
         super().destroy_node()
 
