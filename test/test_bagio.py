@@ -126,3 +126,89 @@ def test_writer_refuses_to_overwrite(tmp_path):
     write_bag(path, 'mcap')
     with pytest.raises(FileExistsError):
         bagio.SegmentedBagWriter(path, topics=TYPES)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_write_error_closes_what_was_written(tmp_path, storage, monkeypatch):
+    """A write that fails (ENOSPC injected into the storage after 100 messages) does not
+    raise: the bag keeps every message of the closed segments, readable, the writer says
+    why and counts what it dropped afterwards."""
+    import errno
+    from rosbags.rosbag2 import Writer
+    real, calls = Writer.write, [0]
+
+    def failing(self, *args):
+        calls[0] += 1
+        if calls[0] > 100:
+            raise OSError(errno.ENOSPC, 'No space left on device')
+        return real(self, *args)
+    monkeypatch.setattr(Writer, 'write', failing)
+    path, now = tmp_path / 'full', [0.0]
+    w = bagio.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
+                                 clock=lambda: now[0])
+    ok = []
+    for k in range(150):
+        now[0] = k / 40                              # a segment per 40 messages
+        ok.append(w.write(JOINT_STATES, 10**18 + k, joint_state(k)))
+    w.close()
+    assert ok == [True] * 100 + [False] * 50
+    assert 'No space left' in w.failed and w.dropped == 50
+    in_closed = sum(f['count'] for f in w.closed)
+    assert 80 <= in_closed <= 100 and w.message_count == in_closed   # 2 segments + the open
+    info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['message_count'] == in_closed
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')            # the aborted open segment, if left
+        got = [bagio.deserialize(r, ty).position[0] for _, ty, _, r in bagio.iter_raw(path)]
+    np.testing.assert_allclose(got, [np.sin(0.01 * k) for k in range(in_closed)])
+
+
+def test_low_disk_space_closes_the_open_segment(tmp_path, monkeypatch):
+    """Below ``min_free_bytes`` poll() closes the open segment while it still fits: every
+    message written stays readable."""
+    from soft_arm_sim.io import bag_writer
+    free = [10 * 2**20]
+    monkeypatch.setattr(bag_writer, 'free_bytes', lambda _p: free[0])
+    w = bagio.SegmentedBagWriter(tmp_path / 'low', topics=TYPES, min_free_bytes=2**20)
+    for k in range(30):
+        w.write(JOINT_STATES, 10**18 + k, joint_state(k))
+    w.poll()
+    assert w.failed is None
+    free[0] = 2**19
+    w.poll()
+    assert w.failed.startswith('disk full') and not w.write(JOINT_STATES, 10**18 + 99, joint_state(99))
+    w.close()
+    assert w.message_count == 30 and len(w.closed) == 1
+    assert len(list(bagio.iter_raw(tmp_path / 'low'))) == 30
+
+
+def test_message_count_after_close_counts_each_message_once(tmp_path):
+    written, w = write_bag(tmp_path / 'count', 'mcap')
+    assert w.message_count == len(written)
+
+
+def test_recorder_status_in_custom_data(tmp_path):
+    w = bagio.SegmentedBagWriter(tmp_path / 'st', topics=TYPES)
+    w.write(JOINT_STATES, 10**18, joint_state(0))
+    w.set_custom(bagio.RECORDER_KEY, {'lost': {JOINT_STATES: 3}})
+    w.close()
+    assert bagio.read_recorder_status(tmp_path / 'st') == {'lost': {JOINT_STATES: 3}}
+
+
+def test_gap_counter_counts_the_holes_of_the_grid():
+    from soft_arm_sim.io.gaps import GapCounter, header_stamp_ns, sigma_stamp_ns
+    from soft_arm_sim.io.topics import sigma_label
+    g = GapCounter()
+    stamps = [k * 1_000_000 for k in range(1000) if not (100 <= k < 130 or k in (500, 501))]
+    for s in stamps + [stamps[-1]]:                        # one repeated at the end
+        g.add(s)
+    f = g.figures()
+    assert (f['lost'], f['gaps'], f['out_of_order']) == (32, 2, 1)
+    assert f['longest_gap_s'] == pytest.approx(0.030)
+    assert header_stamp_ns(joint_state(1234)) == 1_234_000_000
+    ts = bagio.typestore().types
+    dim = ts['std_msgs/msg/MultiArrayDimension'](label=sigma_label(987_654_321), size=2,
+                                                  stride=2)
+    raw = bagio.serialize(ts[TYPES[SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+        dim=[dim], data_offset=0), data=np.zeros(2)), TYPES[SIGMA])
+    assert sigma_stamp_ns(raw) == 987_654_321 and sigma_stamp_ns(sigma(3)) is None

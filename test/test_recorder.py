@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import rclpy.executors
 import yaml
 from rclpy.duration import Duration
 from rclpy.signals import SignalHandlerOptions
@@ -17,7 +18,7 @@ from soft_arm_sim.ros.ros_util import STATE_QOS
 from soft_arm_sim.io.topics import JOINT_STATES, TYPES
 
 N_MESSAGES = 300
-WAIT_S = 20.0            # bound of every wait for discovery / the recorder (loaded machine)
+WAIT_S = 60.0            # bound of every wait for discovery / the recorder (loaded machine)
 
 
 def start_recorder(tmp_path, run, *params):
@@ -132,3 +133,96 @@ def test_sigkill_loses_at_most_the_open_segment(tmp_path, publisher):
         got = [bagio.deserialize(raw, ty).position[0] for _, ty, _, raw in bagio.iter_raw(bag)]
     assert len(got) == in_closed and in_closed < k
     np.testing.assert_array_equal(got, np.arange(in_closed))
+
+
+def test_gaps_in_the_stamps_are_counted_and_reported(tmp_path, publisher):
+    """States 100…119 never published: the recorder counts 20 lost in one gap, on
+    /diagnostics, in the metadata and in its final line."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    seen = {}
+    publisher.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: seen.update({kv.key: kv.value for st in m.status if st.name == 'recorder'
+                               for kv in st.values}), 10)
+    proc = start_recorder(tmp_path, 'gaps', 'diagnostics_rate_hz:=20.0')
+    try:
+        publisher.wait_for_recorder(proc)
+        for k in range(300):
+            if not 100 <= k < 120:
+                publisher.publish(k)
+            time.sleep(0.001)
+        assert publisher.pub.wait_for_all_acked(Duration(seconds=WAIT_S))
+        deadline = time.monotonic() + WAIT_S
+        while seen.get('lost_joint_states') != '20':
+            assert time.monotonic() < deadline, seen
+            _spin(publisher)
+    finally:
+        code, out = stop(proc, signal.SIGINT)
+    assert code == 0, out
+    assert seen['gaps_joint_states'] == '1' and seen['messages_written'] == '280'
+    status = bagio.read_recorder_status(tmp_path / 'gaps')
+    assert status['lost'] == {JOINT_STATES: 20} and status['messages_written'] == 280
+    assert status['gaps'][JOINT_STATES]['longest_gap_s'] == pytest.approx(0.020)
+    assert f'{tmp_path / "gaps"} (280 messages, 1 segments; lost in the stamps: ' \
+           'joint_states 20)' in out
+
+
+def _spin(publisher):
+    ex = rclpy.executors.SingleThreadedExecutor(context=publisher.ctx)
+    ex.add_node(publisher.node)
+    ex.spin_once(timeout_sec=0.05)
+    ex.remove_node(publisher.node)
+
+
+@pytest.mark.parametrize('run', ['../escape', 'a/b', '/tmp/abs', '..'])
+def test_run_name_outside_bag_dir_is_refused(tmp_path, ros_domain, run):
+    proc = start_recorder(tmp_path / 'bags', run)
+    out, _ = proc.communicate(timeout=WAIT_S * 3)
+    assert proc.returncode == 2, out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'run_name' in lines[0], out
+    assert not (tmp_path / 'escape').exists() and not (tmp_path / 'bags').exists()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2-MiB tmpfs (root only; else the test is skipped: the writer's failure path is
+    covered by injected errors in test_bagio)."""
+    where = tmp_path / 'disk'
+    where.mkdir()
+    if subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(where)],
+                      capture_output=True).returncode:
+        pytest.skip('cannot mount a tmpfs here')
+    yield where
+    subprocess.run(['umount', '-l', str(where)], check=False)
+
+
+def test_full_disk_closes_the_bag_and_exits_4(small_disk, publisher):
+    """The recorder on a 2-MiB disk: it stops recording with one line once less than
+    min_free_mb is free, every message written is readable, exit status 4 at the end."""
+    proc = start_recorder(small_disk, 'full', 'min_free_mb:=1.0', 'segment_s:=0.3')
+    big = [f'j{i}' for i in range(500)]             # ≈ 16 kB per state
+    k, closed = 0, []
+    try:
+        publisher.wait_for_recorder(proc)
+        deadline = time.monotonic() + WAIT_S
+        while True:                                  # until the recorder stops listening
+            msg = JointState(name=big, position=[float(k)] * 500)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = k // 1000, (k % 1000) * 10**6
+            publisher.pub.publish(msg)
+            k += 1
+            time.sleep(0.002)
+            if publisher.pub.get_subscription_count() == 0:
+                break
+            assert time.monotonic() < deadline and proc.poll() is None, 'never full'
+    finally:
+        code, out = stop(proc, signal.SIGINT)
+    assert code == 4, out
+    failures = [ln for ln in out.splitlines() if 'bag writing failed' in ln]
+    assert len(failures) == 1 and 'disk full' in failures[0], out
+    assert 'Traceback' not in out
+    got = [bagio.deserialize(r, ty).position[0] for _, ty, _, r in
+           bagio.iter_raw(small_disk / 'full')]
+    info = yaml.safe_load((small_disk / 'full' / 'metadata.yaml').read_text())
+    assert 0 < len(got) == info['rosbag2_bagfile_information']['message_count'] < k
+    np.testing.assert_array_equal(got, np.arange(len(got)))
