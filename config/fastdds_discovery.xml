@@ -2,18 +2,14 @@
 <!-- Fast DDS participant defaults for the soft_arm stack (soft-arm-launch sets
      FASTRTPS_DEFAULT_PROFILES_FILE to this file unless it is set already).
      Faster discovery of processes started together: 20 initial announcements 50 ms apart
-     (default 5 x 100 ms), then one every 1 s (default 3 s). Measured: the controller and
-     the trajectory saw the recorder after 1.4-1.5 s instead of 1.3-5.3 s.
-     Local means local: the builtin transports (UDPv4 on every interface + SHM) are
-     replaced by shared memory and a UDPv4 transport whitelisted to 127.0.0.1, so no
-     socket of the stack binds the host's address. See README ("DDS stays on this host")
-     for what `ss -ulpn` shows with and without this profile. -->
+     (default 5 x 100 ms), then one every 1 s (default 3 s).
+     Local means local: the builtin transports (UDPv4 on every interface + shared memory)
+     are replaced by one UDPv4 transport whitelisted to 127.0.0.1, so every receiving
+     socket binds 127.0.0.1 (check: ss -ulpn). Shared memory is left out on purpose: under
+     load it lost far more states at the recorder than loopback UDP, at the same loop
+     latency (README, "DDS stays on this host", for the figures and the command). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>soft_arm_shm</transport_id>
-      <type>SHM</type>
-    </transport_descriptor>
     <transport_descriptor>
       <transport_id>soft_arm_loopback</transport_id>
       <type>UDPv4</type>
@@ -25,7 +21,6 @@
   <participant profile_name="soft_arm_discovery" is_default_profile="true">
     <rtps>
       <userTransports>
-        <transport_id>soft_arm_shm</transport_id>
         <transport_id>soft_arm_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>

@@ -163,7 +163,7 @@ def test_gaps_in_the_stamps_are_counted_and_reported(tmp_path, publisher):
     status = bagio.read_recorder_status(tmp_path / 'gaps')
     assert status['lost'] == {JOINT_STATES: 20} and status['messages_written'] == 280
     assert status['gaps'][JOINT_STATES]['longest_gap_s'] == pytest.approx(0.020)
-    assert f'{tmp_path / "gaps"} (280 messages, 1 segments; lost in the stamps: ' \
+    assert f'{tmp_path / "gaps"} (280 messages, 1 segments; missing in the stamps: ' \
            'joint_states 20)' in out
 
 

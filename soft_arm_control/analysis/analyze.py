@@ -4,7 +4,8 @@ A recorded run (rosbag2, :mod:`soft_arm_sim.io.bagio` layout, topics of
 :mod:`soft_arm_sim.io.topics`) is rebuilt into the same :class:`RunLog` the offline runner
 logs, and measured by the same code (:meth:`RunLog.metrics`, :mod:`.figures`):
 
-* t — ``joint_states`` header stamps (simulation time, s); q, q̇ mapped by joint name;
+* t — ``joint_states`` header stamps (simulation time, s); q mapped by joint name; q̇ of
+  the first state only (``RunLog.v`` is 1 × n: the metrics need ẋ(0) only);
 * x — ``tip`` with the state's stamp (forward kinematics of the state if absent);
 * x_d, ẋ_d — the ``target`` whose stamp equals the state's (lockstep), else the latest
   target logged before the state (before any target: the tip at the first state, as the
@@ -120,14 +121,13 @@ def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
 
 
 def _states(js: dict) -> tuple:
-    """(stamps, log times, q, v, effort) of the unique states in stamp order (a state
+    """(stamps, log times, q, effort) of the unique states in stamp order (a state
     republished or recorded twice once); views of the columns when already so."""
     st = js['stamp_ns']
     if len(st) and np.all(st[1:] > st[:-1]):
-        return st, js['log_ns'], js['position'], js['velocity'], js['effort']
+        return st, js['log_ns'], js['position'], js['effort']
     stamps, first = np.unique(st, return_index=True)
-    return (stamps, js['log_ns'][first], js['position'][first], js['velocity'][first],
-            js['effort'][first])
+    return stamps, js['log_ns'][first], js['position'][first], js['effort'][first]
 
 
 def _tips(arm: ArmModel, tip: dict | None, stamps: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -165,7 +165,8 @@ def bag_to_runlog(path, params: dict | None = None,
         skipped = reader.skipped_counts().get(T.JOINT_STATES) if reader else None
         raise ValueError(f'{path}: no {T.JOINT_STATES} of this arm'
                          + (f' (skipped: {skipped})' if skipped else ''))
-    stamps, state_log, q, v, eff = _states(data[T.JOINT_STATES])
+    stamps, state_log, q, eff = _states(data[T.JOINT_STATES])
+    v = data[T.JOINT_STATES]['velocity0'][None, :]       # q̇ of the first state only
     if reader is None:
         eff = eff.copy()                                 # the caller's columns stay
     N, m = len(stamps), arm.m
@@ -198,6 +199,7 @@ def bag_to_runlog(path, params: dict | None = None,
     log.loop_latency_ms = np.where(done >= 0, (done - state_log) * 1e-6, np.nan)
     loop = loop_metrics(state_log, answer, sigma_log, reader.diagnostics if reader else None)
     loop['lost'] = _losses(params, stamps, answer, sigma_log, tgt)
+    loop['states_lost'] = loop['lost']['states']
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
     loop['recorder'] = bagio.read_recorder_status(path) if Path(path).exists() else {}

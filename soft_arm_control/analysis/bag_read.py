@@ -10,9 +10,13 @@ message that does not fit the run is skipped and counted per topic and reason
 (or empty), a JointState with other joint names or lengths, a σ of another length than
 k, non-finite numbers, a controller/tick of another row width. The controller rejects
 the same targets and σ, so the analysis sees the run the loop saw.
+
+Of the joint velocities only the first state's are kept (``velocity0``): the metrics and
+figures need ẋ(0) = J(q₀) q̇₀ only, and a 10-min bag of 20 joints holds 96 MB of them.
 """
 from __future__ import annotations
 
+import warnings
 from collections import Counter
 
 import numpy as np
@@ -77,8 +81,7 @@ class BagReader:
         cap = {t: counts.get(t, CHUNK) for t in ANALYSED}
         n, m = self.n, self.m
         self.topics = {
-            T.JOINT_STATES: Topic({'position': n, 'velocity': n, 'effort': n},
-                                  cap[T.JOINT_STATES]),
+            T.JOINT_STATES: Topic({'position': n, 'effort': n}, cap[T.JOINT_STATES]),
             **{t: Topic({'xyz': 3}, cap[t]) for t in (T.TIP, T.TARGET, T.TARGET_VELOCITY,
                                                        T.TARGET_ACCELERATION)},
             T.SIGMA: Topic({'data': m}, cap[T.SIGMA]),
@@ -88,6 +91,7 @@ class BagReader:
         self.skipped: dict[str, Counter] = {t: Counter() for t in ANALYSED}
         self.diagnostics: dict = {}
         self.seen: Counter = Counter()
+        self.v0: tuple[int, np.ndarray] | None = None     # (stamp, q̇) of the first state
 
     # -- acceptance per structure (one decoded group)
     def _reason(self, topic: str, lay: dict | None) -> str | None:
@@ -149,6 +153,13 @@ class BagReader:
             if topic != T.TICK:
                 rows = {k: v[ok] for k, v in rows.items()}
                 order = g['idx'][ok]
+            if topic == T.JOINT_STATES and ok.any():          # q̇ of the earliest state only
+                v = rows.pop('velocity')[ok]
+                i = int(np.argmin(rows['stamp_ns'][ok]))
+                if self.v0 is None or rows['stamp_ns'][ok][i] < self.v0[0]:
+                    self.v0 = (int(rows['stamp_ns'][ok][i]), v[i].copy())
+            elif topic == T.JOINT_STATES:
+                rows.pop('velocity')
             parts.append((order, rows))
         if not parts:
             return
@@ -187,7 +198,10 @@ class BagReader:
         for topic, (msgtype, raws, logs) in pending.items():
             if raws:
                 self._decode(topic, msgtype, raws, logs)
-        return {t: d.result() for t, d in self.topics.items() if self.topics[t].cols['log_ns'].n}
+        out = {t: d.result() for t, d in self.topics.items() if self.topics[t].cols['log_ns'].n}
+        if T.JOINT_STATES in out:
+            out[T.JOINT_STATES]['velocity0'] = self.v0[1]
+        return out
 
     def skipped_counts(self) -> dict:
         """{topic: {reason: count}} of the messages skipped (topics with none left out)."""
@@ -196,6 +210,8 @@ class BagReader:
 
 def read_bag(path, joint_names: list[str], m: int) -> tuple[dict, BagReader]:
     """(columns per topic, the reader with ``skipped`` counts and ``diagnostics``)."""
-    counts = {t: c for t, (_, c) in bagio.bag_info(path)['topics'].items()}
+    with warnings.catch_warnings():        # iter_raw warns about a bad segment, once
+        warnings.simplefilter('ignore')
+        counts = {t: c for t, (_, c) in bagio.bag_info(path)['topics'].items()}
     reader = BagReader(joint_names, m, counts)
     return reader.read(path), reader

@@ -34,7 +34,8 @@ SUMMARY_COLUMNS = (('rms_error_m', 'RMS (m)', '.4f'), ('ideal_rms_error_m', 'ide
                    ('duration_s', 'duration (s)', '.1f'), ('synergy', 'synergy', 's'))
 LOOP_COLUMNS = (('latency_median_ms', 'σ latency median (ms)', '.3f'),
                 ('latency_p99_ms', 'p99 (ms)', '.3f'), ('missed_cycles', 'missed cycles', 'd'),
-                ('watchdog_events', 'watchdog', 'd'), ('dropped_inputs_total', 'dropped', 'd'))
+                ('watchdog_events', 'watchdog', 'd'), ('dropped_inputs_total', 'dropped', 'd'),
+                ('states_lost', 'states lost', 'd'), ('skipped_total', 'skipped', 'd'))
 
 
 def summary_table(results: dict[str, dict]) -> str:

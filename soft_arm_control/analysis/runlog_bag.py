@@ -21,6 +21,7 @@ from soft_arm_control.core.runlog import RunLog
 
 LOG_EPOCH_NS = 1_700_000_000 * 10**9     # log time of the first state, ns since the epoch
 TICK_BATCH = 10                          # controller/tick rows per message
+BLOCK = 10_000 * TICK_BATCH              # states encoded at once
 
 
 def _tick_batches(rows: np.ndarray) -> list[bytes]:
@@ -69,12 +70,14 @@ def _templates(arm: ArmModel, k: int) -> dict:
     return out
 
 
-def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9) -> Path:
+def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9,
+                  tip: bool = True) -> Path:
     """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
     benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
     sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
     default), +220 µs after the batch's last state; segments split every ``segment_s``;
-    one final /diagnostics per node. Provenance ``config.params`` = the run's params."""
+    one final /diagnostics per node; ``tip`` False: no ``tip`` topic (as the stack records
+    by default). Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
     tpl = _templates(arm, k)
@@ -84,33 +87,46 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     tick[:, 0], tick[:, 1] = log.t, np.linalg.norm(log.xd - log.x, axis=1)
     tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
     tick[:, 3], tick[:, len(T.TICK_FIELDS):-k], tick[:, -k:] = log.clamped, log.xd, log.sigma
-    us = 1000
-    last_row = np.minimum(np.arange(TICK_BATCH - 1, N + TICK_BATCH - 1, TICK_BATCH), N - 1)
-    streams = [
-        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
-            'position': log.q, 'velocity': log.v, 'effort': effort})),
-        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x})),
-        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd})),
-        (T.TARGET_VELOCITY, stamp - 49 * us,
-         fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd})),
-        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma})),
-        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick)),
-    ]
-    events = sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
-                    for i, (topic, times, raws) in enumerate(streams)
-                    for t, raw in zip(times, raws))
-    end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * us
-    diag = _diagnostics(end, N, log)
-    now = [events[0][0]]
+    end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * 1000
     meta = bagio.provenance({'params': log.params})
     meta['experiment'] = log.params.get('experiment.name', '')
-    wanted = {t: T.TYPES[t] for t in [s[0] for s in streams] + [T.DIAGNOSTICS]}
-    with bagio.SegmentedBagWriter(path, storage, segment_s, wanted, meta,
+    topics = (T.JOINT_STATES,) + ((T.TIP,) if tip else ()) + (T.TARGET, T.TARGET_VELOCITY,
+                                                             T.SIGMA, T.TICK)
+    now = [LOG_EPOCH_NS + int(stamp[0]) - 50_000]
+    with bagio.SegmentedBagWriter(path, storage, segment_s,
+                                  {t: T.TYPES[t] for t in topics + (T.DIAGNOSTICS,)}, meta,
                                   clock=lambda: now[0] * 1e-9) as w:
-        for log_ns, _, topic, raw in events + [(end, 0, T.DIAGNOSTICS, diag)]:
-            now[0] = log_ns
-            w.write(topic, log_ns, raw)
+        for i in range(0, N, BLOCK):                  # a block at a time: bounded memory
+            rows = slice(i, min(i + BLOCK, N))
+            for log_ns, _, topic, raw in _events(tpl, stamp[rows], log, rows, effort, tick):
+                if topic not in topics:
+                    continue
+                now[0] = log_ns
+                w.write(topic, log_ns, raw)
+        now[0] = end
+        w.write(T.DIAGNOSTICS, end, _diagnostics(end, N, log))
     return Path(path)
+
+
+def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick) -> list:
+    """The messages of the states ``rows`` (a whole number of tick batches but the last),
+    (log time, stream, topic, raw) in log-time order."""
+    us = 1000
+    n = len(stamp)
+    last_row = np.minimum(np.arange(TICK_BATCH - 1, n + TICK_BATCH - 1, TICK_BATCH), n - 1)
+    streams = [
+        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
+            'position': log.q[rows], 'velocity': log.v[rows], 'effort': effort[rows]})),
+        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x[rows]})),
+        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd[rows]})),
+        (T.TARGET_VELOCITY, stamp - 49 * us,
+         fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd[rows]})),
+        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma[rows]})),
+        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick[rows])),
+    ]
+    return sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
+                  for i, (topic, times, raws) in enumerate(streams)
+                  for t, raw in zip(times, raws))
 
 
 def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:

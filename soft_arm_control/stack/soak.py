@@ -7,6 +7,10 @@ the first minute), what the bag lost (the recorder's count from the stamps, and 
 analysis's), the simulator's counters (its last /diagnostics in the bag), and the wall
 time and peak RSS of ``soft-arm-analyze`` on the bag, run in its own process. Asserts
 nothing; figures on a shared machine are noisy.
+
+``--analysis-only`` skips the stack: a bag of ``--duration`` s is written from an offline
+run (10 s of the planar circle, repeated; no ``tip``, as the stack records) and only the
+analysis is measured.
 """
 from __future__ import annotations
 
@@ -99,6 +103,22 @@ def analyse(bag: Path, out: Path) -> dict:
     return {'exit': proc.returncode, 'error': (proc.stderr or proc.stdout)[-2000:]}
 
 
+def synthetic_bag(path: Path, duration: float) -> Path:
+    """A bag of ``duration`` s at 1 kHz: a 10-s offline planar circle repeated (stamps
+    continued), written as the stack records it (:func:`~.runlog_bag.runlog_to_bag`)."""
+    import numpy as np
+    from soft_arm_control.analysis.runlog_bag import runlog_to_bag
+    from soft_arm_control.core.runlog import RunLog
+    from soft_arm_control.studies import experiment
+    part = experiment.run(experiment.load('planar_circle'), 10.0)
+    reps = max(1, int(round(duration / 10.0)))
+    arrays = {k: np.concatenate([getattr(part, k)] * reps) for k in
+              ('q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')}
+    t = np.arange(len(arrays['q'])) * (part.t[1] - part.t[0])
+    log = RunLog(t=t, params=part.params, **arrays)
+    return runlog_to_bag(log, path, segment_s=10.0, tip=False)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='soft-arm-soak', description=__doc__.split('\n')[0])
     ap.add_argument('--duration', type=float, default=600.0, help='s of real time')
@@ -106,8 +126,18 @@ def main(argv=None) -> int:
     ap.add_argument('--sample-s', type=float, default=5.0, help='RSS sampling period, s')
     ap.add_argument('--bag-dir', default=None, help='default: a temp folder')
     ap.add_argument('--json', type=Path, help='also write the figures here')
+    ap.add_argument('--analysis-only', action='store_true',
+                    help='no stack: the analysis of a synthetic bag of --duration s')
     a = ap.parse_args(argv)
     bag_dir = a.bag_dir or tempfile.mkdtemp(prefix='soft_arm_soak_')
+    if a.analysis_only:
+        t0 = time.perf_counter()
+        bag = synthetic_bag(Path(bag_dir) / 'synthetic', a.duration)
+        size = sum(f.stat().st_size for f in bag.iterdir()) / 2**20
+        print(f'synthetic bag of {a.duration:g} s: {bag} ({size:.0f} MiB, written in '
+              f'{time.perf_counter() - t0:.0f} s)')
+        print(json.dumps(analyse(bag, Path(bag_dir) / 'analysis'), indent=2))
+        return 0
     run = time.strftime('soak_%Y%m%d_%H%M%S')
     sampler = RssSampler(a.sample_s)
     sampler.start()

@@ -16,7 +16,8 @@ then close the open segment and write the final ``metadata.yaml``; a second sign
 at once. After SIGKILL at most the open segment is lost.
 
 No silent loss: the stamps of the gridded topics are counts (:mod:`~soft_arm_sim.io.gaps`),
-so every message missing between two received ones is counted per topic; the counts go to
+so every message missing between two received ones is counted per topic (lost on the way,
+or never sent: a σ the controller did not compute); the counts go to
 ``/diagnostics`` (status ``recorder``, ``diagnostics_rate_hz``), into every
 ``metadata.yaml`` (``custom_data['soft_arm.recorder']``) and into the final log line.
 
@@ -277,7 +278,7 @@ class Recorder(SoftArmNode):
             # the context may be shut down already (SIGINT): log without /rosout
             rclpy.logging.get_logger('recorder_bag').info(
                 f'bag closed: {self.bag_path} ({writer.message_count} messages, '
-                f'{len(writer.closed)} segments; lost in the stamps: {lost}{state})')
+                f'{len(writer.closed)} segments; missing in the stamps: {lost}{state})')
             if writer.failed:
                 self.exit_code = EXIT_WRITE_FAILED
             self.writer = None
