@@ -122,6 +122,12 @@ def test_sigma_with_stamp_labels_decodes_in_bulk():
                                    data=np.array([s * 1e-9, -1.0])), ty) for s in stamps]
     np.testing.assert_array_equal(decode_many(raws, ty)['data'][:, 0],
                                   np.array(stamps) * 1e-9)
+    from soft_arm_sim.io.cdr import decode_groups
+    groups = decode_groups(raws + [bagio.serialize(ts[ty](layout=Layout(dim=[Dim(
+        label='sigma', size=2, stride=2)], data_offset=0), data=np.zeros(2)), ty)], ty)
+    got = np.concatenate([g['label_stamp_ns'] for g in groups])[
+        np.argsort(np.concatenate([g['idx'] for g in groups]))]
+    np.testing.assert_array_equal(got, stamps + [-1])          # a plain label: no stamp
 
 
 def test_decoder_rejects_mixed_structure(bag):

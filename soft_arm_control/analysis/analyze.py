@@ -185,7 +185,7 @@ def bag_to_runlog(path, params: dict | None = None,
         ok = np.flatnonzero(hit >= 0)
         states_hit, first = np.unique(hit[ok], return_index=True)
         answer[states_hit] = ok[first]                   # the first σ answering each state
-        sigma_log = sigma_log_of_rows(rows[:, 3:], data.get(T.SIGMA))
+        sigma_log = sigma_log_of_rows(rows[:, 3:], data.get(T.SIGMA), tick['stamp_ns'])
         sigma = _hold(rows[:, 3:], answer, np.zeros(m))
         cond_raw = rows[:, 1]                            # −1 on the wire: singular (cond = ∞)
         cond = _hold(np.where(cond_raw < 0, np.inf, cond_raw), answer, np.array(np.nan))

@@ -123,8 +123,8 @@ class BagReader:
             eff = g['effort'] if g['effort'].shape[1] else np.zeros_like(g['position'])
             return {'stamp_ns': g['stamp_ns'], 'position': g['position'][:, perm],
                     'velocity': g['velocity'][:, perm], 'effort': eff[:, perm]}
-        if topic == T.SIGMA:
-            return {'data': g['data']}
+        if topic == T.SIGMA:                  # stamp: of the state it answers (label), or −1
+            return {'data': g['data'], 'stamp_ns': g['label_stamp_ns']}
         if topic == T.TICK:
             w = self.tick_width
             rows = g['data'].reshape(-1, w)

@@ -39,7 +39,7 @@ def _tick_batches(rows: np.ndarray) -> list[bytes]:
     return out
 
 
-def _templates(arm: ArmModel, k: int) -> dict:
+def _templates(arm: ArmModel) -> dict:
     """One rosbags-serialised example per written type, and its layout (numbers zero)."""
     ts = bagio.typestore().types
     hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
@@ -55,17 +55,10 @@ def _templates(arm: ArmModel, k: int) -> dict:
     }
     msgs[T.TARGET] = msgs[T.TIP]
 
-    def array(label, size):
-        dim = ts['std_msgs/msg/MultiArrayDimension'](label=label, size=size, stride=size)
-        return ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
-            dim=[dim], data_offset=0), data=np.zeros(size))
-
-    msgs[T.SIGMA] = array('sigma', k)
     out = {}
     for topic, msg in msgs.items():
         raw = bagio.serialize(msg, T.TYPES[topic])
-        lay = multiarray_layout(raw) if topic == T.SIGMA else \
-            cdr_layout(raw, T.TYPES[topic])
+        lay = cdr_layout(raw, T.TYPES[topic])
         out[topic] = (np.frombuffer(raw, np.uint8), lay)
     return out
 
@@ -80,7 +73,7 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     by default). Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
-    tpl = _templates(arm, k)
+    tpl = _templates(arm)
     stamp = np.round(np.asarray(log.t) * 1e9).astype(np.int64)
     effort = np.vstack([np.zeros((1, arm.n)), log.tau[:-1]])
     tick = np.zeros((N, len(T.TICK_FIELDS) + m + k))
@@ -121,12 +114,36 @@ def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick
         (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd[rows]})),
         (T.TARGET_VELOCITY, stamp - 49 * us,
          fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd[rows]})),
-        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma[rows]})),
+        (T.SIGMA, stamp + 210 * us, _sigma_messages(stamp, log.sigma[rows])),
         (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick[rows])),
     ]
     return sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
                   for i, (topic, times, raws) in enumerate(streams)
                   for t, raw in zip(times, raws))
+
+
+def _sigma_messages(stamp: np.ndarray, sigma: np.ndarray) -> list[bytes]:
+    """σ messages labelled ``sigma@<stamp ns>`` as the controller sends them, in bulk: one
+    rosbags-serialised template per label length, digits and data written in place."""
+    ts = bagio.typestore().types
+    out: list = [None] * len(stamp)
+    digits = np.array([len(str(int(v))) for v in stamp])
+    for d in np.unique(digits):
+        sel = np.flatnonzero(digits == d)
+        dim = ts['std_msgs/msg/MultiArrayDimension'](label=T.sigma_label(10 ** (d - 1)),
+                                                      size=sigma.shape[1], stride=sigma.shape[1])
+        raw = bagio.serialize(ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim], data_offset=0), data=np.zeros(sigma.shape[1])), T.TYPES[T.SIGMA])
+        lay = multiarray_layout(raw)
+        rows = np.tile(np.frombuffer(raw, np.uint8), (len(sel), 1))
+        off, n = lay['labels'][0]
+        text = np.array([str(int(v)).encode() for v in stamp[sel]])
+        rows[:, off + n - int(d):off + n] = np.frombuffer(text.tobytes(), np.uint8).reshape(len(sel), -1)
+        doff, count = lay['data']
+        rows[:, doff:doff + 8 * count] = np.ascontiguousarray(sigma[sel], '<f8').view(np.uint8)
+        for i, r in zip(sel, rows):
+            out[i] = r.tobytes()
+    return out
 
 
 def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:

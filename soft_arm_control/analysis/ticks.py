@@ -39,11 +39,19 @@ def match_in_order(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(kb[order][pos] == ka, order[pos], -1)
 
 
-def sigma_log_of_rows(rows_sigma: np.ndarray, sig: dict | None) -> np.ndarray:
+def sigma_log_of_rows(rows_sigma: np.ndarray, sig: dict | None,
+                      row_stamps: np.ndarray | None = None) -> np.ndarray:
     """Per tick row: the log time of the recorded ``sigma`` message carrying its σ (ns),
-    −1 where none is in the bag. Matched by exact values, in order, so a lost or
-    unrecorded message shifts nothing."""
-    if not sig:
+    −1 where none is in the bag. σ labelled ``sigma@<ns>`` (the stack's) are matched by
+    the stamp of the state they answer (``row_stamps``, ns), others by their exact values,
+    in order; either way a lost or unrecorded message shifts nothing."""
+    if not sig or not len(sig['log_ns']):
         return -np.ones(len(rows_sigma), np.int64)
-    j = match_in_order(rows_sigma, sig['data'])
+    labels = sig.get('stamp_ns')
+    if row_stamps is not None and labels is not None and (labels >= 0).all():
+        order = np.argsort(labels, kind='stable')          # the first σ of each stamp
+        pos = np.minimum(np.searchsorted(labels[order], row_stamps), len(labels) - 1)
+        j = np.where(labels[order][pos] == row_stamps, order[pos], -1)
+    else:
+        j = match_in_order(rows_sigma, sig['data'])
     return np.where(j >= 0, sig['log_ns'][np.maximum(j, 0)], -1)

@@ -116,11 +116,29 @@ def _variable_mask(lay: dict, msgtype: str, L: int) -> np.ndarray:
     return fixed
 
 
+_PREFIX = np.frombuffer(b'sigma@', np.uint8)
+
+
+def _label_stamps(rows: np.ndarray, lay: dict) -> np.ndarray:
+    """Per row: the stamp (ns) in a first dimension label ``sigma@<ns>`` (the state a σ
+    answers, :func:`~soft_arm_sim.io.topics.sigma_label`), −1 where the label is another."""
+    if not lay['labels'] or lay['labels'][0][1] <= len(_PREFIX):
+        return -np.ones(len(rows), np.int64)
+    off, n = lay['labels'][0]
+    lab = rows[:, off:off + n]
+    digits = lab[:, len(_PREFIX):].astype(np.int64) - ord('0')
+    ok = (lab[:, :len(_PREFIX)] == _PREFIX).all(axis=1) & ((digits >= 0) & (digits <= 9)).all(axis=1)
+    ok &= digits.shape[1] <= 18
+    value = digits @ (10 ** np.arange(digits.shape[1] - 1, -1, -1, dtype=np.int64))
+    return np.where(ok, value, -1)
+
+
 def decode_groups(raws: list, msgtype: str) -> list[dict]:
     """Bulk decode messages of one type that may differ in structure (frame, names,
     lengths): one dict per structure with ``idx`` (positions in ``raws``), ``layout``
-    (None: the messages do not parse) and, parsed, ``stamp_ns`` (stamped types) and one
-    float64 array (len(idx) × count) per numeric field of :data:`FIELDS`.
+    (None: the messages do not parse) and, parsed, ``stamp_ns`` (stamped types; for
+    Float64MultiArray ``label_stamp_ns``, see :func:`_label_stamps`) and one float64 array
+    (len(idx) × count) per numeric field of :data:`FIELDS`.
 
     Messages are grouped by length (and, for Float64MultiArray, the first label's length,
     which shifts the alignment); within a group those sharing every non-numeric byte with
@@ -155,6 +173,8 @@ def decode_groups(raws: list, msgtype: str) -> list[dict]:
                 sec = part[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
                 nsec = part[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
                 grp['stamp_ns'] = sec * 10**9 + nsec
+            else:
+                grp['label_stamp_ns'] = _label_stamps(part, lay)
             for f in fields:
                 off, n = lay[f]
                 grp[f] = part[:, off:off + 8 * n].copy().view('<f8')
