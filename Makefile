@@ -38,6 +38,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/soft-arm-benchmark --accuracy --tables
 	$(BIN)/soft-arm-bench-stack
+	$(BIN)/python -m pytest -q -m timing test
 
 clean:
 	rm -rf out build *.egg-info

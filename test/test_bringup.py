@@ -58,8 +58,8 @@ def test_commands_layer_arm_file_then_experiment():
     assert 'trajectory:sync_topic:=/clock' in cmds['trajectory']
 
 
-def test_real_time_run(tmp_path, ros_domain):
-    duration = 3.0
+def real_time_run(tmp_path, duration: float):
+    """A real-time soft-arm-launch run, checked for what holds at any load."""
     proc, bag = launch(tmp_path, 'rt', '--duration', str(duration))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f'bag: {bag}' in proc.stdout and '[simulator]' in proc.stdout
@@ -71,16 +71,27 @@ def test_real_time_run(tmp_path, ros_domain):
         assert topics[topic][1] > 0, topic
     assert TIP not in topics          # not recorded by default: the analysis computes h(q)
     n = topics[JOINT_STATES][1]
-    assert abs(n - RATE_HZ * duration) <= 0.02 * RATE_HZ * duration, n
     assert bagio.read_metadata(bag)['experiment'] == 'planar_circle'
     log, metrics = analyze.analyze_bag(bag)
+    assert not metrics['diverged']
+    assert metrics['loop']['sim_states_published'] == n      # the final /diagnostics
+    assert 0.0 < metrics['loop']['sim_in_time_fraction'] <= 1.0
+    return n, log
+
+
+def test_real_time_run(tmp_path, ros_domain):
+    real_time_run(tmp_path, 1.0)
+
+
+@pytest.mark.timing
+def test_real_time_run_keeps_its_rate_and_converges(tmp_path, ros_domain):
+    duration = 3.0
+    n, log = real_time_run(tmp_path, duration)
+    assert abs(n - RATE_HZ * duration) <= 0.02 * RATE_HZ * duration, n
     err = np.linalg.norm(log.x - log.xd, axis=1)
     start = err[log.t < 0.1].max()     # the first target arrives just after state 0
     assert start > 0.3                                   # from rest at (1, 0): ≈ 0.47 m
     assert err[log.t > log.t[-1] - 0.5].mean() < 0.5 * start    # converging
-    assert not metrics['diverged']
-    assert metrics['loop']['sim_states_published'] == n      # the final /diagnostics
-    assert 0.0 < metrics['loop']['sim_in_time_fraction'] <= 1.0
 
 
 def test_lockstep_run_answers_every_state(tmp_path, ros_domain):

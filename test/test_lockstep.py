@@ -74,12 +74,14 @@ def test_lockstep_equals_offline_runner(ros_domain, offline):
 
 def test_lockstep_on_sampled_targets_equals_offline_runner(ros_domain, offline):
     """Targets sampled every 10 ms, the trajectory driven by /clock, as in
-    soft-arm-launch: the offline runner carries the samples to the states with the same
-    arithmetic; and the sampling really changes σ (near the singular start)."""
+    soft-arm-launch: the offline runner interpolates the samples with the same arithmetic
+    (equal to rounding), and the quintic Hermite target at each state equals the target
+    evaluated there: the run equals the one with a target at every state."""
     sampled = run({**load('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
     got = lockstep_run(N_STATES, CLOCK)
     check_equal(got, sampled)
-    assert np.max(np.abs(got[0] - offline.sigma)) > 1e-9
+    check_equal(got, offline)
+    assert np.max(np.abs(sampled.x - offline.x)) < 1e-9               # m
 
 
 def test_lockstep_is_deterministic(ros_domain):

@@ -78,6 +78,7 @@ class FakeSub:
         return [(m, 0) for m in out]
 
 
+@pytest.mark.timing
 def test_deadline_loop_hands_messages_before_the_next_tick_and_resyncs():
     sub, log, resyncs = FakeSub(), [], []
     n_ticks = 40
@@ -104,13 +105,14 @@ def test_deadline_loop_hands_messages_before_the_next_tick_and_resyncs():
     assert ticks[-1] - ticks[0] > (n_ticks - 1) * 0.01 - 0.002  # paced, never early
 
 
+@pytest.mark.timing
 def test_pm_qos_request_is_held_until_closed():
     import os
     import struct
 
     import rclpy.logging
 
-    from soft_arm_sim.ros.ros_util import PM_QOS_DEVICE, hold_cpu_latency
+    from soft_arm_sim.ros.realtime import PM_QOS_DEVICE, hold_cpu_latency
 
     class Stub:
         def get_logger(self):

@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from soft_arm_sim.io import bagio
-from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.io.topics import CLOCK, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
 
 TICKS = 200

@@ -13,7 +13,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from soft_arm_sim.io import bagio
-from soft_arm_sim.ros.ros_util import STATE_QOS
+from soft_arm_sim.ros.qos import STATE_QOS
 from soft_arm_sim.io.topics import JOINT_STATES, TYPES
 
 N_MESSAGES = 300

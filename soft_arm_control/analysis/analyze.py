@@ -44,7 +44,7 @@ from soft_arm_control.studies import experiment
 from soft_arm_sim.io.cdr import decode_many, multiarray_rows
 from soft_arm_control.analysis.ticks import sigma_of_rows, tick_width
 from soft_arm_control.core.runlog import RunLog
-from soft_arm_control.core.targets import extrapolate
+from soft_arm_control.core.target_sync import HOW, targets_at
 from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 
 ANALYSED = (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION, T.SIGMA,
@@ -105,31 +105,30 @@ def _hold(values: np.ndarray, idx: np.ndarray, initial: np.ndarray) -> np.ndarra
 
 def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
                      window_s: float):
-    """(x_d, ẋ_d) at every state stamp, as the controller forms them: the target stamped
-    exactly like the state (lockstep); else the nearest earlier-stamped target within
-    ``window_s`` carried to the state's stamp with its feed-forward
-    (:func:`~soft_arm_control.core.targets.extrapolate`, the controller's
-    ``target_extrapolation_s``); else the latest target received before the state, held;
-    before any target, the initial tip ``x0`` (the controller holds it)."""
+    """(x_d, ẋ_d) at every state stamp by the controller's rule
+    (:func:`~soft_arm_control.core.target_sync.targets_at`) from the samples whose target,
+    velocity and acceleration all arrived (a feed-forward topic absent from the bag counts
+    as zeros); a bag with targets but no feed-forward (published
+    by hand) holds the latest target received before each state ('manual'); before any
+    target, the initial tip ``x0`` (the controller holds it)."""
     N = len(stamps)
     ts = tgt['stamp_ns']
-    order = np.argsort(ts, kind='stable')
-    prev = np.searchsorted(ts[order], stamps, side='right') - 1
-    k = np.where(prev >= 0, order[np.maximum(prev, 0)], -1)
-    dt = np.where(k >= 0, (stamps - ts[np.maximum(k, 0)]) * 1e-9, np.inf)
-    near = (k >= 0) & (np.abs(dt) <= window_s)
-    before = np.searchsorted(target_log, state_log, side='left') - 1
-    k = np.where(near, k, before)
-    dt = np.where(near, dt, 0.0)
-    xd = _hold(tgt['xyz'][:, :m], k, x0)
     ff = {}
-    for name, d in (('v', tvel), ('a', tacc)):
-        ff[name] = np.zeros((N, m))
-        if d:
-            i = _match(d['stamp_ns'], ts[np.maximum(k, 0)])
-            ok = (i >= 0) & (k >= 0)
-            ff[name][ok] = d['xyz'][i[ok], :m]
-    xd, vd, _ = extrapolate(xd, ff['v'], ff['a'], dt[:, None])
+    for name, d in (('v', tvel), ('a', tacc)):     # a topic absent from the bag: zeros
+        i = _match(d['stamp_ns'], ts) if d else np.zeros(len(ts), dtype=np.int64)
+        ff[name] = (i, d['xyz'][np.maximum(i, 0), :m] if d else np.zeros((len(ts), m)))
+    full = (ff['v'][0] >= 0) & (ff['a'][0] >= 0)
+    if (tvel or tacc) and full.any():
+        order = np.argsort(ts[full], kind='stable')
+        xd, vd, how = targets_at(stamps, ts[full][order], tgt['xyz'][full][order, :m],
+                                 ff['v'][1][full][order], ff['a'][1][full][order],
+                                 int(window_s * 1e9))
+    else:
+        k = np.searchsorted(target_log, state_log, side='left') - 1
+        xd, vd = _hold(tgt['xyz'][:, :m], k, x0), np.zeros((N, m))
+        how = np.where(k >= 0, HOW.index('manual'), HOW.index('none'))
+    none = how == HOW.index('none')
+    xd[none], vd[none] = x0, 0.0
     return xd, vd
 
 

@@ -18,6 +18,8 @@ from scipy.interpolate import CubicSpline
 
 from soft_arm_sim.core.params import ConfigError, Param, resolve
 
+from soft_arm_control.core.target_sync import hermite5
+
 TRAJECTORY_PARAMS = [
     Param('trajectory.type', 'harmonic', 'trajectory kind',
           choices=('harmonic', 'point', 'steps', 'waypoints')),
@@ -30,8 +32,8 @@ TRAJECTORY_PARAMS = [
     Param('trajectory.points', [0.5, 0.5], 'steps/waypoints: points, m (flat, m values each)',
           lo=-100.0, hi=100.0),
     Param('trajectory.sample_period_s', 0.0, 'targets sampled every Δ s (t_0 + jΔ) and carried '
-          'to each state with their feed-forward (the trajectory node publishes only the '
-          'samples); 0: x_d at every state', lo=0.0, hi=3600.0),
+          'to each state by quintic Hermite interpolation of position, velocity and acceleration '
+          '(the trajectory node publishes only the samples); 0: x_d at every state', lo=0.0, hi=3600.0),
 ]
 
 
@@ -95,26 +97,18 @@ class Trajectory:
         return t0_ns + (t_ns - t0_ns) // self.period_ns * self.period_ns
 
     def at_state(self, t_ns: int, t0_ns: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The target of the state at t (ns) as the ROS stack forms it: the sample at
-        :meth:`grid_point` carried to t by :func:`extrapolate` (the controller's
-        arithmetic, so the offline runner and a lockstep stack agree to rounding)."""
+        """The target of the state at t (ns) as the ROS stack forms it from the samples
+        t_0 + jΔ: the quintic Hermite interpolation between the two that bracket t
+        (:func:`~soft_arm_control.core.target_sync.hermite5`, the controller's arithmetic,
+        so the offline runner and a lockstep stack agree to rounding)."""
         g = self.grid_point(t_ns, t0_ns)
-        x, v, a = self.sample((g - t0_ns) * 1e-9)
-        return (x, v, a) if g == t_ns else extrapolate(x, v, a, (t_ns - g) * 1e-9)
+        if g == t_ns:
+            return self.sample((t_ns - t0_ns) * 1e-9)
+        g1 = g + self.period_ns
+        return hermite5(t_ns * 1e-9, g * 1e-9, *self.sample((g - t0_ns) * 1e-9),
+                        g1 * 1e-9, *self.sample((g1 - t0_ns) * 1e-9))
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         """x_d at every time of ``t`` (len(t)×m), m."""
         return np.array([self.sample(float(ti))[0] for ti in t])
-
-
-def extrapolate(xd, vd, ad, dt):
-    """(x_d, ẋ_d, ẍ_d) carried by dt s along their own second-order Taylor expansion
-    (m, m/s, m/s²; dt a scalar or a column for many samples). A target published at a
-    lower rate than the states, on the same time axis, is so evaluated at a state's stamp
-    (error ≈ x⃛_d dt³/6). Without feed-forward the target is returned unchanged."""
-    if vd is None and ad is None:
-        return xd, vd, ad
-    v = np.zeros_like(xd) if vd is None else vd
-    a = np.zeros_like(xd) if ad is None else ad
-    return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
 

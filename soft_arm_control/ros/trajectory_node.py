@@ -41,8 +41,9 @@ from sensor_msgs.msg import JointState
 from soft_arm_sim.io import topics
 from soft_arm_sim.core.arm_model import ARM_PARAMS
 from soft_arm_sim.core.params import ConfigError, Param
-from soft_arm_sim.ros.ros_util import STATE_QOS, SoftArmNode, after_discovery, declare_params, \
-    run_node
+from soft_arm_sim.ros.node import SoftArmNode, after_discovery, run_node
+from soft_arm_sim.ros.parameters import declare_params
+from soft_arm_sim.ros.qos import STATE_QOS
 
 from soft_arm_control.core.targets import TRAJECTORY_PARAMS, Trajectory
 

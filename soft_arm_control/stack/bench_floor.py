@@ -22,7 +22,8 @@ import os, sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from soft_arm_sim.ros.ros_util import STATE_QOS, default_executor
+from soft_arm_sim.ros.executors import default_executor
+from soft_arm_sim.ros.qos import STATE_QOS
 compute_s, prio, mode = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 rclpy.init()
 n = Node('bench_echo')
@@ -39,7 +40,7 @@ elif mode == 'answer':
         pub.publish(out)
     n.create_subscription(JointState, 'bench/ping', answer, STATE_QOS, raw=True)
 else:                                      # listen: the recorder's pattern, takes every 10 ms
-    from soft_arm_sim.ros.ros_util import take_all
+    from soft_arm_sim.ros.executors import take_all
     subs = [n.create_subscription(t, topic, lambda m: None, STATE_QOS, raw=True)
             for t, topic in ((JointState, 'bench/ping'), (Float64MultiArray, 'bench/pong'))]
 if prio:
@@ -82,7 +83,7 @@ def rclpy_floor(count: int = 2000, joints: int = 40) -> tuple[float, float]:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from soft_arm_sim.ros.ros_util import STATE_QOS
+    from soft_arm_sim.ros.qos import STATE_QOS
     echo = _helper(0.0, 0, 'echo')
     rclpy.init()
     node = Node('bench_ping')
@@ -120,7 +121,9 @@ def paced_floor(count: int = 20000, period: float = 1e-3, compute_s: float = 150
     from std_msgs.msg import Float64MultiArray
 
     from soft_arm_sim.ros.pacing import DeadlineLoop
-    from soft_arm_sim.ros.ros_util import STATE_QOS, OwnSubscription, hold_cpu_latency
+    from soft_arm_sim.ros.executors import OwnSubscription
+    from soft_arm_sim.ros.qos import STATE_QOS
+    from soft_arm_sim.ros.realtime import hold_cpu_latency
     helpers = [_helper(compute_s, prio, 'answer'), _helper(0.0, min(prio, 5), 'listen')]
     rclpy.init()
     node = Node('bench_loop')

@@ -75,7 +75,7 @@ STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # before the next one 98.1-98.9 % -> 99.8 % (PM QoS on; the p99 latency 1.1-1.7 -> 0.8 ms).
 SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
 # ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
-# (ros_util.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
+# (realtime.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
 # 99.6-99.7 % answered in time, state -> sigma latency median 0.67 -> 0.53 ms.
 CPU_LATENCY_US = {'simulator': 0}
 DDS_PROFILE = 'fastdds_discovery.xml'  # config/: faster Fast DDS discovery (set unless given)

@@ -35,6 +35,8 @@ class Param:
 
     ``lo``/``hi`` bound a number (or each element of a list), ``choices`` a string,
     ``length`` a list (an int, or a tuple of allowed lengths; ``None``: any).
+    ``dynamic``: a running node accepts a new value (``ros2 param set``); else the
+    parameter is read-only once the node has started.
     """
 
     key: str
@@ -44,6 +46,7 @@ class Param:
     hi: float | None = None
     choices: tuple[str, ...] | None = None
     length: Any = None
+    dynamic: bool = False
 
     def allowed(self) -> str:
         parts = []

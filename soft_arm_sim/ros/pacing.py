@@ -3,7 +3,7 @@
 The simulator's real-time loop: ``tick()`` runs every ``period`` s on the steady clock
 (absolute deadlines, no drift; more than a period behind ⇒ resync, no burst of ticks).
 Between deadlines the thread waits on a subscription (an
-:class:`~soft_arm_sim.ros.ros_util.OwnSubscription`: ``wait(timeout_s)`` with the GIL
+:class:`~soft_arm_sim.ros.executors.OwnSubscription`: ``wait(timeout_s)`` with the GIL
 released, ``take()``) and hands each message to ``on_message`` the moment it is queued —
 no executor thread, so no hand-off of the GIL between receiving σ and applying it. The
 last :attr:`DeadlineLoop.FINAL_SPIN_S` before a deadline it spins, taking as it goes: a

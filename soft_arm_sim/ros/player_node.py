@@ -31,7 +31,9 @@ from rosgraph_msgs.msg import Clock
 from soft_arm_sim.io.bagio import bag_info, iter_raw, typestore
 from soft_arm_sim.core.params import ConfigError, Param
 from soft_arm_sim.ros.recorder_node import LATCHED_TOPICS, message_class
-from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, SoftArmNode, declare_params, run_node
+from soft_arm_sim.ros.node import SoftArmNode, run_node
+from soft_arm_sim.ros.parameters import declare_params
+from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.io.topics import CLOCK
 
 PLAYER_PARAMS = [

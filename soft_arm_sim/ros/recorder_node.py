@@ -1,7 +1,7 @@
 """``recorder`` node: writes the stack's topics into a segmented rosbag2 bag.
 
 Subscribes raw (the CDR bytes from DDS, never deserialised) to every topic of ``topics``
-and every ``poll_period_s`` takes what is queued (:class:`~soft_arm_sim.ros.ros_util.
+and every ``poll_period_s`` takes what is queued (:class:`~soft_arm_sim.ros.executors.
 PollingExecutor`: no wake-up per message, ≈ 20× less CPU than a callback per message at
 1 kHz) and appends it to :class:`~soft_arm_sim.io.bagio.SegmentedBagWriter` with its DDS
 receive time (system wall clock, ns since the epoch) as the log time — also under
@@ -20,7 +20,6 @@ Parameters: see :data:`RECORDER_PARAMS`.
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 import time
 from datetime import datetime
@@ -31,8 +30,10 @@ from rclpy.qos import QoSProfile
 
 from soft_arm_sim.io.bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
 from soft_arm_sim.core.params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
-from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
-    run_node, take_all
+from soft_arm_sim.ros.executors import PollingExecutor, take_all
+from soft_arm_sim.ros.node import SoftArmNode, run_node
+from soft_arm_sim.ros.parameters import declare_params
+from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.io.topics import RECORDED, ROBOT_DESCRIPTION, TYPES
 
 RECORDER_PARAMS = [
@@ -127,8 +128,6 @@ class Recorder(SoftArmNode):
         self.count = 0
         self._stop_at = None
         self._count_at_check = 0
-        for sig in (signal.SIGINT, signal.SIGTERM):   # replaces rclpy's handler: drain first
-            signal.signal(sig, self._on_signal)
         deep = QoSProfile(history=STATE_QOS.history, depth=p['queue_depth'],
                           reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
         self._subs = {
@@ -157,12 +156,12 @@ class Recorder(SoftArmNode):
             self.get_logger().debug(f'{self.count} messages, {len(self.writer.closed)} '
                                     'closed segments')
 
-    def _on_signal(self, signum, _frame) -> None:
+    def on_signal(self, name: str) -> None:
         """First SIGINT/SIGTERM: drain the subscriptions' queues, then stop; second: stop."""
         if self._stop_at is not None:
             self.finish(0)
             return
-        self.get_logger().info(f'{signal.Signals(signum).name}: closing the bag')
+        self.get_logger().info(f'{name}: closing the bag')
         self._stop_at = self._last_message = time.monotonic()
         self._count_at_check = self.count
 

@@ -1,0 +1,200 @@
+"""Which target applies to a state: x_d, ẋ_d, ẍ_d at the state's stamp from a stream of samples.
+
+The trajectory node publishes samples (x_d, ẋ_d, ẍ_d) of the target on the simulation
+time axis, every ``trajectory.sample_period_s`` (or at every state). A state stamped t is
+answered with the target *at t*, by one rule used by the controller node
+(:class:`TargetStream`), the offline runner
+(:meth:`~soft_arm_control.core.targets.Trajectory.at_state`) and the bag analysis
+(:func:`targets_at`):
+
+* ``exact`` — a sample stamped t: used as it is.
+* ``interpolated`` — samples at s₀ < t < s₁ (s₁ − s₀ ≤ ``max_gap_ns``): the quintic Hermite
+  polynomial through both samples' position, velocity and acceleration
+  (:func:`hermite5`) — exact for trajectories that are polynomials of degree ≤ 5, C²
+  across samples, error O(Δ⁶ x_d⁽⁶⁾) (≈ 10⁻¹⁵ m for (27) at Δ = 10 ms).
+* ``extrapolated`` — only s₀ < t (the next sample is not in yet) and t − s₀ ≤
+  ``extrapolation_ns``: the sample carried along its own second-order Taylor expansion
+  (:func:`extrapolate`; error ≈ x⃛_d (t − s₀)³/6).
+* ``stale`` — the latest sample is older than that: its position with zero feed-forward
+  (the stream stopped; counted, the node warns).
+* ``manual`` — a target published with no feed-forward (by hand, e.g. ``ros2 topic pub``):
+  applied as it is from its arrival on, whatever its stamp, until a streamed sample
+  arrives after it.
+* ``none`` — no target yet (the controller holds the tip where it is).
+
+Stamps are integer nanoseconds of simulation time.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+#: How a target was formed, in the order of :data:`HOW`; the node counts each.
+HOW = ('exact', 'interpolated', 'extrapolated', 'stale', 'manual', 'none')
+
+
+def hermite5(t, t0, x0, v0, a0, t1, x1, v1, a1):
+    """Quintic Hermite interpolation between two samples (x m, v m/s, a m/s² at t0, t1 s).
+
+    Works on scalars or broadcast arrays (t, t0, t1 columns for many states). Returns
+    (x, v, a) at t; exact for polynomials of degree ≤ 5 and C² at the samples.
+    """
+    h = t1 - t0
+    s = (t - t0) / h
+    d = x1 - x0
+    hv0, hv1, h2a0, h2a1 = h * v0, h * v1, h * h * a0, h * h * a1
+    c2 = 0.5 * h2a0
+    c3 = 10.0 * d - 6.0 * hv0 - 4.0 * hv1 - 1.5 * h2a0 + 0.5 * h2a1
+    c4 = -15.0 * d + 8.0 * hv0 + 7.0 * hv1 + 1.5 * h2a0 - h2a1
+    c5 = 6.0 * d - 3.0 * hv0 - 3.0 * hv1 - 0.5 * h2a0 + 0.5 * h2a1
+    x = x0 + s * (hv0 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+    v = (hv0 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / h
+    a = (2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (h * h)
+    return x, v, a
+
+
+def extrapolate(xd, vd, ad, dt):
+    """(x_d, ẋ_d, ẍ_d) carried by dt s along their second-order Taylor expansion (m, m/s,
+    m/s²; dt a scalar or a column). Without feed-forward the target is returned as it is."""
+    if vd is None and ad is None:
+        return xd, vd, ad
+    v = np.zeros_like(xd) if vd is None else vd
+    a = np.zeros_like(xd) if ad is None else ad
+    return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
+
+
+class TargetStream:
+    """The target samples a controller has received, and the target at a state's stamp.
+
+    Parameters
+    ----------
+    extrapolation_ns : int
+        ``target_extrapolation_s`` in ns: how far past the latest sample a state may lie
+        and still get the sample carried to it (else ``stale``).
+    max_gap_ns : int
+        Two samples further apart than this are not interpolated between (the later one
+        starts a new segment, e.g. a step of a ``steps`` trajectory published late).
+    buffer : int
+        Samples kept (older ones are dropped once a later state needs them no more).
+    """
+
+    def __init__(self, extrapolation_ns: int, max_gap_ns: int | None = None,
+                 buffer: int = 100):
+        self.extrapolation_ns = int(extrapolation_ns)
+        self.max_gap_ns = int(max_gap_ns if max_gap_ns is not None else 10 * extrapolation_ns)
+        self.buffer = int(buffer)
+        self.samples: OrderedDict[int, dict] = OrderedDict()   # stamp → {'x','v','a'}
+        self.manual: np.ndarray | None = None
+        self._newest_x: int | None = None
+
+    # -- input -------------------------------------------------------------------------
+    def add(self, kind: str, stamp: int, vec: np.ndarray) -> None:
+        """One received vector: ``kind`` 'x' (target), 'v' (velocity) or 'a'
+        (acceleration), stamped ``stamp`` ns. The trajectory publishes v and a before x."""
+        entry = self.samples.get(stamp)
+        if entry is None:
+            entry = self.samples[stamp] = {}
+            if len(self.samples) > 1 and stamp < next(reversed(self.samples)):
+                self.samples = OrderedDict(sorted(self.samples.items()))
+            while len(self.samples) > self.buffer:
+                self.samples.popitem(last=False)
+        entry[kind] = vec
+        if kind == 'x':
+            self._newest_x = stamp
+            self.manual = None if self.complete(entry) else vec
+        elif self.manual is not None and self._newest_x == stamp and self.complete(entry):
+            self.manual = None                       # its feed-forward came after all
+
+    @staticmethod
+    def complete(entry: dict) -> bool:
+        return len(entry) == 3
+
+    def settled(self, stamp: int) -> bool:
+        """Whether the target at ``stamp`` can no longer change (lockstep): a complete
+        sample at or after it has arrived, or a manual target is in force. Each topic
+        is delivered in order, so a later sample means every earlier one is in."""
+        if self.manual is not None:
+            return True
+        return any(s >= stamp and self.complete(e) for s, e in reversed(self.samples.items()))
+
+    # -- the rule ----------------------------------------------------------------------
+    def at(self, stamp: int):
+        """(x_d, ẋ_d, ẍ_d, how) at ``stamp`` ns; ẋ_d, ẍ_d None when there is no
+        feed-forward; x_d None when ``how`` is 'none'."""
+        if self.manual is not None:
+            return self.manual, None, None, 'manual'
+        lo = hi = None
+        for s, e in reversed(self.samples.items()):
+            if not self.complete(e):
+                continue
+            if s > stamp:
+                hi = s
+            else:
+                lo = s
+                break
+        if lo is None:
+            return None, None, None, 'none'
+        e0 = self.samples[lo]
+        if lo == stamp:
+            self._prune(lo)
+            return e0['x'], e0['v'], e0['a'], 'exact'
+        if hi is not None and hi - lo <= self.max_gap_ns:
+            e1 = self.samples[hi]
+            self._prune(lo)
+            x, v, a = hermite5(stamp * 1e-9, lo * 1e-9, e0['x'], e0['v'], e0['a'],
+                               hi * 1e-9, e1['x'], e1['v'], e1['a'])
+            return x, v, a, 'interpolated'
+        if stamp - lo <= self.extrapolation_ns:
+            x, v, a = extrapolate(e0['x'], e0['v'], e0['a'], (stamp - lo) * 1e-9)
+            return x, v, a, 'extrapolated'
+        return e0['x'], None, None, 'stale'
+
+    def _prune(self, lo: int) -> None:
+        """Drop samples before ``lo``: state stamps only grow."""
+        while self.samples and next(iter(self.samples)) < lo:
+            self.samples.popitem(last=False)
+
+
+def targets_at(stamps: np.ndarray, sample_stamps: np.ndarray, X: np.ndarray,
+               V: np.ndarray, A: np.ndarray, extrapolation_ns: int,
+               max_gap_ns: int | None = None):
+    """:meth:`TargetStream.at` for every state at once, from complete samples (bag analysis).
+
+    ``stamps`` (N,) and ``sample_stamps`` (M,, increasing) ns; X, V, A (M, m). Returns
+    (xd, vd, how) with xd, vd (N, m) (NaN where 'none') and how (N,) indices into
+    :data:`HOW`.
+    """
+    stamps = np.asarray(stamps, dtype=np.int64)
+    ss = np.asarray(sample_stamps, dtype=np.int64)
+    max_gap = 10 * extrapolation_ns if max_gap_ns is None else max_gap_ns
+    N, m = stamps.size, X.shape[1] if X.ndim == 2 else 0
+    xd, vd = np.full((N, m), np.nan), np.full((N, m), np.nan)
+    how = np.full(N, HOW.index('none'))
+    if ss.size == 0:
+        return xd, vd, how
+    i = np.searchsorted(ss, stamps, side='right') - 1          # latest sample ≤ stamp
+    has = i >= 0
+    i0 = np.clip(i, 0, ss.size - 1)
+    i1 = np.clip(i + 1, 0, ss.size - 1)
+    dt = (stamps - ss[i0]) * 1e-9
+    exact = has & (ss[i0] == stamps)
+    inter = has & ~exact & (i + 1 < ss.size) & (ss[i1] - ss[i0] <= max_gap)
+    extra = has & ~exact & ~inter & (stamps - ss[i0] <= extrapolation_ns)
+    stale = has & ~exact & ~inter & ~extra
+    xd[exact], vd[exact] = X[i0[exact]], V[i0[exact]]
+    if inter.any():
+        k0, k1 = i0[inter], i1[inter]
+        col = (lambda a: a[:, None])
+        x, v, _ = hermite5(col(stamps[inter] * 1e-9), col(ss[k0] * 1e-9), X[k0], V[k0], A[k0],
+                           col(ss[k1] * 1e-9), X[k1], V[k1], A[k1])
+        xd[inter], vd[inter] = x, v
+    if extra.any():
+        k = i0[extra]
+        x, v, _ = extrapolate(X[k], V[k], A[k], dt[extra][:, None])
+        xd[extra], vd[extra] = x, v
+    xd[stale], vd[stale] = X[i0[stale]], 0.0
+    for name, mask in (('exact', exact), ('interpolated', inter), ('extrapolated', extra),
+                       ('stale', stale)):
+        how[mask] = HOW.index(name)
+    return xd, vd, how

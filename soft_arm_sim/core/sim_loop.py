@@ -1,0 +1,128 @@
+"""The simulator's control-period loop without ROS: state k, σ applied, period integrated.
+
+One object owns the plant and is driven by one thread (the real-time loop thread, or the
+executor in lockstep / timer pacing). The ROS shell publishes state k, hands over each σ
+(:meth:`SimLoop.command`) and, at state k's deadline or once its σ is in (lockstep), asks
+for the next state (:meth:`SimLoop.next_state`). Requests from other threads (a reset from
+the service) go through a one-slot mailbox that only the loop's own thread empties.
+
+Stamps are t_k = k·period from the integer k (never wall time); a reset puts the arm back
+to its initial pose at rest but k keeps counting, so stamps never go back.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from soft_arm_sim.core.integrator import Divergence, Plant
+from soft_arm_sim.core.params import ConfigError
+from soft_arm_sim.core.synergies import Synergy
+
+
+#: Why a σ can be refused (counters on /diagnostics).
+SIGMA_REASONS = ('sigma_dropped_wrong_length', 'sigma_dropped_nonfinite',
+                 'sigma_dropped_unlabelled', 'sigma_clipped')
+
+
+def validate_sigma(sigma: np.ndarray, k: int, labelled: bool, controller_active: bool):
+    """None, or why σ (k values) is refused: wrong length, non-finite, or unlabelled
+    (published by hand, with no ``sigma@<stamp>`` label) while a controller's labelled σ
+    stream is active — a hand-published σ is applied only when no controller runs."""
+    if sigma.size != k:
+        return ('sigma_dropped_wrong_length', f'σ has {sigma.size} values, expected k = {k}')
+    if not np.all(np.isfinite(sigma)):
+        return ('sigma_dropped_nonfinite', f'σ = {sigma} is not finite')
+    if not labelled and controller_active:
+        return ('sigma_dropped_unlabelled', 'unlabelled σ while a controller publishes σ')
+    return None
+
+
+def substeps_of(period_s: float, step_s: float) -> int:
+    """Plant steps per control period; ConfigError unless the period is a whole number of
+    them (``sim.publish_rate_hz`` against ``sim.step_s``)."""
+    n = int(round(period_s / step_s))
+    if n < 1 or abs(n * step_s - period_s) > 1e-9:
+        raise ConfigError(f'sim.publish_rate_hz: the control period {period_s} s must be a '
+                          f'whole number of plant steps sim.step_s = {step_s} s')
+    return n
+
+
+class SimLoop:
+    """The plant under a zero-order hold of τ = S σ, advanced one control period at a time.
+
+    Attributes
+    ----------
+    k : int
+        Index of the current state (stamp k·period).
+    tau : ndarray
+        τ applied from now on, N·m (eq. (20): τ = S σ).
+    tau_held : ndarray
+        τ held over the period that ended at state k (published as ``effort``).
+    """
+
+    def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0):
+        self.plant, self.synergy, self.arm = plant, synergy, plant.arm
+        self.period = 1.0 / plant.publish_rate_hz
+        self.substeps = substeps_of(self.period, plant.h)
+        self.max_steps = max_steps
+        self.k = 0
+        self.published = 0           # states published (max_steps counts these)
+        self.sigma = np.zeros(self.arm.m)
+        self.tau = np.zeros(self.arm.n)
+        self.tau_held = np.zeros(self.arm.n)
+        self.period_done = False     # the period after state k is integrated already
+        self.requests: deque = deque(maxlen=1)      # mailbox: 'reset' from another thread
+
+    def stamp_ns(self, k: int | None = None) -> int:
+        """Stamp of state k (default: the current one), ns, rounded from k·period."""
+        return int(round((self.k if k is None else k) * self.period * 1e9))
+
+    def command(self, sigma: np.ndarray, limit: float = 0.0) -> bool:
+        """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``),
+        each |σ_i| clipped to ``limit`` (> 0); True if it was clipped."""
+        clipped = bool(limit > 0 and np.max(np.abs(sigma)) > limit)
+        if clipped:
+            sigma = np.clip(sigma, -limit, limit)
+        self.sigma = sigma
+        self.tau = (self.synergy.matrix(self.arm.jacobian(self.plant.q)) @ sigma
+                    if self.synergy.state_dependent else self.synergy.S @ sigma)
+        return clipped
+
+    def zero(self) -> None:
+        """σ = 0 (the watchdog)."""
+        self.sigma, self.tau = np.zeros(self.arm.m), np.zeros(self.arm.n)
+
+    def integrate_period(self) -> None:
+        """Integrate the period after state k under the held τ, once (a σ in early gets
+        its period integrated at once, so the next state goes out at its deadline).
+        Raises :class:`~soft_arm_sim.core.integrator.Divergence`."""
+        if self.period_done or self.requests:
+            return
+        for _ in range(self.substeps):
+            self.plant.step(self.tau)
+        self.tau_held = self.tau.copy()
+        self.period_done = True
+
+    def next_state(self) -> bool:
+        """Close period k (integrate it unless done, or reset if asked), k ← k + 1; False
+        once ``max_steps`` states have been published (the run is over)."""
+        if self.requests and self.requests.popleft() == 'reset':
+            self.plant.reset()
+            self.zero()
+            self.tau_held = self.tau.copy()
+        else:
+            self.integrate_period()
+        self.period_done = False
+        self.k += 1
+        return not (self.max_steps and self.published >= self.max_steps)
+
+    def mark_published(self) -> None:
+        self.published += 1
+
+    def request_reset(self) -> None:
+        """From any thread: the next state is the initial pose at rest."""
+        self.requests.append('reset')
+
+
+__all__ = ['Divergence', 'SIGMA_REASONS', 'SimLoop', 'substeps_of', 'validate_sigma']
