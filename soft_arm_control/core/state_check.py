@@ -47,7 +47,7 @@ def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | No
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
         return ('states_rejected_nonfinite', 'non-finite position or velocity')
     if last_stamp is not None and stamp == last_stamp:
-        return ('states_duplicate', f'stamp {stamp} ns repeated (answered already)')
+        return ('states_duplicate', f'stamp {stamp} ns repeated (received already)')
     if last_stamp is not None and stamp < last_stamp:
         return ('states_rejected_stamp', f'stamp {stamp} ns is before the last state\'s '
                 f'{last_stamp} ns')

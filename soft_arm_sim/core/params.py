@@ -94,7 +94,9 @@ def check_value(spec: Param, value: Any) -> Any:
         if isinstance(spec.length, int) and len(value) != spec.length or \
                 isinstance(spec.length, tuple) and len(value) not in spec.length:
             raise ConfigError(f'{key} has {len(value)} elements: must have {spec.length}')
-        if value and isinstance(value[0], str):
+        if spec.default and isinstance(spec.default[0], str):
+            if not all(isinstance(v, str) for v in value):
+                raise ConfigError(f'{key}: expected a list of strings, got {value!r}')
             return list(value)
         return [_check_number(spec, v, f'{key}[{i}]') for i, v in enumerate(value)]
     x = _check_number(spec, value, key)

@@ -20,24 +20,6 @@ from soft_arm_sim.core.params import ConfigError
 from soft_arm_sim.core.synergies import Synergy
 
 
-#: Why a σ can be refused (counters on /diagnostics).
-SIGMA_REASONS = ('sigma_dropped_wrong_length', 'sigma_dropped_nonfinite',
-                 'sigma_dropped_unlabelled', 'sigma_clipped')
-
-
-def validate_sigma(sigma: np.ndarray, k: int, labelled: bool, controller_active: bool):
-    """None, or why σ (k values) is refused: wrong length, non-finite, or unlabelled
-    (published by hand, with no ``sigma@<stamp>`` label) while a controller's labelled σ
-    stream is active — a hand-published σ is applied only when no controller runs."""
-    if sigma.size != k:
-        return ('sigma_dropped_wrong_length', f'σ has {sigma.size} values, expected k = {k}')
-    if not np.all(np.isfinite(sigma)):
-        return ('sigma_dropped_nonfinite', f'σ = {sigma} is not finite')
-    if not labelled and controller_active:
-        return ('sigma_dropped_unlabelled', 'unlabelled σ while a controller publishes σ')
-    return None
-
-
 def substeps_of(period_s: float, step_s: float) -> int:
     """Plant steps per control period; ConfigError unless the period is a whole number of
     them (``sim.publish_rate_hz`` against ``sim.step_s``)."""
@@ -78,16 +60,11 @@ class SimLoop:
         """Stamp of state k (default: the current one), ns, rounded from k·period."""
         return int(round((self.k if k is None else k) * self.period * 1e9))
 
-    def command(self, sigma: np.ndarray, limit: float = 0.0) -> bool:
-        """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``),
-        each |σ_i| clipped to ``limit`` (> 0); True if it was clipped."""
-        clipped = bool(limit > 0 and np.max(np.abs(sigma)) > limit)
-        if clipped:
-            sigma = np.clip(sigma, -limit, limit)
+    def command(self, sigma: np.ndarray) -> None:
+        """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``)."""
         self.sigma = sigma
         self.tau = (self.synergy.matrix(self.arm.jacobian(self.plant.q)) @ sigma
                     if self.synergy.state_dependent else self.synergy.S @ sigma)
-        return clipped
 
     def zero(self) -> None:
         """σ = 0 (the watchdog)."""
@@ -125,4 +102,4 @@ class SimLoop:
         self.requests.append('reset')
 
 
-__all__ = ['Divergence', 'SIGMA_REASONS', 'SimLoop', 'substeps_of', 'validate_sigma']
+__all__ = ['Divergence', 'SimLoop', 'substeps_of']

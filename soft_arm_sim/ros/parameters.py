@@ -96,8 +96,8 @@ def declare_params(node: Node, specs: Iterable[Param],
             try:
                 new = resolve(specs, new)
                 on_change(new, {p.name for p in mine})
-            except ConfigError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
+            except ValueError as exc:            # ConfigError, or a value of no use
+                return SetParametersResult(successful=False, reason=f'{exc}')
             current.update(new)
             return SetParametersResult(successful=True)
         node.add_on_set_parameters_callback(check)

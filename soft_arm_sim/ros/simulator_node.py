@@ -1,25 +1,15 @@
 """simulator — integrates the soft arm, eq. (1), and publishes its state.
 
 The core :class:`~soft_arm_sim.core.sim_loop.SimLoop` owns the plant and applies τ = S σ
-(eq. (20)) with a zero-order hold; this node paces it and publishes every control period
-(1/``sim.publish_rate_hz``): ``joint_states`` (effort = τ held since the previous state),
-``tip`` (when subscribed) and, every ``clock_rate_hz`` of simulated time, ``/clock``.
-Every stamp — states, /clock, /diagnostics, markers — is simulation time k·period.
-
-Two modes:
-
-* real time (``lockstep: false``): paced on the steady clock by a dedicated thread
-  (:class:`~soft_arm_sim.ros.pacing.DeadlineLoop`) that takes σ itself and integrates the
-  period as soon as the σ answering the latest state is in, so state k+1 goes out at its
-  deadline (``pacing: timer``: an executor timer instead). Watchdog: no σ for
-  ``command_timeout_s`` ⇒ σ = 0 (logged once per episode, counted).
-* lockstep: publish state k, wait for the first σ after it, integrate one period, publish
-  k + 1. No σ within ``command_timeout_s`` ⇒ the state is published again.
-
-Only the loop's own thread touches the plant: ``~/reset`` posts a request the loop takes at
-the next state; markers are drawn from a snapshot. A diverging plant stops the node with an
-ERROR on ``/diagnostics`` and exit code 3; ``max_steps``/``duration_s`` end a run with exit
-code 0 after that many states.
+(eq. (20)) with a zero-order hold; :class:`~soft_arm_sim.core.sigma_gate.SigmaGate`
+decides which σ is applied; :class:`~soft_arm_sim.ros.sim_outputs.SimOutputs` publishes
+(every stamp is simulation time k·period). Real time (``lockstep: false``): a
+:class:`~soft_arm_sim.ros.pacing.DeadlineLoop` thread paces the loop on the steady clock,
+takes σ itself and integrates the period as soon as the σ answering the latest state is in
+(``pacing: timer``: an executor timer). Lockstep: state k+1 once state k's σ is in; no σ
+within ``command_timeout_s`` ⇒ the state is published again. Only the loop's thread touches
+the plant (``~/reset`` posts a request). Divergence: ERROR on /diagnostics, exit code 3;
+``max_steps``/``duration_s``: exit code 0 after that many states.
 """
 from __future__ import annotations
 
@@ -27,29 +17,24 @@ import sys
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
 from soft_arm_sim.core.integrator import SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.core.loop_stats import LoopStats
 from soft_arm_sim.core.params import Param
-from soft_arm_sim.core.sim_loop import SimLoop, validate_sigma
+from soft_arm_sim.core.sigma_gate import SIGMA_REASONS, SigmaGate
+from soft_arm_sim.core.sim_loop import SimLoop
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
 from soft_arm_sim.io import topics
-from soft_arm_sim.io.cdr import JointStateEncoder
-from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array, stamp_of
+from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN
 from soft_arm_sim.ros.executors import OwnSubscription
-from soft_arm_sim.ros.markers import MarkerArray, arm_markers
 from soft_arm_sim.ros.node import Dropped, SoftArmNode, run_node
 from soft_arm_sim.ros.pacing import DeadlineLoop
 from soft_arm_sim.ros.parameters import declare_params
-from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS, steady_clock
-from soft_arm_sim.ros.sim_ready import ReadyCheck
+from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
+from soft_arm_sim.ros.sim_outputs import SimOutputs
 
 NODE_PARAMS = [
     Param('command_timeout_s', 0.1, 'watchdog: σ older than this (wall, s) ⇒ σ = 0; in '
@@ -61,7 +46,7 @@ NODE_PARAMS = [
     Param('lockstep', False, 'true: advance one period per σ instead of on the wall clock'),
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
-    *ReadyCheck.PARAMS,
+    *SimOutputs.READY_PARAMS,
     Param('sigma_limit', 1e4, 'each |σ_i| is clipped to this (N or N·m; counted): the '
           'plant stays integrable whatever is published; 0: no limit', lo=0.0, dynamic=True),
     Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
@@ -82,32 +67,19 @@ class SimulatorNode(SoftArmNode):
         self.loop = SimLoop(Plant(self.arm, p), self.synergy, 0)
         self.period = self.loop.period
         self.loop.max_steps = p['max_steps'] or int(round(p['duration_s'] / self.period))
-        self.timeout, self.lockstep = p['command_timeout_s'], p['lockstep']
-        self.started = self.diverged = self.watchdog_active = False
+        self.lockstep = p['lockstep']
+        self.started = self.diverged = False
         self.diverge_message = ''
-        self.last_sigma_wall: float | None = None
-        self.last_labelled: float | None = None     # steady time of the last labelled σ
-        self.sigma_limit = p['sigma_limit']
+        self.gate = SigmaGate(self.arm.m, self.period, p['command_timeout_s'], p['sigma_limit'])
         self.stats = LoopStats()         # which σ answered which state, latencies
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
                       'states_republished': 0, 'resyncs': 0}
         self.dropped = Dropped(self)
         self.snapshot = (0, self.loop.plant.q.copy(), self.loop.tau_held.copy())
 
-        self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
-        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
-        self.pub_tip = self.create_publisher(PointStamped, topics.TIP, STATE_QOS)
-        self.pub_clock = (self.create_publisher(Clock, topics.CLOCK, STATE_QOS)
-                          if p['clock_rate_hz'] > 0 else None)
-        self.clock_every = max(1, round(1.0 / (self.period * (p['clock_rate_hz'] or 1.0))))
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, 10)
-        self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED_QOS).publish(
-            String(data=self.arm.urdf))
-        self.ready = ReadyCheck(self, p)
+        self.out = SimOutputs(self, self.period)
         self.create_service(Trigger, '~/reset', self.on_reset)
         clock = steady_clock()
-        self.marker_arm: ArmModel | None = None      # own Pinocchio data, made when first drawn
         if p['marker_rate_hz'] > 0:
             self.create_timer(1.0 / p['marker_rate_hz'], self.publish_markers, clock=clock)
         self.diag_every = 1.0 / p['diagnostics_rate_hz']
@@ -135,32 +107,18 @@ class SimulatorNode(SoftArmNode):
             + (f', {self.loop.max_steps} states' if self.loop.max_steps else ''))
 
     def on_params(self, values: dict, changed: set) -> None:
-        self.timeout, self.sigma_limit = values['command_timeout_s'], values['sigma_limit']
+        self.gate.timeout, self.gate.limit = values['command_timeout_s'], values['sigma_limit']
 
     # -- state publication ---------------------------------------------------------------
     def publish_state(self, republish: bool = False) -> None:
-        """Publish state k (q, q̇, τ held) stamped k·period: joint_states first, as bytes
-        encoded in place (it is on the loop's critical path); ``tip`` only when someone
-        listens; /clock every ``clock_every`` states."""
+        """Publish state k (q, q̇, τ held) stamped k·period; keep a snapshot for markers."""
         loop, ns = self.loop, self.loop.stamp_ns()
-        stamp = stamp_of(ns)
-        raw = self._js.encode(stamp.sec, stamp.nanosec, loop.plant.q, loop.plant.v,
-                              loop.tau_held)
         wall = time.monotonic()
         late = None
         if self.deadline_loop is not None and self.deadline_loop.deadline is not None:
             late = wall - self.deadline_loop.deadline
         self.stats.published(ns, wall, late)
-        self.pub_state.publish(raw)
-        if self.pub_tip.get_subscription_count():
-            x = self.arm.tip(loop.plant.q)
-            tip = PointStamped()
-            tip.header.stamp, tip.header.frame_id = stamp, topics.BASE_FRAME
-            tip.point.x, tip.point.y = float(x[0]), float(x[1])
-            tip.point.z = float(x[2]) if x.size > 2 else 0.0
-            self.pub_tip.publish(tip)
-        if self.pub_clock is not None and loop.k % self.clock_every == 0:
-            self.pub_clock.publish(Clock(clock=stamp))
+        self.out.publish_state(loop.k, ns, loop.plant.q, loop.plant.v, loop.tau_held)
         self.count['states_published'] += 1
         if not republish:
             loop.mark_published()
@@ -196,33 +154,26 @@ class SimulatorNode(SoftArmNode):
 
     # -- commands ------------------------------------------------------------------------
     def on_sigma(self, msg: Float64MultiArray) -> None:
-        data = np.asarray(msg.data, dtype=float)
+        data, now = np.asarray(msg.data, dtype=float), time.monotonic()
         label = msg.layout.dim[0].label if msg.layout.dim else None
-        labelled = topics.answered_stamp(label or '') is not None
-        now = time.monotonic()
-        active = self.last_labelled is not None and now - self.last_labelled < \
-            max(self.timeout, 2 * self.period)
-        bad = validate_sigma(data, self.arm.m, labelled, active)
-        if bad is not None:
-            self.dropped.drop(*bad)
-            return
-        if self.exit_code is not None:
+        bad = self.gate.check(data, label, now)
+        if bad is not None or self.exit_code is not None:
+            if bad is not None:
+                self.dropped.drop(*bad)
             return
         self.count['sigma_received'] += 1
-        if labelled:
-            self.last_labelled = now
         if self.lockstep:
             first = self.stats.first_after_publication(now)
             if not first:
                 return                           # a second σ for one state: ignored
         else:                                    # paired by the stamp in its label
             first = self.stats.pair(label, now)
-        if self.loop.command(data, self.sigma_limit):
+        sigma, clipped = self.gate.clip(data)
+        if clipped:
             self.dropped.drop('sigma_clipped', f'|σ| = {np.max(np.abs(data)):.3g} clipped to '
-                              f'sigma_limit = {self.sigma_limit:g}')
-        self.last_sigma_wall = now
-        if self.watchdog_active:
-            self.watchdog_active = False
+                              f'sigma_limit = {self.gate.limit:g}')
+        self.loop.command(sigma)
+        if self.gate.accept(now):
             self.get_logger().info('σ received again: watchdog released')
         if self.lockstep:
             self.advance()
@@ -232,40 +183,34 @@ class SimulatorNode(SoftArmNode):
             except Divergence as exc:
                 self.on_divergence(str(exc))
 
-    def watchdog(self, now: float) -> None:
-        """Real time: σ = 0 once the last σ is older than command_timeout_s."""
-        if self.timeout <= 0 or self.last_sigma_wall is None or self.watchdog_active:
-            return
-        if now - self.last_sigma_wall > self.timeout:
-            self.watchdog_active = True
-            self.count['watchdog_events'] += 1
-            self.loop.zero()
-            self.get_logger().warning(f'no σ for {self.timeout} s: σ = 0 (watchdog)')
-
     def on_reset(self, request, response):
-        if self.exit_code is not None:
-            response.success, response.message = False, 'simulator has stopped'
-            return response
-        self.loop.request_reset()
-        response.success = True
-        response.message = f'reset to the initial pose at the next state (k = {self.loop.k})'
+        response.success = self.exit_code is None
+        if response.success:
+            self.loop.request_reset()
+        response.message = (f'reset to the initial pose at the next state (k = {self.loop.k})'
+                            if response.success else 'simulator has stopped')
         self.get_logger().info(response.message)
         return response
 
     # -- pacing --------------------------------------------------------------------------
+    def start(self) -> bool:
+        """True if running; publish the first state once the listeners are there."""
+        if not self.started and self.out.ready():
+            self.started = True
+            self.publish_state()
+            return False
+        return self.started
+
     def lockstep_tick(self) -> None:
         """Start once ready; republish an unanswered state after command_timeout_s."""
         if self.exit_code is not None:
             return
-        if not self.started:
-            if self.ready():
-                self.started = True
-                self.publish_state()
+        if not self.start():
             return
-        if self.timeout > 0 and not self.stats.answered and \
-                time.monotonic() - self.stats.pub_wall > self.timeout:
+        if self.gate.timeout > 0 and not self.stats.answered and \
+                time.monotonic() - self.stats.pub_wall > self.gate.timeout:
             self.count['states_republished'] += 1
-            self.get_logger().warning(f'no σ for state {self.loop.k} within {self.timeout} '
+            self.get_logger().warning(f'no σ for state {self.loop.k} within {self.gate.timeout} '
                                       's: publishing it again', throttle_duration_sec=1.0)
             self.publish_state(republish=True)
 
@@ -275,12 +220,12 @@ class SimulatorNode(SoftArmNode):
         if self.exit_code is not None:
             return self.started
         now = time.monotonic()
-        if not self.started:
-            if self.ready():
-                self.started = True
-                self.publish_state()
+        if not self.start():
             return self.started
-        self.watchdog(now)
+        if self.gate.expired(now):
+            self.count['watchdog_events'] += 1
+            self.loop.zero()
+            self.get_logger().warning(f'no σ for {self.gate.timeout} s: σ = 0 (watchdog)')
         self.advance()
         if self.deadline_loop is not None and now >= self.next_diag:
             self.next_diag = now + self.diag_every
@@ -293,28 +238,22 @@ class SimulatorNode(SoftArmNode):
     # -- visualisation and diagnostics ---------------------------------------------------
     def publish_markers(self) -> None:
         k, q, tau = self.snapshot
-        self.marker_arm = self.marker_arm or ArmModel(self.p)
         if self.exit_code is None:
-            self.pub_markers.publish(arm_markers(
-                self.marker_arm, q, tau, stamp_of(self.loop.stamp_ns(k)), topics.BASE_FRAME,
-                self.arm.params['arm.link_radius']))
+            self.out.publish_markers(self.loop.stamp_ns(k), q, tau)
 
     def values(self) -> dict:
         """Cumulative counters and latency figures (what /diagnostics reports)."""
-        vals = {**self.count, **self.stats.figures(), **self.ready.dropped_counts(self.dropped)}
-        vals['diverged'] = self.diverged
-        vals['sim_time_s'] = self.loop.k * self.period
-        return vals
+        return {**self.count, **self.stats.figures(), **{r: self.dropped[r] for r in SIGMA_REASONS},
+                'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period}
 
     def publish_diagnostics(self) -> None:
         if self.diverged:
             level, message = ERROR, f'diverged: {self.diverge_message}'
-        elif self.watchdog_active:
+        elif self.gate.watchdog_active:
             level, message = WARN, 'watchdog: no σ, σ = 0'
         else:
             level, message = OK, 'running'
-        self.pub_diag.publish(diagnostic_array(self.NODE_NAME, level, message, self.values(),
-                                               self.loop.stamp_ns()))
+        self.out.publish_diagnostics(level, message, self.values(), self.loop.stamp_ns())
 
     def destroy_node(self):
         self.stop_loop()

@@ -1,0 +1,80 @@
+"""Everything the simulator publishes, stamped in simulation time (rclpy).
+
+``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path);
+``tip`` only when someone listens; ``/clock`` every ``clock_every`` states; markers are
+drawn from a snapshot with their own Pinocchio data, so the loop never waits for them.
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import Param
+from soft_arm_sim.io import topics
+from soft_arm_sim.io.cdr import JointStateEncoder
+from soft_arm_sim.ros.diagnostics import diagnostic_array, stamp_of
+from soft_arm_sim.ros.markers import MarkerArray, arm_markers
+from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
+
+
+class SimOutputs:
+    """The simulator's publishers; ``node`` provides ``arm`` and ``p`` (its parameters)."""
+
+    READY_PARAMS = [
+        Param('wait_for_subscribers', 0, 'publish the first state once joint_states has this '
+              'many subscriptions', lo=0, hi=1000),
+        Param('wait_for_clock_subscribers', 0, '... and /clock this many (a trajectory synced '
+              'to /clock)', lo=0, hi=1000),
+        Param('wait_for_sigma_publishers', 0, '... and sigma this many publishers (so that '
+              'the first σ is not lost to discovery)', lo=0, hi=1000),
+    ]
+
+    def __init__(self, node, period: float):
+        p, self.node, self.arm = node.p, node, node.arm
+        self.state = node.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
+        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
+        self.tip = node.create_publisher(PointStamped, topics.TIP, STATE_QOS)
+        self.clock = (node.create_publisher(Clock, topics.CLOCK, STATE_QOS)
+                      if p['clock_rate_hz'] > 0 else None)
+        self.clock_every = max(1, round(1.0 / (period * (p['clock_rate_hz'] or 1.0))))
+        self.diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.markers = node.create_publisher(MarkerArray, topics.MARKERS, 10)
+        node.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED_QOS).publish(
+            String(data=self.arm.urdf))
+        self.marker_arm: ArmModel | None = None      # own Pinocchio data, made when first drawn
+
+    def publish_state(self, k: int, ns: int, q, v, tau_held) -> None:
+        """State k stamped ``ns``: joint_states (effort = τ held), tip, /clock."""
+        stamp = stamp_of(ns)
+        self.state.publish(self._js.encode(stamp.sec, stamp.nanosec, q, v, tau_held))
+        if self.tip.get_subscription_count():
+            x = self.arm.tip(q)
+            tip = PointStamped()
+            tip.header.stamp, tip.header.frame_id = stamp, topics.BASE_FRAME
+            tip.point.x, tip.point.y = float(x[0]), float(x[1])
+            tip.point.z = float(x[2]) if x.size > 2 else 0.0
+            self.tip.publish(tip)
+        if self.clock is not None and k % self.clock_every == 0:
+            self.clock.publish(Clock(clock=stamp))
+
+    def publish_markers(self, ns: int, q, tau) -> None:
+        self.marker_arm = self.marker_arm or ArmModel(self.node.p)
+        self.markers.publish(arm_markers(self.marker_arm, q, tau, stamp_of(ns),
+                                         topics.BASE_FRAME, self.arm.params['arm.link_radius']))
+
+    def publish_diagnostics(self, level: int, message: str, values: dict, ns: int) -> None:
+        self.diag.publish(diagnostic_array(self.node.NODE_NAME, level, message, values, ns))
+
+    def ready(self) -> bool:
+        """The first state may go out: joint_states, /clock and sigma have matched the
+        listeners and publishers asked for (``wait_for_*``), so nothing is lost to DDS
+        discovery."""
+        node, p = self.node, self.node.p
+        return self.state.get_subscription_count() >= p['wait_for_subscribers'] and (
+            self.clock is None or self.clock.get_subscription_count()
+            >= p['wait_for_clock_subscribers']) and \
+            node.count_publishers(topics.SIGMA) >= p['wait_for_sigma_publishers']
