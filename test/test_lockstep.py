@@ -33,7 +33,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
         sigmas = h.collect(Float64MultiArray, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         h.add(ControllerNode, sync_target=True)
-        h.add(TrajectoryNode, sync_to_state=True, **(trajectory or {}))
+        h.add(TrajectoryNode, **{'sync_topic': topics.JOINT_STATES, **(trajectory or {})})
         on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
         sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states,
                     wait_for_subscribers=3 - on_clock,     # probe, controller (, trajectory)

@@ -384,7 +384,7 @@ def test_real_time_sigma_pairs_by_stamp_and_integrates_its_own_period(harness):
 
 
 def test_trajectory_timer_stamps_and_values(harness):
-    traj = harness.add(TrajectoryNode, rate_hz=50.0)
+    traj = harness.add(TrajectoryNode, rate_hz=50.0, sync_to_state=False)
     xs = harness.collect(PointStamped, topics.TARGET)
     vs = harness.collect(Vector3Stamped, topics.TARGET_VELOCITY)
     assert harness.spin_until(lambda: len(xs) >= 5 and len(vs) >= 5)

@@ -4,22 +4,21 @@
 ``target``, ``target/velocity`` and ``target/acceleration`` carry identical stamps, frame
 ``base``; velocity and acceleration are published before the target.
 
-* timer mode (default): every 1/``rate_hz`` s of the node clock (sim time with
+* timer mode (``sync_to_state: false``): every 1/``rate_hz`` s of the node clock (sim time with
   ``use_sim_time``), stamp = now, evaluated at t = now − t_0.
-* ``sync_to_state: true``: targets on the simulation time axis, driven by the stamps of
+* ``sync_to_state: true`` (default, driven by the simulator's ``/clock``): targets on the
+  simulation time axis, driven by the stamps of
   ``sync_topic`` (``joint_states``, or the simulator's ``/clock``, a tenth of the
   messages), evaluated at t = stamp − t_0 — the offline runner's x_d(t_k):
 
   - ``trajectory.sample_period_s: 0`` — one target per source stamp, and the next stamps
     (t + i × the last stamp spacing) up to t + ``sync_lookahead_s`` at once, so that a
     lockstep controller never waits.
-  - ``trajectory.sample_period_s: Δ`` — targets on the grid t_0 + jΔ: at source stamp t,
+  - ``trajectory.sample_period_s: Δ`` — samples on the grid t_0 + jΔ: at source stamp t,
     every grid stamp ≤ t + ``sync_lookahead_s`` (≥ Δ) not sent yet. The controller
-    carries a sample to each state with ẋ_d and ẍ_d
-    (:meth:`~soft_arm_control.core.targets.Trajectory.at_state`, as the offline runner does;
-    ẋ_d off the true one by ≈ x⃛_d Δ²/2, 1·10⁻⁵ m/s for (27) at Δ = 10 ms): a tenth of the
-    target traffic at Δ = 10 ms, 1 kHz. A lockstep controller answers a state once a
-    target stamped later has arrived (see the controller).
+    interpolates between the two samples that bracket each state (quintic Hermite,
+    :mod:`~soft_arm_control.core.target_sync`, as the offline runner does): a tenth of
+    the target traffic at Δ = 10 ms, 1 kHz, at no cost in exactness.
 
   A repeated source stamp (a republished state in lockstep) sends its targets again.
 
@@ -51,9 +50,9 @@ NODE_PARAMS = [
     Param('rate_hz', 100.0, 'timer mode: publication rate (node clock), Hz', lo=0.01, hi=1e5),
     Param('time_zero', 'start', 'origin t_0 of the trajectory time', choices=('start',
                                                                              'first_state')),
-    Param('sync_to_state', False, 'targets on the simulation time axis, driven by the stamps '
-          'of sync_topic (see sync_period_s)'),
-    Param('sync_topic', topics.JOINT_STATES, 'sync_to_state: the stamps to follow',
+    Param('sync_to_state', True, 'targets on the simulation time axis, driven by the stamps '
+          'of sync_topic (false: a timer on the node clock — wall time unless use_sim_time)'),
+    Param('sync_topic', topics.CLOCK, 'sync_to_state: the stamps to follow',
           choices=(topics.JOINT_STATES, topics.CLOCK)),
     Param('sync_lookahead_s', 0.02, 'sync_to_state: also send the targets up to this far '
           'ahead of the source stamp at once, s (≥ trajectory.sample_period_s)', lo=0.0,
