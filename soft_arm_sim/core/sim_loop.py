@@ -43,11 +43,12 @@ class SimLoop:
         τ held over the period that ended at state k (published as ``effort``).
     """
 
-    def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0):
+    def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0,
+                 duration_s: float = 0.0):
         self.plant, self.synergy, self.arm = plant, synergy, plant.arm
         self.period = 1.0 / plant.publish_rate_hz
         self.substeps = substeps_of(self.period, plant.h)
-        self.max_steps = max_steps
+        self.max_steps = max_steps or int(round(duration_s / self.period))   # 0: forever
         self.k = 0
         self.published = 0           # states published (max_steps counts these)
         self.sigma = np.zeros(self.arm.m)

@@ -24,7 +24,12 @@ from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 class SimOutputs:
     """The simulator's publishers; ``node`` provides ``arm`` and ``p`` (its parameters)."""
 
-    READY_PARAMS = [
+    PARAMS = [
+        Param('marker_rate_hz', 10.0, 'arm_markers rate (wall), Hz; 0 disables', lo=0.0,
+              hi=1000.0),
+        Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
+        Param('clock_rate_hz', 100.0, '/clock rate in simulated time, Hz (0: no /clock)',
+              lo=0.0, hi=1e6),
         Param('wait_for_subscribers', 0, 'publish the first state once joint_states has this '
               'many subscriptions', lo=0, hi=1000),
         Param('wait_for_clock_subscribers', 0, '... and /clock this many (a trajectory synced '

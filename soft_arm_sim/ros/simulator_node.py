@@ -39,14 +39,10 @@ from soft_arm_sim.ros.sim_outputs import SimOutputs
 NODE_PARAMS = [
     Param('command_timeout_s', 0.1, 'watchdog: σ older than this (wall, s) ⇒ σ = 0; in '
           'lockstep: republish the state; 0 disables', lo=0.0, dynamic=True),
-    Param('marker_rate_hz', 10.0, 'arm_markers rate (wall), Hz; 0 disables', lo=0.0, hi=1000.0),
-    Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
-    Param('clock_rate_hz', 100.0, '/clock rate in simulated time, Hz (0: no /clock)', lo=0.0,
-          hi=1e6),
     Param('lockstep', False, 'true: advance one period per σ instead of on the wall clock'),
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
-    *SimOutputs.READY_PARAMS,
+    *SimOutputs.PARAMS,
     Param('sigma_limit', 1e4, 'each |σ_i| is clipped to this (N or N·m; counted): the '
           'plant stays integrable whatever is published; 0: no limit', lo=0.0, dynamic=True),
     Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
@@ -64,12 +60,10 @@ class SimulatorNode(SoftArmNode):
                                     on_change=self.on_params)
         self.arm = ArmModel(p)
         self.synergy = Synergy(self.arm, p)
-        self.loop = SimLoop(Plant(self.arm, p), self.synergy, 0)
+        self.loop = SimLoop(Plant(self.arm, p), self.synergy, p['max_steps'], p['duration_s'])
         self.period = self.loop.period
-        self.loop.max_steps = p['max_steps'] or int(round(p['duration_s'] / self.period))
         self.lockstep = p['lockstep']
-        self.started = self.diverged = False
-        self.diverge_message = ''
+        self.started, self.diverged, self.diverge_message = False, False, ''
         self.gate = SigmaGate(self.arm.m, self.period, p['command_timeout_s'], p['sigma_limit'])
         self.stats = LoopStats()         # which σ answered which state, latencies
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
@@ -100,16 +94,14 @@ class SimulatorNode(SoftArmNode):
                 self.create_timer(0.005, self.lockstep_tick, clock=clock)
             else:
                 self.create_timer(self.period, self.realtime_tick, clock=clock)
-        self.get_logger().info(
-            f'{self.arm.type} arm n = {self.arm.n}, synergy {self.synergy.describe()}, '
-            f'{1 / self.period:g} Hz ({self.loop.substeps} × {self.loop.plant.h:g} s steps), '
-            f'{"lockstep" if self.lockstep else "real time"}'
-            + (f', {self.loop.max_steps} states' if self.loop.max_steps else ''))
+        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, {self.synergy.describe()}'
+                               f', {1 / self.period:g} Hz, {self.loop.substeps} × '
+                               f'{self.loop.plant.h:g} s steps, '
+                               f'{"lockstep" if self.lockstep else "real time"}')
 
     def on_params(self, values: dict, changed: set) -> None:
         self.gate.timeout, self.gate.limit = values['command_timeout_s'], values['sigma_limit']
 
-    # -- state publication ---------------------------------------------------------------
     def publish_state(self, republish: bool = False) -> None:
         """Publish state k (q, q̇, τ held) stamped k·period; keep a snapshot for markers."""
         loop, ns = self.loop, self.loop.stamp_ns()
@@ -125,34 +117,27 @@ class SimulatorNode(SoftArmNode):
         self.snapshot = (loop.k, loop.plant.q.copy(), loop.tau_held.copy())
 
     def advance(self) -> None:
-        """Close the period and publish the next state, or finish the run."""
+        """Close the period and publish the next state, or end the run."""
         try:
             more = self.loop.next_state()
         except Divergence as exc:
-            self.on_divergence(str(exc))
+            self.end(3, str(exc))
             return
         if more:
             self.publish_state()
-            return
-        self.publish_diagnostics()               # the final counts, for the bag
-        self.get_logger().info(f'{self.loop.published} states published: done; ' + ', '.join(
-            f'{k} = {v:.4g}' if isinstance(v, float) else f'{k} = {v}'
-            for k, v in self.values().items()))
-        self.stop_loop()
-        self.finish(0)
+        else:
+            self.end(0, f'{self.loop.published} states published: done')
 
-    def on_divergence(self, message: str) -> None:
-        self.diverged, self.diverge_message = True, message
-        self.get_logger().error(f'stopping: {message}')
+    def end(self, code: int, message: str) -> None:
+        """End the run: 0 done, 3 diverged; the final counts go out on /diagnostics."""
+        self.diverged, self.diverge_message = code == 3, message
+        (self.get_logger().error if code else self.get_logger().info)(
+            f'stopping: {message}' if code else message)
         self.publish_diagnostics()
-        self.stop_loop()
-        self.finish(3)
-
-    def stop_loop(self) -> None:
         if self.deadline_loop is not None:
             self.deadline_loop.stop()
+        self.finish(code)
 
-    # -- commands ------------------------------------------------------------------------
     def on_sigma(self, msg: Float64MultiArray) -> None:
         data, now = np.asarray(msg.data, dtype=float), time.monotonic()
         label = msg.layout.dim[0].label if msg.layout.dim else None
@@ -181,7 +166,7 @@ class SimulatorNode(SoftArmNode):
             try:                                 # state k+1 ready before its deadline
                 self.loop.integrate_period()
             except Divergence as exc:
-                self.on_divergence(str(exc))
+                self.end(3, str(exc))
 
     def on_reset(self, request, response):
         response.success = self.exit_code is None
@@ -192,7 +177,6 @@ class SimulatorNode(SoftArmNode):
         self.get_logger().info(response.message)
         return response
 
-    # -- pacing --------------------------------------------------------------------------
     def start(self) -> bool:
         """True if running; publish the first state once the listeners are there."""
         if not self.started and self.out.ready():
@@ -203,9 +187,7 @@ class SimulatorNode(SoftArmNode):
 
     def lockstep_tick(self) -> None:
         """Start once ready; republish an unanswered state after command_timeout_s."""
-        if self.exit_code is not None:
-            return
-        if not self.start():
+        if self.exit_code is not None or not self.start():
             return
         if self.gate.timeout > 0 and not self.stats.answered and \
                 time.monotonic() - self.stats.pub_wall > self.gate.timeout:
@@ -217,10 +199,8 @@ class SimulatorNode(SoftArmNode):
     def realtime_tick(self) -> bool:
         """At the deadline of state k: close its period and publish k + 1 (the first state
         once ready). True once started (the DeadlineLoop's tick)."""
-        if self.exit_code is not None:
-            return self.started
         now = time.monotonic()
-        if not self.start():
+        if self.exit_code is not None or not self.start():
             return self.started
         if self.gate.expired(now):
             self.count['watchdog_events'] += 1
@@ -235,7 +215,6 @@ class SimulatorNode(SoftArmNode):
     def on_resync(self) -> None:
         self.count['resyncs'] += 1
 
-    # -- visualisation and diagnostics ---------------------------------------------------
     def publish_markers(self) -> None:
         k, q, tau = self.snapshot
         if self.exit_code is None:
@@ -256,7 +235,8 @@ class SimulatorNode(SoftArmNode):
         self.out.publish_diagnostics(level, message, self.values(), self.loop.stamp_ns())
 
     def destroy_node(self):
-        self.stop_loop()
+        if self.deadline_loop is not None:
+            self.deadline_loop.stop()
         if self.own_sigma is not None:
             self.own_sigma.destroy()
         return super().destroy_node()
