@@ -1,5 +1,6 @@
-# Planar pseudo-rigid-body soft arm of the paper's Sec. IV (see SPEC / README).
+# Planar pseudo-rigid-body soft arm of the paper's Sec. IV and its synergy actuation.
 # Shared by every node ("/**"): the simulator and the controller build the same model.
+# Layered after defaults.yaml, before the experiment file (see defaults.yaml).
 /**:
   ros__parameters:
     arm:
@@ -11,3 +12,6 @@
       damping: [0.005]          # D = 0.005 I, N m s/rad
       gravity: [0.0, 0.0, 0.0]  # m/s^2: none, the arm lies on a plane
       link_radius: 0.01         # m, visualisation only
+    synergy:                    # the controller computes sigma, the simulator applies tau = S sigma
+      family: jacobian          # identity | jacobian | ramp | cosine | matrix
+      q_bar: [0.07853981633974483]  # rad, pi/40 on every joint: S = J(q_bar)^T

@@ -1,5 +1,6 @@
-# Spatial pseudo-rigid-body soft arm of the paper's Sec. V (see SPEC / README).
+# Spatial pseudo-rigid-body soft arm of the paper's Sec. V and its synergy actuation.
 # Shared by every node ("/**"): the simulator and the controller build the same model.
+# Layered after defaults.yaml, before the experiment file (see defaults.yaml).
 /**:
   ros__parameters:
     arm:
@@ -12,3 +13,6 @@
       gravity: [0.0, 0.0, -9.81]  # m/s^2 along -z
       joint_order: pitch_first  # pitch_first | yaw_first: joint order within a segment
       link_radius: 0.01         # m, visualisation only
+    synergy:                    # the controller computes sigma, the simulator applies tau = S sigma
+      family: jacobian          # S = J(q_bar)^T (n x 3), Sec. V
+      q_bar: [0.07853981633974483, -0.008726646259971648]  # rad: pi/40 on the first joint of a segment, -pi/360 on the second

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from soft_arm_sim.core.params import experiment_files
 from soft_arm_sim.io import bagio
 from soft_arm_control.stack.bringup import STACK_TARGETS, node_commands
 from soft_arm_sim.io.topics import JOINT_STATES, SIGMA, TIP
@@ -36,12 +37,12 @@ def test_launch_file_compiles():
     py_compile.compile(str(ROOT / 'launch' / 'soft_arm.launch.py'), doraise=True)
 
 
-def test_commands_layer_arm_file_then_experiment():
+def test_commands_layer_base_files_then_experiment():
     cmds = node_commands('planar_circle', 2.0, lockstep=True, overrides={'gains.kp': [2.0]})
     assert list(cmds) == ['recorder', 'controller', 'trajectory', 'simulator']
     sim = cmds['simulator']
     files = [sim[i + 1] for i, a in enumerate(sim) if a == '--params-file']
-    assert [Path(f).name for f in files] == ['arm_planar.yaml', 'planar_circle.yaml']
+    assert [Path(f).name for f in files] == ['defaults.yaml', 'arm_planar.yaml', 'planar_circle.yaml']
     for flag in ('lockstep:=true', 'wait_for_subscribers:=2', 'duration_s:=2.0',
                  'gains.kp:=[2.0]', 'use_sim_time:=true'):
         assert f'simulator:{flag}' in sim          # node-qualified: beats the files' sections
@@ -117,11 +118,9 @@ def test_lockstep_run_without_recorder(tmp_path, ros_domain):
 
 def test_real_time_simulator_stops_quietly_on_ctrl_c(ros_domain):
     """Ctrl-C shuts the context down under the running loop thread: exit 0, no traceback."""
-    cfg = ROOT / 'config'
+    files = [a for f in experiment_files('planar_circle') for a in ('--params-file', str(f))]
     proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_sim.ros.simulator_node', '--ros-args',
-                             '--params-file', str(cfg / 'arm_planar.yaml'),
-                             '--params-file', str(cfg / 'planar_circle.yaml'),
-                             '-p', 'marker_rate_hz:=0.0'],
+                             *files, '-p', 'marker_rate_hz:=0.0'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first = proc.stdout.readline()                  # constructed: the loop thread runs
     assert 'real time' in first, first

@@ -25,11 +25,11 @@ from soft_arm_control.core.targets import Trajectory
 from soft_arm_control.ros.trajectory_node import TrajectoryNode
 from soft_arm_sim.io import topics
 from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import find_config
+from soft_arm_sim.core.params import experiment_files
 from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, after_discovery
 from soft_arm_sim.ros.simulator_node import SimulatorNode, main as simulator_main
 
-PARAM_FILES = [str(find_config('arm_planar')), str(find_config('planar_circle'))]
+PARAM_FILES = [str(f) for f in experiment_files('planar_circle')]   # base files first
 
 
 class Harness:

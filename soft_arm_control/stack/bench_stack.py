@@ -18,7 +18,8 @@ import tempfile
 import time
 
 from soft_arm_control.stack.bench_floor import paced_floor, rclpy_floor
-from soft_arm_control.stack.bringup import STACK_TARGETS, launch
+from soft_arm_control.stack.bringup import launch
+from soft_arm_control.stack.description import STACK_TARGETS
 
 def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
     m = res.metrics or {}

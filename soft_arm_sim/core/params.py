@@ -6,8 +6,9 @@ unit, allowed range). The same specs are used
 
 * by the ROS nodes, which declare every spec as a ROS parameter, and
 * by the offline tools, which read the same ``config/*.yaml`` ROS parameter files
-  with :func:`load_param_files` (``/**`` wildcard section first, then the node's own
-  section; later files override earlier ones, as ``--params-file`` does).
+  with :func:`load_param_files`: the sections that match the node's fully-qualified
+  name (``/**``, ``/**/controller``, ``/ns/controller``, ``controller``; ``*`` one name
+  token, ``**`` any number), merged as rcl does (:func:`load_param_files`).
 
 :func:`resolve` checks every value against its spec and raises :class:`ConfigError`
 naming the bad key and the allowed range.
@@ -145,19 +146,22 @@ def config_dir() -> Path:
     raise ConfigError('cannot find the soft_arm config/ folder')
 
 
-def find_config(name: str | os.PathLike) -> Path:
-    """A config file by path, or by name (with or without ``.yaml``) in config_dir()."""
+def find_config(name: str | os.PathLike, folder: str | os.PathLike | None = None) -> Path:
+    """A config file by path, or by name (with or without ``.yaml``) in ``folder``
+    (default :func:`config_dir`)."""
     p = Path(name)
     if p.is_file():
         return p
-    cand = config_dir() / (p.name if p.suffix == '.yaml' else p.name + '.yaml')
+    folder = Path(folder) if folder is not None else config_dir()
+    cand = folder / (p.name if p.suffix == '.yaml' else p.name + '.yaml')
     if cand.is_file():
         return cand
-    raise ConfigError(f'config file {name!s} not found (looked in {config_dir()})')
+    raise ConfigError(f'config file {name!s} not found (looked in {folder})')
 
 
 def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
-    """``{node_name: {dotted_key: value}}`` of one ROS parameter file."""
+    """``{section: {dotted_key: value}}`` of one ROS parameter file; ``section`` is the
+    file's node-name key without its leading ``/`` (``**``, ``**/controller``, …)."""
     with open(path, encoding='utf-8') as fh:
         tree = yaml.safe_load(fh) or {}
     out = {}
@@ -166,26 +170,6 @@ def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
             raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
         out[str(node).lstrip('/')] = flatten(section['ros__parameters'] or {})
     return out
-
-
-def load_param_files(paths: Sequence[str | os.PathLike], node: str) -> dict[str, Any]:
-    """Parameters ``node`` receives from ``paths`` (as ``--params-file`` in order)."""
-    merged: dict[str, Any] = {}
-    for path in paths:
-        sections = read_param_file(path)
-        merged.update(sections.get('**', {}))
-        merged.update(sections.get(node, {}))
-    return merged
-
-
-def experiment_files(name: str | os.PathLike) -> list[Path]:
-    """Parameter files of an experiment: its ``arm_file`` first, then itself."""
-    path = find_config(name)
-    shared = read_param_file(path).get('**', {})
-    files = [path]
-    if shared.get('arm_file'):
-        files.insert(0, find_config(shared['arm_file']))
-    return files
 
 
 def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:
@@ -234,8 +218,14 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
 
 def experiment_params(name: str | os.PathLike, node: str,
                       overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What ``node`` receives from experiment ``name`` (arm file + experiment file),
-    with ``overrides`` on top."""
+    """What ``node`` receives from experiment ``name`` (its files, :func:`experiment_files`),
+    with ``overrides`` (:func:`node_overrides`) on top."""
     params = load_param_files(experiment_files(name), node)
-    params.update(overrides or {})
+    params.update(node_overrides(overrides, node))
     return params
+
+
+# the layering of parameter files (rcl's section matching), in their own module; here
+# for the callers that import them from params
+from soft_arm_sim.core.param_files import experiment_files, has_own_section, \
+    load_param_files, node_overrides, section_matches, sections_for  # noqa: E402,F401

@@ -49,7 +49,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Parameters every node accepts and ignores (used by the offline loader).
-IGNORED_PARAMS = [Param('arm_file', '', 'arm parameter file of an experiment (loader only)')]
+IGNORED_PARAMS = [Param('base_files', [''], 'parameter files an experiment file is layered on (loader only)')]
 
 
 def steady_clock() -> Clock:
@@ -72,7 +72,7 @@ def as_array(x) -> array.array:
 
 
 def declare_params(node: Node, specs: Iterable[Param]) -> dict[str, Any]:
-    """Declare ``specs`` (and ``arm_file``) on ``node``; return the validated values.
+    """Declare ``specs`` (and the loader-only keys of IGNORED_PARAMS) on ``node``; return the validated values.
 
     Raises :class:`ConfigError` naming the key for a value out of range, and for an
     override (``--params-file``/``-p``) in one of the specs' namespaces that no spec

@@ -1,0 +1,38 @@
+# Defaults shared by every experiment: the plant and control rates, the simulator's
+# integrator, the controller's numerics (the paper's Sec. IV gains), the trajectory's sampling.
+# Layered first. An experiment file lists its base files in base_files and states only what
+# differs; the ROS user passes the files in this order (later files override earlier ones):
+#   ros2 run soft_arm simulator --ros-args --params-file defaults.yaml \
+#       --params-file arm_planar.yaml --params-file planar_circle.yaml
+# Sections are "/**" (every node) or "/**/<node>" (that node in any namespace). rcl applies
+# every "/**" section before the node sections, whatever the file: a key lives in "/**" or in
+# a node's section, in every file alike.
+/**:
+  ros__parameters:
+    sim:                        # every node: the simulator runs them, the others derive the control period
+      step_s: 0.001             # s, plant step
+      publish_rate_hz: 1000.0   # Hz, joint_states rate = control rate (one sigma per state)
+/**/simulator:
+  ros__parameters:
+    sim:
+      integrator: ros2          # ros2 (2nd order, L-stable) | euler (linearly implicit, 1st order)
+      initial_q: [0.0]          # rad: straight rest pose (a kinematic singularity of the tip)
+/**/controller:
+  ros__parameters:
+    gains:
+      kp: [1.0]                 # K_p = I, 1/s^2 (Sec. IV and V)
+      kd: [1.4142135623730951]  # K_d = sqrt(2) I, 1/s (Sec. IV)
+    singularity:
+      ratio: 0.002              # damping starts below s_min/s_max = 0.002 of J B^-1 S (straight arm)
+      damping: 0.01             # lambda_max / s_max at the exact singularity
+    reach:
+      clamp_ratio: 0.995        # R = 0.995 m: the target radius is saturated smoothly below R
+      blend_m: 0.02             # m, width of the C2 saturation (identity below R - 0.02 m)
+    limits:
+      sigma_max: 0.0            # |sigma_i| limit (N m for the planar arm, N spatial); 0: none
+    sampling:
+      hold_s: 0.001             # s, sigma is held for one control period (1/publish_rate_hz); 0: continuous law
+/**/trajectory:
+  ros__parameters:
+    trajectory:
+      sample_period_s: 0.0      # s, targets sampled every Δ and carried to each state (soft-arm-launch: 0.01); 0: x_d at every state, as the paper

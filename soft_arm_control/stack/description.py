@@ -1,0 +1,148 @@
+"""The soft_arm stack as data: its nodes, their parameter files, parameters and environment.
+
+One description, two consumers, so that they cannot drift:
+
+* ``soft-arm-launch`` (:mod:`~soft_arm_control.stack.bringup`): one OS process per node,
+  ``python -m MODULE --ros-args --params-file F… -p NAME:KEY:=VALUE…``;
+* ``launch/soft_arm.launch.py``: ``launch_ros.actions.Node(package='soft_arm',
+  executable=EXECUTABLE, name=NAME, namespace=…, parameters=[F…, PARAMS],
+  additional_env=ENV)`` (launch_ros writes PARAMS under the node's own name, as ``-p NAME:``).
+
+Both give a node its experiment's files (:func:`~soft_arm_sim.core.params.experiment_files`:
+the base files, then the experiment), then :attr:`NodeSpec.params` node-qualified, so that
+they beat every section of the files (rcl applies a section at its first appearance, and
+the node's own name appears last). :attr:`NodeSpec.params` holds, in rising precedence: the
+``--set`` overrides (``key=value`` for every node, ``node:key=value`` for one), the stack's
+own parameters (:func:`stack_params`), and the ``--set`` values of :data:`STACK_TARGETS`.
+rclpy-free.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Mapping
+
+from soft_arm_sim.core.params import ConfigError, config_dir, experiment_files, \
+    load_param_files, node_overrides
+
+NODES = {   # name → (console script of setup.py, module run with ``python -m``), start order
+    'recorder': ('recorder', 'soft_arm_sim.ros.recorder_node'),
+    'controller': ('controller', 'soft_arm_control.ros.controller_node'),
+    'trajectory': ('trajectory', 'soft_arm_control.ros.trajectory_node'),
+    'simulator': ('simulator', 'soft_arm_sim.ros.simulator_node'),
+}
+CONFIGURED = ('controller', 'trajectory', 'simulator')   # the nodes given the experiment's files
+# the stack samples the target every 10 ms of sim time (the controller carries each sample
+# to the states with its feed-forward): a tenth of the target traffic. Offline, the same
+# override gives the same σ stream (experiment.run with these params).
+STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
+# SCHED_FIFO priorities: the loop, then the trajectory, then the recorder (on the normal
+# scheduler its receive times, the bag's log times, lag behind the loop); a node that may
+# not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
+# before the next one 98.1-98.9 % -> 99.8 % (PM QoS on; the p99 latency 1.1-1.7 -> 0.8 ms).
+SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
+# ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
+# (ros_util.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
+# 99.6-99.7 % answered in time, state -> sigma latency median 0.67 -> 0.53 ms.
+CPU_LATENCY_US = {'simulator': 0}
+DDS_PROFILE = 'fastdds_discovery.xml'   # config/: Fast DDS discovery in ≈ 1.5 s, not up to 5
+DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'   # set to it unless set already
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the stack: ROS ``name``, console script ``executable``, ``module`` (run
+    with ``python -m``), ``params_files`` (``--params-file``, in order), ``params`` (given
+    after the files, node-qualified: ``{dotted_key: value}``), ``env`` (set for the node)."""
+    name: str
+    executable: str
+    module: str
+    params_files: tuple[str, ...] = ()
+    params: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+
+
+def stack_params(duration: float, lockstep: bool, record: bool,
+                 realtime: bool = True) -> dict[str, dict]:
+    """The parameters the stack sets on simulator, controller and trajectory (on top of
+    the experiment's files). ``realtime``: the SCHED_FIFO priorities of
+    :data:`SCHED_PRIORITY` and the PM QoS request of :data:`CPU_LATENCY_US`."""
+    subscribers = 1 + int(record)                      # controller, recorder
+    params = {
+        'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
+                      'wait_for_subscribers': subscribers,
+                      'wait_for_clock_subscribers': 1,             # the trajectory
+                      'wait_for_sigma_publishers': 1},             # the controller
+        'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
+                       'wait_for_nodes': ['recorder'] if record else ['']},
+        'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
+                       'sync_topic': '/clock', **STACK_TARGETS,
+                       'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
+    }
+    for node in params:
+        params[node]['sched_priority'] = SCHED_PRIORITY[node] if realtime else 0
+        params[node]['cpu_latency_us'] = CPU_LATENCY_US.get(node, -1) if realtime else -1
+    return params
+
+
+def experiment_duration(files) -> float:
+    """``experiment.duration_s`` of the experiment's files, s (60 if none)."""
+    return float(load_param_files(files, 'experiment').get('experiment.duration_s', 60.0))
+
+
+def check_overrides(overrides: Mapping[str, Any] | None) -> None:
+    """ConfigError unless every ``node:key`` override names a node of :data:`CONFIGURED`."""
+    for key in overrides or {}:
+        node, sep, bare = str(key).rpartition(':')
+        if sep and (node not in CONFIGURED or not bare):
+            raise ConfigError(f'--set {key}=…: expected key=value or NODE:key=value with '
+                              f'NODE one of {", ".join(CONFIGURED)}')
+
+
+def dds_env(folder: Path, environ: Mapping[str, str]) -> dict[str, str]:
+    """The Fast DDS discovery profile of ``folder`` unless the environment names one."""
+    xml = Path(folder) / DDS_PROFILE
+    return {DDS_PROFILE_ENV: str(xml)} if xml.is_file() and DDS_PROFILE_ENV not in environ \
+        else {}
+
+
+def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
+             duration: float | None = None, record: bool = True, realtime: bool = True,
+             run_name: str = '', overrides: Mapping[str, Any] | None = None,
+             bag_dir: str = 'bags', storage: str = 'mcap', config: str | os.PathLike | None = None,
+             environ: Mapping[str, str] | None = None) -> list[NodeSpec]:
+    """The nodes of the stack of ``experiment`` (a name in ``config`` or a path), in start
+    order; ConfigError if the experiment or an override is broken.
+
+    ``duration``: s of simulation time (None: the experiment's ``experiment.duration_s``;
+    0: until stopped). ``run_name``: the bag folder in ``bag_dir`` (default
+    ``<experiment>_<date>_<time>``). ``config``: the folder of the parameter files and
+    the DDS profile (default :func:`~soft_arm_sim.core.params.config_dir`). ``environ``:
+    the environment the stack starts from (default ``os.environ``).
+    """
+    folder = Path(config) if config is not None else config_dir()
+    files = tuple(str(f) for f in experiment_files(experiment, folder))
+    duration = experiment_duration(files) if duration is None else float(duration)
+    if duration < 0:
+        raise ConfigError(f'duration must be >= 0 s, got {duration}')
+    check_overrides(overrides)
+    overrides = dict(overrides or {})
+    stem = Path(str(experiment)).stem
+    run_name = run_name or datetime.now().strftime(f'{stem}_%Y%m%d_%H%M%S')
+    env = dds_env(folder, os.environ if environ is None else environ)
+    own = stack_params(duration, lockstep, record, realtime)
+    specs = []
+    if record:
+        specs.append(NodeSpec('recorder', *NODES['recorder'], env=env, params={
+            'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
+            'sched_priority': SCHED_PRIORITY['recorder'] if realtime else 0,
+            'experiment': stem, 'config_files': list(files),
+            'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
+    for name in CONFIGURED:
+        mine = node_overrides(overrides, name)
+        params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
+        specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env))
+    return specs
