@@ -128,3 +128,57 @@ def test_real_time_simulator_stops_quietly_on_ctrl_c(ros_domain):
     proc.send_signal(signal.SIGINT)
     out = first + proc.communicate(timeout=20)[0]
     assert proc.returncode == 0 and 'Traceback' not in out, out
+
+
+def test_set_reaches_every_node_or_the_one_it_names():
+    cmds = node_commands('planar_circle', 1.0, overrides={'gains.kp': [2.0],
+                                                          'simulator:arm.stiffness': [0.06]})
+    assert 'simulator:arm.stiffness:=[0.06]' in cmds['simulator']
+    assert not any('arm.stiffness' in a for a in cmds['controller'] + cmds['trajectory'])
+    for node in ('simulator', 'controller', 'trajectory'):
+        assert f'{node}:gains.kp:=[2.0]' in cmds[node]
+
+
+def test_set_with_an_unknown_node_is_a_configuration_error(capsys):
+    from soft_arm_control.stack.bringup import main
+    assert main(['planar_circle', '--set', 'simulatr:arm.stiffness=[0.06]']) == 2
+    assert 'simulatr:arm.stiffness' in capsys.readouterr().err
+
+
+def test_metrics_line_shows_the_keys_a_run_has():
+    from soft_arm_control.stack.bringup import metrics_line
+    line = metrics_line({'rms_error_m': 0.0123456789, 'diverged': False, 'final_error_m': None,
+                         'loop': {'states': 1000, 'latency_p99_ms': 0.8}})
+    assert line == 'RMS tip error, m 0.0123457, diverged False, states 1000, p99, ms 0.8'
+    assert metrics_line({}) == ''
+
+
+def test_a_failed_recorder_fails_the_launch_with_one_line(tmp_path, ros_domain):
+    """The recorder cannot create its bag (its folder is under a file): exit 1, and one
+    line names the recorder."""
+    (tmp_path / 'file').write_text('')
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.stack.bringup',
+                           'planar_circle', '--duration', '0.2', '--lockstep', '--no-realtime',
+                           '--bag-dir', str(tmp_path / 'file' / 'bags'), '--run-name', 'r'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
+    failed = [line for line in proc.stdout.splitlines() if 'FAILED' in line]
+    assert len(failed) == 1 and 'recorder (exit' in failed[0], proc.stdout[-3000:]
+
+
+def test_a_failed_analysis_or_a_bag_without_metadata_is_a_failure(tmp_path, monkeypatch):
+    import io
+    from soft_arm_control.stack.bringup import check_bag
+
+    def broken(bag):
+        raise ValueError('no states')
+    monkeypatch.setattr(analyze, 'analyze_bag', broken)
+    why, out = [], io.StringIO()
+    assert check_bag(tmp_path, True, why, out) is None
+    assert why == [f'the bag {tmp_path} has no metadata.yaml']
+    (tmp_path / 'metadata.yaml').write_text('')
+    why = []
+    assert check_bag(tmp_path, True, why, out) is None
+    assert why == [f'analysis of {tmp_path}: ValueError: no states'] and not out.getvalue()
+    why = []
+    assert check_bag(tmp_path, False, why, out) is None and why == []

@@ -89,6 +89,18 @@ def command(spec: NodeSpec) -> list[str]:
         [a for k, v in spec.params.items() for a in ('-p', f'{spec.name}:{k}:={ros_value(v)}')]
 
 
+def environment(specs: list[NodeSpec], domain_id: int | None = None) -> dict[str, str]:
+    """The environment of the node processes: ours, each spec's ``env`` (the same for every
+    node), unbuffered uncoloured logs, DDS on localhost unless set, ``domain_id``."""
+    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    for spec in specs:
+        env.update(spec.env)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env
+
+
 def node_commands(name: str, duration: float | None = None, lockstep: bool = False,
                   record: bool = True, bag_dir: str = 'bags', run_name: str = '',
                   storage: str = 'mcap', overrides: dict | None = None,
@@ -120,10 +132,7 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
     bag = Path(bag_dir) / rec.params['run_name'] if rec else None
     if bag is not None and bag.exists():
         raise ConfigError(f'--run-name: bag {bag} exists already')
-    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0', **sim.env)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
+    env = environment(specs, domain_id)
     limit = duration * (LOCKSTEP_SLOWDOWN if lockstep else 1.0) + STARTUP_MARGIN_S
     cpu0 = children_cpu()
     t0 = time.monotonic()
@@ -165,14 +174,8 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
                   + ', '.join(f'{n} {c:.1f}' for n, c in stack.cpu.items()) + '\n')
     if bag is not None:
         out.write(f'[launch] bag: {bag}\n')
-        if not (bag / 'metadata.yaml').exists():
-            if not interrupted or 'recorder' in failed:
-                why.append(f'the bag {bag} has no metadata.yaml')
-        elif analyze:
-            try:
-                result.metrics = _analyze(bag, out)
-            except Exception as exc:  # noqa: BLE001 - the run happened; say why no metrics
-                why.append(f'analysis of {bag}: {type(exc).__name__}: {exc}')
+        result.metrics = check_bag(bag, analyze, why, out) if not interrupted or \
+            (bag / 'metadata.yaml').exists() else None
     if why:
         result.code = result.code or 1
         out.write('[launch] FAILED: ' + '; '.join(why) + '\n')
@@ -205,14 +208,24 @@ def metrics_line(metrics: dict) -> str:
     return ', '.join(shown)
 
 
-def _analyze(bag: Path, out) -> dict | None:
-    """Tracking metrics of the bag via soft_arm_control.analysis.analyze, if it is installed
-    (None if not); its exceptions propagate."""
+def check_bag(bag: Path, analyze: bool, why: list[str], out) -> dict | None:
+    """The run's metrics (None without analysis: not asked, or
+    :mod:`soft_arm_control.analysis.analyze` not installed), printed; appends to ``why``
+    what is wrong (no metadata.yaml, the analysis raised)."""
+    if not (bag / 'metadata.yaml').exists():
+        why.append(f'the bag {bag} has no metadata.yaml')
+        return None
     try:
         from soft_arm_control.analysis.analyze import analyze_bag
     except ImportError:
         return None
-    _, metrics = analyze_bag(bag)
+    if not analyze:
+        return None
+    try:
+        _, metrics = analyze_bag(bag)
+    except Exception as exc:  # noqa: BLE001 - the run happened: say why there are no metrics
+        why.append(f'analysis of {bag}: {type(exc).__name__}: {exc}')
+        return None
     out.write('[launch] metrics: ' + metrics_line(metrics) + '\n')
     return metrics
 

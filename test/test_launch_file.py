@@ -1,0 +1,169 @@
+"""launch/soft_arm.launch.py and soft-arm-launch start the same stack: the same nodes with the
+same effective parameters (files and overrides, as rcl merges them), priorities and
+environment, in real time and in lockstep.
+
+The ``launch``/``launch_ros`` packages are not needed: small fakes in ``sys.modules`` record
+what the launch file builds, its OpaqueFunction is evaluated on a fake context, and each
+Node's ``parameters`` are read as launch_ros passes them (files as ``--params-file``, a
+dict as a file whose section is the node's fully-qualified name when name and namespace
+are given, else ``/**``).
+"""
+import importlib.util
+import re
+import sys
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from soft_arm_control.stack.bringup import environment, node_commands
+from soft_arm_control.stack.description import NODES
+from soft_arm_sim.core.params import load_param_files
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class Recorded:
+    """A fake launch entity: keeps its arguments."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def fake_modules(monkeypatch):
+    def module(name, **attrs):
+        mod = types.ModuleType(name)
+        mod.__dict__.update(attrs)
+        monkeypatch.setitem(sys.modules, name, mod)
+    module('launch', LaunchDescription=lambda entities: list(entities))
+    module('launch.actions', DeclareLaunchArgument=type('DeclareLaunchArgument', (Recorded,), {}),
+           OpaqueFunction=type('OpaqueFunction', (Recorded,), {}),
+           Shutdown=type('Shutdown', (Recorded,), {}))
+    module('launch_ros')
+    module('launch_ros.actions', Node=type('Node', (Recorded,), {}))
+    module('ament_index_python')
+    module('ament_index_python.packages', get_package_share_directory=lambda pkg: str(ROOT))
+
+
+def launch_file_nodes(monkeypatch, **arguments) -> dict:
+    """``{name: Node kwargs}`` that the launch file builds for ``arguments``."""
+    fake_modules(monkeypatch)
+    spec = importlib.util.spec_from_file_location('soft_arm_launch_file',
+                                                  ROOT / 'launch' / 'soft_arm.launch.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    entities = mod.generate_launch_description()
+    config = {e.args[0] if e.args else e.kwargs['name']: e.kwargs['default_value']
+              for e in entities if type(e).__name__ == 'DeclareLaunchArgument'}
+    unknown = set(arguments) - set(config)
+    assert not unknown, f'the launch file declares no {unknown}'
+    config.update(arguments)
+    opaque = [e for e in entities if type(e).__name__ == 'OpaqueFunction']
+    assert len(opaque) == 1
+    context = types.SimpleNamespace(launch_configurations=config)
+    nodes = opaque[0].kwargs['function'](context)
+    return {n.kwargs['name']: n.kwargs for n in nodes}
+
+
+def launch_ros_params(kwargs: dict) -> tuple[str, dict]:
+    """(node fqn, effective parameters) of a launch_ros Node as rcl merges them."""
+    ns = kwargs.get('namespace')
+    fqn = ('/' + ns.strip('/') + '/' if ns and ns.strip('/') else '/') + kwargs['name']
+    dict_section = fqn if ns is not None else '**'      # launch_ros' rule for dicts
+    sources = [p if isinstance(p, str) else {dict_section: p} for p in kwargs['parameters']]
+    return fqn, load_param_files(sources, fqn)
+
+
+def bringup_params(argv: list[str]) -> tuple[list[str], dict]:
+    """(files, effective parameters) of a soft-arm-launch node command line."""
+    files, cli = [], {}
+    for flag, value in zip(argv, argv[1:]):
+        if flag == '--params-file':
+            files.append(value)
+        elif flag == '-p':
+            node, key, text = re.fullmatch(r'(?:([\w/]+):)?([\w.]+):=(.*)', value).groups()
+            cli.setdefault(node or '**', {})[key] = yaml.safe_load(text)
+    name = argv[argv.index('-m') + 1]
+    node = next(n for n, (_, module) in NODES.items() if module == name)
+    return files, load_param_files(files + [cli], node), node
+
+
+CASES = [
+    dict(),                                             # both tools' defaults
+    dict(lockstep=False, realtime=True, record=True),
+    dict(lockstep=True, realtime=True, record=True),
+    dict(lockstep=True, realtime=False, record=False, duration=5.0),
+    dict(lockstep=False, realtime=False, record=True,
+         overrides={'gains.kp': [2.0], 'simulator:arm.stiffness': [0.06],
+                    'trajectory.sample_period_s': 0.02}),
+]
+
+
+def as_launch_arguments(case: dict) -> dict:
+    args = {k: str(case[k]).lower() for k in ('lockstep', 'realtime', 'record') if k in case}
+    if 'duration' in case:
+        args['duration'] = str(case['duration'])
+    if 'overrides' in case:
+        args['set'] = ';'.join(f'{k}={yaml.safe_dump(v, default_flow_style=True).strip()}'
+                               for k, v in case['overrides'].items())
+    return args
+
+
+@pytest.mark.parametrize('case', CASES, ids=lambda c: '-'.join(
+    f'{k}' for k, v in c.items() if v is True) or ('plain' if c else 'defaults'))
+def test_launch_file_and_soft_arm_launch_give_the_same_node_parameters(monkeypatch, case):
+    launched = launch_file_nodes(monkeypatch, run_name='same', **as_launch_arguments(case))
+    cmds = node_commands('planar_circle', run_name='same', **case)
+    assert list(launched) == list(cmds)           # the same nodes, in the same start order
+    for name, argv in cmds.items():
+        files, params, node = bringup_params(argv)
+        fqn, launch_params = launch_ros_params(launched[name])
+        assert node == name and fqn == f'/{name}'
+        assert [p for p in launched[name]['parameters'] if isinstance(p, str)] == files
+        assert launch_params == params, name
+        assert launched[name]['executable'] == NODES[name][0]
+    sim = bringup_params(cmds['simulator'])[1]
+    ctrl = bringup_params(cmds['controller'])[1]
+    traj = bringup_params(cmds['trajectory'])[1]
+    lockstep = case.get('lockstep', False)
+    assert sim['lockstep'] is lockstep and ctrl['sync_target'] is lockstep
+    assert sim['sched_priority'] == (20 if case.get('realtime', True) else 0)
+    # the stack's target grid wins over the experiment file's trajectory section (0.0) ...
+    assert traj['trajectory.sample_period_s'] == \
+        case.get('overrides', {}).get('trajectory.sample_period_s', 0.01)
+    # ... the duration is the experiment's unless given; qualified overrides reach one node
+    assert sim['duration_s'] == case.get('duration', 60.0)
+    if 'overrides' in case:
+        assert sim['arm.stiffness'] == [0.06] and ctrl['arm.stiffness'] == [0.05]
+        assert sim['gains.kp'] == ctrl['gains.kp'] == [2.0]
+
+
+def test_the_launch_files_nodes_have_the_same_environment(monkeypatch):
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    launched = launch_file_nodes(monkeypatch)
+    profile = str(ROOT / 'config' / 'fastdds_discovery.xml')
+    env = environment([])
+    for kwargs in launched.values():
+        assert kwargs['additional_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile}
+    from soft_arm_control.stack.description import describe
+    assert environment(describe('planar_circle'))['FASTRTPS_DEFAULT_PROFILES_FILE'] == profile
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/mine.xml')   # a user's: kept
+    assert all(k['additional_env'] == {} for k in launch_file_nodes(monkeypatch).values())
+
+
+def test_launch_file_in_a_namespace_gives_the_same_parameters(monkeypatch):
+    root = launch_file_nodes(monkeypatch, run_name='r')
+    arm1 = launch_file_nodes(monkeypatch, run_name='r', namespace='arm1')
+    for name in root:
+        fqn, params = launch_ros_params(arm1[name])
+        assert fqn == f'/arm1/{name}'
+        assert params == launch_ros_params(root[name])[1]
+    assert launch_ros_params(arm1['trajectory'])[1]['trajectory.type'] == 'harmonic'
+
+
+def test_the_launch_files_executables_are_console_scripts():
+    scripts = dict(re.findall(r"'(\w+) = ([\w.]+):main'", (ROOT / 'setup.py').read_text()))
+    for executable, module in NODES.values():
+        assert scripts[executable] == module
