@@ -124,3 +124,10 @@ def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():
             assert sections['**'].get('base_files'), path
             assert '**/simulator' not in sections, path
         assert all(k == '**' or k.startswith('**/') for k in sections), path
+
+
+def test_addressed_nodes_are_the_node_names_of_the_sections():
+    from soft_arm_sim.core.params import addressed_nodes
+    assert addressed_nodes(experiment_files('planar_circle')) == \
+        ['controller', 'experiment', 'simulator', 'trajectory']
+    assert addressed_nodes([{'**': {}, 'ns/ctl': {}, '*/x': {}, 'ns/**': {}}]) == ['ctl', 'x']

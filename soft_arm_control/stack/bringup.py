@@ -50,6 +50,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from soft_arm_sim.core.params import ConfigError, parse_overrides
 from soft_arm_control.stack.description import NodeSpec, STACK_TARGETS, describe  # noqa: F401 (re-export)
 from soft_arm_control.stack.processes import CLEAN_EXIT, Stack, children_cpu
@@ -59,11 +61,16 @@ LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower th
 
 
 def ros_value(value) -> str:
-    """A Python value as a ``-p key:=value`` literal (YAML)."""
+    """A Python value as a ``-p key:=value`` literal (YAML; a string that YAML would read
+    as something else, e.g. ``2024``, ``true`` or empty, is quoted)."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, str):
-        return value or "''"                   # -p key:= (empty) does not parse
+        try:
+            plain = value != '' and yaml.safe_load(value) == value
+        except yaml.YAMLError:
+            plain = False
+        return value if plain else json.dumps(value)
     return json.dumps(value)
 
 

@@ -118,3 +118,11 @@ def node_overrides(overrides: dict[str, Any] | None, node: str) -> dict[str, Any
         elif target == node:
             own[bare] = value
     return {**common, **own}
+
+
+def addressed_nodes(sources: Iterable) -> list[str]:
+    """The node names the sections of ``sources`` are for (the last token of every section
+    that names one: ``/**/controller`` → ``controller``), sorted."""
+    return sorted({t[-1] for src in sources for t in map(lambda k: _tokens(k, 'section'),
+                                                           _sections(src))
+                   if t[-1] not in ('*', '**')})

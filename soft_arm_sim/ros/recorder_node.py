@@ -30,7 +30,8 @@ import rclpy.logging
 from rclpy.qos import QoSProfile
 
 from soft_arm_sim.io.bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
-from soft_arm_sim.core.params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
+from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, load_param_files, \
+    node_overrides, parse_overrides
 from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
     run_node, take_all
 from soft_arm_sim.io.topics import RECORDED, ROBOT_DESCRIPTION, TYPES
@@ -88,12 +89,9 @@ def run_config(files: list[str], overrides: list[str]) -> dict:
     """The run's merged configuration per node section of ``files`` (as ``--params-file``
     layers them), the overrides, and each file's text."""
     files = [f for f in files if f]
-    nodes = set()
-    for f in files:
-        nodes.update(read_param_file(f))
-    nodes.discard('**')
     over = parse_overrides([o for o in overrides if o])
-    return {'nodes': {n: {**load_param_files(files, n), **over} for n in sorted(nodes)},
+    return {'nodes': {n: {**load_param_files(files, n), **node_overrides(over, n)}
+                      for n in addressed_nodes(files)},
             'overrides': over,
             'files': {f: Path(f).read_text(encoding='utf-8') for f in files}}
 
