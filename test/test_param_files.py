@@ -131,3 +131,15 @@ def test_addressed_nodes_are_the_node_names_of_the_sections():
     assert addressed_nodes(experiment_files('planar_circle')) == \
         ['controller', 'experiment', 'simulator', 'trajectory']
     assert addressed_nodes([{'**': {}, 'ns/ctl': {}, '*/x': {}, 'ns/**': {}}]) == ['ctl', 'x']
+
+
+def test_a_node_without_a_section_of_its_own_gets_a_warning():
+    from soft_arm_sim.core.params import no_own_section, params_files_in
+    files = [str(f) for f in experiment_files('planar_step')]
+    argv = ['simulator', '--ros-args', '-r', '__ns:=/arm1'] + \
+        [a for f in files for a in ('--params-file', f)] + ['-p', 'x:=1']
+    assert params_files_in(argv) == files
+    assert no_own_section(files, '/arm1/controller') is None
+    assert no_own_section([], '/ctl') is None               # no files: nothing to warn about
+    text = no_own_section(files, '/arm1/ctl')
+    assert text.startswith('no section for /arm1/ctl in ') and '/**/ctl' in text

@@ -126,3 +126,20 @@ def addressed_nodes(sources: Iterable) -> list[str]:
     return sorted({t[-1] for src in sources for t in map(lambda k: _tokens(k, 'section'),
                                                            _sections(src))
                    if t[-1] not in ('*', '**')})
+
+
+def params_files_in(args: Sequence[str]) -> list[str]:
+    """The ``--params-file`` files of a command line (``sys.argv``), in order."""
+    args = list(args)
+    return [b for a, b in zip(args, args[1:]) if a == '--params-file']
+
+
+def no_own_section(files: Sequence, node_fqn: str) -> str | None:
+    """The warning a node should log when ``files`` (its ``--params-file`` files) hold
+    no section of its own (see :func:`has_own_section`), else None."""
+    if not files or has_own_section(files, node_fqn):
+        return None
+    name = _tokens(node_fqn, 'node name')[-1]
+    return (f'no section for {node_fqn} in {", ".join(map(str, files))}: it runs on the '
+            f'files\' /** values and its built-in defaults (a section /**/{name} applies '
+            'in any namespace)')

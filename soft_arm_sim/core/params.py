@@ -228,4 +228,5 @@ def experiment_params(name: str | os.PathLike, node: str,
 # the layering of parameter files (rcl's section matching), in their own module; here
 # for the callers that import them from params
 from soft_arm_sim.core.param_files import addressed_nodes, experiment_files, has_own_section, \
-    load_param_files, node_overrides, section_matches, sections_for  # noqa: E402,F401
+    load_param_files, no_own_section, node_overrides, params_files_in, section_matches, \
+    sections_for  # noqa: E402,F401
