@@ -98,7 +98,7 @@ def check_overrides(overrides: Mapping[str, Any] | None) -> None:
     for key in overrides or {}:
         node, sep, bare = str(key).rpartition(':')
         if sep and (node not in CONFIGURED or not bare):
-            raise ConfigError(f'--set {key}=…: expected key=value or NODE:key=value with '
+            raise ConfigError(f'override {key}=…: expected key=value or NODE:key=value with '
                               f'NODE one of {", ".join(CONFIGURED)}')
 
 
