@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter
 from soft_arm_sim.core.params import ConfigError, Param, resolve
 
 #: Parameters every node accepts and ignores (used by the offline loader).
-IGNORED_PARAMS = [Param('arm_file', '', 'arm parameter file of an experiment (loader only)')]
+IGNORED_PARAMS = [Param('base_files', [''], 'parameter files an experiment file is layered on (loader only)')]
 
 
 def to_python(value: Any) -> Any:
@@ -59,7 +59,7 @@ def _overrides(node: Node) -> dict[str, Any]:
 
 def declare_params(node: Node, specs: Iterable[Param],
                    on_change: Callable[[dict, set], None] | None = None) -> dict[str, Any]:
-    """Declare ``specs`` (and ``arm_file``) on ``node``; return the validated values.
+    """Declare ``specs`` (and IGNORED_PARAMS) on ``node``; return the validated values.
 
     Raises :class:`ConfigError` naming the key for a value out of range, and for an
     override in one of the specs' namespaces that no spec declares (a typo must not be

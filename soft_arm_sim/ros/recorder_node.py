@@ -29,7 +29,8 @@ import rclpy.logging
 from rclpy.qos import QoSProfile
 
 from soft_arm_sim.io.bagio import STORAGES, SegmentedBagWriter, provenance, transient_local_qos
-from soft_arm_sim.core.params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
+from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, load_param_files, \
+    node_overrides, parse_overrides
 from soft_arm_sim.ros.executors import PollingExecutor, take_all
 from soft_arm_sim.ros.node import SoftArmNode, run_node
 from soft_arm_sim.ros.parameters import declare_params
@@ -89,12 +90,9 @@ def run_config(files: list[str], overrides: list[str]) -> dict:
     """The run's merged configuration per node section of ``files`` (as ``--params-file``
     layers them), the overrides, and each file's text."""
     files = [f for f in files if f]
-    nodes = set()
-    for f in files:
-        nodes.update(read_param_file(f))
-    nodes.discard('**')
     over = parse_overrides([o for o in overrides if o])
-    return {'nodes': {n: {**load_param_files(files, n), **over} for n in sorted(nodes)},
+    return {'nodes': {n: {**load_param_files(files, n), **node_overrides(over, n)}
+                      for n in addressed_nodes(files)},
             'overrides': over,
             'files': {f: Path(f).read_text(encoding='utf-8') for f in files}}
 
