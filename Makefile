@@ -38,6 +38,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/soft-arm-benchmark --accuracy --tables
 	$(BIN)/soft-arm-bench-stack
+	$(BIN)/python -m pytest -q -m timing test
 
 # 10 minutes of the stack in real time: RSS per node, losses, the simulator's counters,
 # the analysis's wall time and peak memory (SOAK_S=120 for a shorter run).

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import importlib
 import os
-import signal
 import sys
 import time
 from datetime import datetime
@@ -47,9 +46,12 @@ from rclpy.qos import QoSProfile
 from soft_arm_sim.io.bagio import RECORDER_KEY, STORAGES, SegmentedBagWriter, provenance, \
     transient_local_qos
 from soft_arm_sim.io.gaps import STAMP_OF, GapCounter
-from soft_arm_sim.core.params import ConfigError, Param, load_param_files, parse_overrides, read_param_file
-from soft_arm_sim.ros.ros_util import LATCHED_QOS, STATE_QOS, PollingExecutor, SoftArmNode, declare_params, \
-    run_node, take_all
+from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, load_param_files, \
+    node_overrides, parse_overrides
+from soft_arm_sim.ros.executors import PollingExecutor, take_all
+from soft_arm_sim.ros.node import SoftArmNode, run_node
+from soft_arm_sim.ros.parameters import declare_params
+from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.io.topics import DIAGNOSTICS, RECORDED, ROBOT_DESCRIPTION, TYPES
 
 RECORDER_PARAMS = [
@@ -124,12 +126,9 @@ def run_config(files: list[str], overrides: list[str]) -> dict:
     for f in files:
         if Path(f).suffix not in ('.yaml', '.yml'):
             raise ConfigError(f'config_files: {f!r} is not a ROS parameter file (.yaml)')
-    nodes = set()
-    for f in files:
-        nodes.update(read_param_file(f))
-    nodes.discard('**')
     over = parse_overrides([o for o in overrides if o])
-    return {'nodes': {n: {**load_param_files(files, n), **over} for n in sorted(nodes)},
+    return {'nodes': {n: {**load_param_files(files, n), **node_overrides(over, n)}
+                      for n in addressed_nodes(files)},
             'overrides': over,
             'files': {f: Path(f).read_text(encoding='utf-8') for f in files}}
 
@@ -168,8 +167,6 @@ class Recorder(SoftArmNode):
         self._next_diag = time.monotonic() + self._diag_period
         self._stop_at = None
         self._count_at_check = 0
-        for sig in (signal.SIGINT, signal.SIGTERM):   # replaces rclpy's handler: drain first
-            signal.signal(sig, self._on_signal)
         deep = QoSProfile(history=STATE_QOS.history, depth=p['queue_depth'],
                           reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
         self._subs = {
@@ -251,12 +248,12 @@ class Recorder(SoftArmNode):
             f'segments; not recording any more (exit status {EXIT_WRITE_FAILED} at the end)')
         self.publish_diagnostics()
 
-    def _on_signal(self, signum, _frame) -> None:
+    def on_signal(self, name: str) -> None:
         """First SIGINT/SIGTERM: drain the subscriptions' queues, then stop; second: stop."""
         if self._stop_at is not None:
             self.finish(0)
             return
-        self.get_logger().info(f'{signal.Signals(signum).name}: closing the bag')
+        self.get_logger().info(f'{name}: closing the bag')
         self._stop_at = self._last_message = time.monotonic()
         self._count_at_check = self.count
 
