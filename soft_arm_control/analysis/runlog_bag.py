@@ -64,13 +64,14 @@ def _templates(arm: ArmModel) -> dict:
 
 
 def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9,
-                  tip: bool = True) -> Path:
+                  tip: bool = True, target_every: int = 1) -> Path:
     """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
     benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
     sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
     default), +220 µs after the batch's last state; segments split every ``segment_s``;
     one final /diagnostics per node; ``tip`` False: no ``tip`` topic (as the stack records
-    by default). Provenance ``config.params`` = the run's params."""
+    by default); ``target_every`` k: a target (and its velocity) with every k-th state
+    only (the stack's trajectory samples every 10 ms). Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
     tpl = _templates(arm)
@@ -91,7 +92,8 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
                                   clock=lambda: now[0] * 1e-9) as w:
         for i in range(0, N, BLOCK):                  # a block at a time: bounded memory
             rows = slice(i, min(i + BLOCK, N))
-            for log_ns, _, topic, raw in _events(tpl, stamp[rows], log, rows, effort, tick):
+            for log_ns, _, topic, raw in _events(tpl, stamp[rows], log, rows, effort, tick,
+                                                 target_every):
                 if topic not in topics:
                     continue
                 now[0] = log_ns
@@ -101,19 +103,24 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     return Path(path)
 
 
-def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick) -> list:
+def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick,
+            target_every: int = 1) -> list:
     """The messages of the states ``rows`` (a whole number of tick batches but the last),
-    (log time, stream, topic, raw) in log-time order."""
+    (log time, stream, topic, raw) in log-time order; targets with every
+    ``target_every``-th state."""
     us = 1000
     n = len(stamp)
+    tr = np.arange(rows.start, rows.stop)
+    tr = tr[tr % target_every == 0]                  # the states that get a target
+    ts = stamp[tr - rows.start]
     last_row = np.minimum(np.arange(TICK_BATCH - 1, n + TICK_BATCH - 1, TICK_BATCH), n - 1)
     streams = [
         (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
             'position': log.q[rows], 'velocity': log.v[rows], 'effort': effort[rows]})),
         (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x[rows]})),
-        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd[rows]})),
-        (T.TARGET_VELOCITY, stamp - 49 * us,
-         fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd[rows]})),
+        (T.TARGET, ts - 50 * us, fill_template(tpl[T.TARGET], ts, {'xyz': log.xd[tr]})),
+        (T.TARGET_VELOCITY, ts - 49 * us,
+         fill_template(tpl[T.TARGET_VELOCITY], ts, {'xyz': log.vd[tr]})),
         (T.SIGMA, stamp + 210 * us, _sigma_messages(stamp, log.sigma[rows])),
         (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick[rows])),
     ]

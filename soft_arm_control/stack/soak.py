@@ -9,7 +9,8 @@ time and peak RSS of ``soft-arm-analyze`` on the bag, run in its own process. As
 nothing; figures on a shared machine are noisy.
 
 ``--analysis-only`` skips the stack: a bag of ``--duration`` s is written from an offline
-run (10 s of the planar circle, repeated; no ``tip``, as the stack records) and only the
+run (10 s of the planar circle, repeated; no ``tip``, a target every 10 ms, as the stack
+records) and only the
 analysis is measured.
 """
 from __future__ import annotations
@@ -24,7 +25,8 @@ import threading
 import time
 from pathlib import Path
 
-from soft_arm_control.stack.bringup import NODES, launch
+from soft_arm_control.stack.bringup import launch
+from soft_arm_control.stack.description import NODES
 
 ANALYSIS = ('import resource, sys, time\n'
             'from soft_arm_control.analysis.analyze import main\n'
@@ -37,7 +39,7 @@ ANALYSIS = ('import resource, sys, time\n'
 def node_pids() -> dict[str, int]:
     """{node: pid} of the node processes started by this process (``python -m MODULE``)."""
     me, out = os.getpid(), {}
-    modules = {mod: name for name, mod in NODES.items()}
+    modules = {mod: name for name, (_, mod) in NODES.items()}
     for pid in filter(str.isdigit, os.listdir('/proc')):
         try:
             stat = Path(f'/proc/{pid}/stat').read_text()
@@ -116,7 +118,7 @@ def synthetic_bag(path: Path, duration: float) -> Path:
               ('q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')}
     t = np.arange(len(arrays['q'])) * (part.t[1] - part.t[0])
     log = RunLog(t=t, params=part.params, **arrays)
-    return runlog_to_bag(log, path, segment_s=10.0, tip=False)
+    return runlog_to_bag(log, path, segment_s=10.0, tip=False, target_every=10)
 
 
 def main(argv=None) -> int:

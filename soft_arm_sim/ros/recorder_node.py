@@ -237,8 +237,7 @@ class Recorder(SoftArmNode):
     def _on_write_failure(self) -> None:
         """One line, no more subscriptions (nothing waits on the recorder), exit status
         EXIT_WRITE_FAILED at the end; the node stays up until it is stopped."""
-        self._failure_logged = True
-        self.exit_code = EXIT_WRITE_FAILED
+        self._failure_logged = True      # the exit status is set in destroy_node: a signal
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs = {}
