@@ -107,9 +107,10 @@ def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
     full = (ff['v'][0] >= 0) & (ff['a'][0] >= 0)
     if (tvel or tacc) and full.any():
         order = np.argsort(ts[full], kind='stable')
-        xd, vd, how = targets_at(stamps, ts[full][order], tgt['xyz'][full][order, :m],
-                                 ff['v'][1][full][order], ff['a'][1][full][order],
-                                 int(window_s * 1e9))
+        xd, vd, how = _blocked_targets_at(stamps, ts[full][order],
+                                          tgt['xyz'][full][order, :m],
+                                          ff['v'][1][full][order], ff['a'][1][full][order],
+                                          int(window_s * 1e9))
     else:
         k = np.searchsorted(target_log, state_log, side='left') - 1
         xd, vd = _hold(tgt['xyz'][:, :m], k, x0), np.zeros((N, m))
@@ -117,6 +118,13 @@ def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
     none = how == HOW.index('none')
     xd[none], vd[none] = x0, 0.0
     return xd, vd
+
+
+def _blocked_targets_at(stamps, *samples, block: int = 65536):
+    """:func:`~soft_arm_control.core.target_sync.targets_at` a block of states at a time
+    (it is per state): its temporaries stay a block long, not the bag's length."""
+    parts = [targets_at(stamps[i:i + block], *samples) for i in range(0, len(stamps), block)]
+    return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
 
 
 def _states(js: dict) -> tuple:
