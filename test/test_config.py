@@ -94,8 +94,6 @@ def test_bad_values_are_one_line_naming_the_key_exit_2(tmp_path, override, key):
 @pytest.mark.parametrize('text,words', [
     ('/**:\n  ros__parameters:\n    arm_file: arm_planar.yaml\n  bad: [\n',
      ('malformed YAML', 'line 5')),
-    ('/**:\n  ros__parameters:\n    arm_file: arm_planar.yaml\nsimulatr:\n'
-     '  ros__parameters: {}\n', ("'simulatr'",)),                     # a node name typo
     ('just text\n', ('not a ROS parameter file',)),
     ('controller:\n  ros__parameters: [1, 2]\n', ('controller.ros__parameters',)),
 ])
@@ -115,3 +113,15 @@ def test_string_lists_stay_strings_and_reject_numbers():
     assert check_value(spec, ['a', 'b']) == ['a', 'b']
     with pytest.raises(ConfigError, match='topics'):
         check_value(spec, ['a', 3])
+
+
+def test_a_section_for_no_node_of_the_stack_is_refused(tmp_path):
+    from soft_arm_sim.core.params import check_sections
+    ok, typo = tmp_path / 'ok.yaml', tmp_path / 'typo.yaml'
+    ok.write_text('/**:\n  ros__parameters: {}\n/**/controller:\n  ros__parameters: {}\n'
+                  '/arm1/simulator:\n  ros__parameters: {}\n')
+    typo.write_text('simulatr:\n  ros__parameters:\n    sim:\n      step_s: 0.001\n')
+    check_sections([ok])
+    with pytest.raises(ConfigError, match=r"typo.yaml: unknown top-level key 'simulatr'"):
+        check_sections([ok, typo])
+    check_sections([typo], known=('simulatr',))          # a renamed node, when known

@@ -187,10 +187,10 @@ def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """``{section: {dotted_key: value}}`` of one ROS parameter file; ``section`` is the
     file's node-name key without its leading ``/`` (``**``, ``**/controller``, …).
 
-    ConfigError (one line naming the file and the key) for malformed YAML, a file that is
-    not a mapping of node sections holding ``ros__parameters``, or a section that is no
-    node of the stack (:data:`NODE_SECTIONS`; a node in a namespace, ``/arm1/simulator``,
-    is named by its last component)."""
+    ConfigError (one line naming the file and the key) for malformed YAML, or a file that
+    is not a mapping of node sections holding ``ros__parameters``. Sections for any node
+    name are read (a renamed node); :func:`check_sections` refuses names that are no node
+    of the stack."""
     try:
         with open(path, encoding='utf-8') as fh:
             tree = _yaml(fh, str(path)) or {}
@@ -202,9 +202,6 @@ def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     out = {}
     for node, section in tree.items():
         name = str(node).lstrip('/')
-        if name.rsplit('/', 1)[-1] not in NODE_SECTIONS:
-            raise ConfigError(f'{path}: unknown top-level key {node!r}: must be one of '
-                              + ', '.join(NODE_SECTIONS))
         if not isinstance(section, dict) or 'ros__parameters' not in section:
             raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
         params = section['ros__parameters'] or {}
@@ -212,6 +209,19 @@ def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
             raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
         out[name] = flatten(params)
     return out
+
+
+def check_sections(paths: Sequence[str | os.PathLike],
+                   known: Sequence[str] = NODE_SECTIONS) -> None:
+    """ConfigError (one line naming the file and the section) for a section of ``paths``
+    that addresses no node of ``known`` (a typo such as ``simulatr:`` is otherwise
+    silently ignored): the node name is the section's last component (``/**/controller``,
+    ``/arm1/simulator``)."""
+    for path in paths:
+        for section in read_param_file(path):
+            if section.rsplit('/', 1)[-1] not in known:
+                raise ConfigError(f'{path}: unknown top-level key {section!r}: no node of the '
+                                  'stack (' + ', '.join(known) + ')')
 
 
 def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:

@@ -46,8 +46,8 @@ from rclpy.qos import QoSProfile
 from soft_arm_sim.io.bagio import RECORDER_KEY, STORAGES, SegmentedBagWriter, provenance, \
     transient_local_qos
 from soft_arm_sim.io.gaps import STAMP_OF, GapCounter
-from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, load_param_files, \
-    node_overrides, parse_overrides
+from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, check_sections, \
+    load_param_files, node_overrides, parse_overrides
 from soft_arm_sim.ros.executors import PollingExecutor, take_all
 from soft_arm_sim.ros.node import SoftArmNode, run_node
 from soft_arm_sim.ros.parameters import declare_params
@@ -126,6 +126,7 @@ def run_config(files: list[str], overrides: list[str]) -> dict:
     for f in files:
         if Path(f).suffix not in ('.yaml', '.yml'):
             raise ConfigError(f'config_files: {f!r} is not a ROS parameter file (.yaml)')
+    check_sections(files)
     over = parse_overrides([o for o in overrides if o])
     return {'nodes': {n: {**load_param_files(files, n), **node_overrides(over, n)}
                       for n in addressed_nodes(files)},
