@@ -34,7 +34,7 @@ def arm_params(kind: str, **extra) -> dict:
 
 @pytest.fixture(scope='session', params=['planar', 'spatial'])
 def arm(request):
-    """The planar (n = 20) and the spatial (n = 40) arm of the SPEC."""
+    """The planar (n = 20) and the spatial (n = 40) arm of the paper (Sec. IV, V)."""
     from soft_arm_sim.core.arm_model import ArmModel
     return ArmModel(arm_params(request.param))
 

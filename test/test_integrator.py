@@ -64,7 +64,7 @@ def test_stable_at_1ms_under_gravity_and_damping(kind):
 
 
 def test_explicit_rate_would_need_tiny_steps():
-    """The stiffness the SPEC quotes: max eig(B⁻¹D) at rest ≈ 3.8e5 (spatial), 1.9e3 (planar)."""
+    """The stiffness the README quotes: max eig(B⁻¹D) at rest ≈ 3.8e5 (spatial), 1.9e3 (planar)."""
     for kind, expected in (('spatial', 3.76e5), ('planar', 1.88e3)):
         arm = ArmModel(arm_params(kind))
         B = arm.mass_matrix(np.zeros(arm.n))

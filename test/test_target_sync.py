@@ -117,3 +117,22 @@ def test_batch_rule_equals_the_stream(rng):
         if h != 'none':
             np.testing.assert_allclose(xd[k], x, rtol=0, atol=1e-15)
             np.testing.assert_allclose(vd[k], 0.0 if v is None else v, rtol=0, atol=1e-15)
+
+
+def test_plausibility_drops_a_spoofed_state_and_follows_a_reset():
+    from soft_arm_control.core.state_check import Plausibility
+    P, n = 1_000_000, 4
+    chk = Plausibility(P, 6.3, 1000.0, 0.01)
+    q, v = np.full(n, 0.1), np.full(n, 0.2)
+    assert chk.check(0, q, v) is None
+    q1 = q + 1e-3 * v
+    assert chk.check(P, q1, v) is None
+    assert chk.check(2 * P, np.full(n, 1e6), v)[0] == 'states_rejected_bounds'
+    assert chk.check(2 * P, q1 + 0.3, v)[0] == 'states_rejected_jump'      # spoofed
+    q2 = q1 + 1e-3 * v
+    assert chk.check(2 * P, q2, v) is None                                 # the real one
+    assert chk.check(P, q1, v)[0] == 'states_rejected_stamp'               # replayed past
+    rest = np.zeros(n)                                                     # a reset
+    assert chk.check(3 * P, rest, 0 * v)[0] == 'states_rejected_jump'
+    assert chk.check(3 * P, rest, 0 * v) is None                           # republished
+    assert chk.check(4 * P, rest, 0 * v) is None

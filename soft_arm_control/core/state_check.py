@@ -13,6 +13,7 @@ FRAMES = ('', 'base')
 #: Every reason a check below can give (the counters on /diagnostics).
 REASONS = ('states_rejected_names', 'states_rejected_length', 'states_rejected_nonfinite',
            'states_rejected_malformed', 'states_duplicate', 'states_rejected_stamp',
+           'states_rejected_bounds', 'states_rejected_jump',
            'targets_rejected_frame', 'targets_rejected_nonfinite')
 
 
@@ -36,7 +37,8 @@ class JointOrder:
 
 def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | None):
     """None, or why the state (joint names, q rad, q̇ rad/s, stamp ns) is rejected:
-    other joints, wrong lengths, non-finite values, a stamp that repeats or goes back."""
+    other joints, wrong lengths, non-finite values, the stamp of the last one again (a
+    republished state; going back is :class:`Plausibility`'s)."""
     n = len(order.names)
     if order.permutation(names) is False:
         return ('states_rejected_names',
@@ -48,9 +50,6 @@ def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | No
         return ('states_rejected_nonfinite', 'non-finite position or velocity')
     if last_stamp is not None and stamp == last_stamp:
         return ('states_duplicate', f'stamp {stamp} ns repeated (received already)')
-    if last_stamp is not None and stamp < last_stamp:
-        return ('states_rejected_stamp', f'stamp {stamp} ns is before the last state\'s '
-                f'{last_stamp} ns')
     return None
 
 
@@ -61,3 +60,50 @@ def check_vector(frame: str, vec: np.ndarray, what: str):
     if not np.all(np.isfinite(vec)):
         return ('targets_rejected_nonfinite', f'{what} {vec} is not finite')
     return None
+
+
+class Plausibility:
+    """Whether a state could come from the plant that sent the previous one.
+
+    A state is implausible when a joint is beyond the simulator's divergence bounds
+    (``sim.max_abs_q`` rad, ``sim.max_abs_v`` rad/s), or when it follows the last accepted
+    state by one period but its positions moved unlike its velocities,
+    |Δq − Δt (q̇₀ + q̇₁)/2| > ``jump_rad`` (the trapezoid rule; the plant's own states stay
+    within ≈ 10⁻⁶ rad at 1 kHz). A real discontinuity — a reset of the simulator, or a
+    restarted one whose stamps start again — is accepted once two consecutive states agree
+    with each other (the second one period after the first, plausible from it), or once the
+    same state comes again (the lockstep simulator republishes an unanswered state): a
+    single spoofed state is dropped, a new time line is followed.
+    """
+
+    def __init__(self, period_ns: int, max_abs_q: float, max_abs_v: float, jump_rad: float):
+        self.period_ns, self.max_q, self.max_v, self.jump = period_ns, max_abs_q, max_abs_v, \
+            jump_rad
+        self.last: tuple | None = None          # (stamp, q, v) accepted
+        self.candidate: tuple | None = None     # the last refused one
+
+    def _follows(self, prev, stamp: int, q, v) -> bool:
+        s0, q0, v0 = prev
+        if stamp - s0 != self.period_ns:
+            return stamp > s0 + self.period_ns      # a gap (lost states): nothing to compare
+        dt = self.period_ns * 1e-9
+        return float(np.max(np.abs(q - q0 - 0.5 * dt * (v0 + v)))) <= self.jump
+
+    def check(self, stamp: int, q: np.ndarray, v: np.ndarray):
+        """None (and the state becomes the last accepted), or (reason, detail)."""
+        if np.max(np.abs(q)) > self.max_q or np.max(np.abs(v)) > self.max_v:
+            return ('states_rejected_bounds', f'|q| ≤ {self.max_q:g} rad, |q̇| ≤ '
+                    f'{self.max_v:g} rad/s violated (the simulator would have stopped)')
+        state = (stamp, q, v)
+        c = self.candidate
+        if self.last is None or self._follows(self.last, stamp, q, v) or c is not None and (
+                stamp - c[0] == self.period_ns and self._follows(c, stamp, q, v)
+                or stamp == c[0] and np.array_equal(q, c[1]) and np.array_equal(v, c[2])):
+            self.last, self.candidate = state, None
+            return None
+        self.candidate = state
+        if stamp <= self.last[0]:
+            return ('states_rejected_stamp', f'stamp {stamp} ns is not after the last '
+                    f'state\'s {self.last[0]} ns')
+        return ('states_rejected_jump', f'positions jumped by more than {self.jump:g} rad '
+                'in one period (unlike their velocities)')

@@ -31,6 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.core.integrator import SIM_PARAMS
 from soft_arm_sim.core.params import Param
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS
 from soft_arm_sim.io import topics
@@ -41,7 +42,8 @@ from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
-from soft_arm_control.core.state_check import REASONS, JointOrder, check_state, check_vector
+from soft_arm_control.core.state_check import REASONS, JointOrder, Plausibility, check_state, \
+    check_vector
 from soft_arm_control.core.target_sync import HOW, TargetStream
 from soft_arm_control.ros.messages import sigma_msg, tick_msg, tick_row
 
@@ -55,12 +57,18 @@ NODE_PARAMS = [
           "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (also sent with /diagnostics '
           'and at stop)', lo=1, hi=10000),
+    Param('state_jump_rad', 0.01, 'a state one period after the last whose positions moved '
+          'more than this unlike its velocities is refused (until two agree), rad', lo=1e-9,
+          hi=100.0),
     Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
           'sample (s) gets the sample carried to it with its feed-forward; older: stale',
           lo=0.0, hi=10.0, dynamic=True),
 ]
 #: What ros2 param set may change while running: the law's gains and limits.
 LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_extrapolation_s')
+#: Every parameter the node declares (the read-only flags follow LIVE).
+SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
+         for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + NODE_PARAMS]
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
                  'a': (Vector3Stamped, topics.TARGET_ACCELERATION, 'vector')}
@@ -71,9 +79,7 @@ class ControllerNode(SoftArmNode):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        specs = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
-                 for s in ARM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + NODE_PARAMS]
-        p = declare_params(self, specs, on_change=self.on_params)
+        p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
         self.ctrl = SynergyController(self.arm, p)
         self.next_ctrl: SynergyController | None = None     # mailbox: ros2 param set
@@ -81,6 +87,8 @@ class ControllerNode(SoftArmNode):
             p['tick_batch']
         self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer)
         self.order = JointOrder(self.arm.joint_names)
+        self.plausible = Plausibility(int(round(1e9 / p['sim.publish_rate_hz'])),
+                                      p['sim.max_abs_q'], p['sim.max_abs_v'], p['state_jump_rad'])
         self.decoder = JointStateDecoder()
         self.dropped = Dropped(self)
         self.count = {'ticks': 0, 'nonfinite_sigma': 0, 'clamped': 0, 'states_overflow': 0,
@@ -134,6 +142,13 @@ class ControllerNode(SoftArmNode):
         perm = self.order.permutation(names)
         if perm is not None:
             q, v = q[perm], v[perm]
+        bad = self.plausible.check(stamp, q, v)
+        if bad is not None:
+            self.dropped.drop(*bad)
+            return
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.get_logger().warning('state stamps started again: following the new time line')
+            self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer)
         self.last_stamp = stamp
         if not self.sync:
             self.answer(stamp, q, v)

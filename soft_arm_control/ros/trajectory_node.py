@@ -62,6 +62,7 @@ NODE_PARAMS = [
           "(at most 10 s); [''] = at once"),
 ]
 
+SPECS = ARM_PARAMS + TRAJECTORY_PARAMS + NODE_PARAMS   # every parameter it declares
 
 def _stamp(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -72,7 +73,7 @@ class TrajectoryNode(SoftArmNode):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        p = declare_params(self, ARM_PARAMS + TRAJECTORY_PARAMS + NODE_PARAMS)
+        p = declare_params(self, SPECS)
         self.m = 2 if p['arm.type'] == 'planar' else 3
         self.traj = Trajectory(self.m, p)
         self.sync = p['sync_to_state']
@@ -100,8 +101,10 @@ class TrajectoryNode(SoftArmNode):
         if not self.sync:
             self.create_timer(1.0 / p['rate_hz'], self.on_timer)
         self.get_logger().info(f'trajectory {self.traj.kind} (m = {self.m}), '
-                               + ('one target per state' if self.sync else
-                                  f'{p["rate_hz"]:g} Hz') + f', t_0 = {p["time_zero"]}')
+                               + ((f'a sample every {self.period_ns * 1e-6:g} ms of '
+                                   if self.period_ns else 'a target per stamp of ')
+                                  + p['sync_topic'] if self.sync else f'{p["rate_hz"]:g} Hz')
+                               + f', t_0 = {p["time_zero"]}')
 
     def start(self) -> None:
         """Begin: subscribe to the states (sync or first_state) and let the timer publish."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 from collections import Counter
 from typing import Iterable
@@ -24,6 +25,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from soft_arm_sim.core.param_files import no_own_section, params_files_in
 from soft_arm_sim.core.params import ConfigError
 from soft_arm_sim.ros.executors import default_executor
 from soft_arm_sim.ros.parameters import declare_params
@@ -147,6 +149,9 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
                 f'configuration error: {exc}')
             return 2
         _stop_on_signal(node)
+        files = params_files_in(sys.argv if args is None else args)
+        if (warning := no_own_section(files, node.get_fully_qualified_name())) is not None:
+            node.get_logger().warning(warning)
         freeze_startup_objects()
         executor = (executor_cls or default_executor())()
         executor.add_node(node)

@@ -50,14 +50,15 @@ NODE_PARAMS = [
           'forever', lo=0.0),
 ]
 
+SPECS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + NODE_PARAMS   # every parameter it declares
+
 
 class SimulatorNode(SoftArmNode):
     NODE_NAME = 'simulator'
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        p = self.p = declare_params(self, ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + NODE_PARAMS,
-                                    on_change=self.on_params)
+        p = self.p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
         self.synergy = Synergy(self.arm, p)
         self.loop = SimLoop(Plant(self.arm, p), self.synergy, p['max_steps'], p['duration_s'])
