@@ -1,22 +1,15 @@
 """controller — σ for every state, eqs. (19), (20), (22), (28), via the core controller.
 
-For each accepted ``joint_states`` message the node takes the target at the state's stamp
+Each accepted ``joint_states`` state gets the target at its stamp
 (:class:`~soft_arm_control.core.target_sync.TargetStream`: exact, quintic Hermite between
-the samples that bracket it, or extrapolated — the offline runner's and the analysis'
-rule), calls :meth:`~soft_arm_control.core.controller.SynergyController.command` and
-publishes ``sigma`` (labelled with the state's stamp) and a row of ``controller/tick``
-(sent in batches of ``tick_batch``). Joint order is mapped by name to the model's.
-
-Rejected (counted on /diagnostics, throttled warning; :mod:`~soft_arm_control.core.state_check`):
-states with other joints, wrong lengths, non-finite values, a stamp that repeats or goes
-back; targets in a frame other than '' or 'base', or non-finite. Before the first target
-the tip is held where it is at the first state. ``sync_target: true`` (lockstep): a state
-is answered only once its target is settled (a complete sample at or after its stamp),
-so the σ stream does not depend on message timing. A non-finite σ is replaced by zeros.
-
-Live parameters (``ros2 param set``): gains, singularity damping, reach, σ limit and
-``target_extrapolation_s`` are validated and take effect at the next state; the model,
-synergy and rates are read-only.
+the samples that bracket it, or extrapolated — the rule of the offline runner and the
+analysis), then :meth:`~soft_arm_control.core.controller.SynergyController.command`;
+``sigma`` (labelled with the state's stamp) and ``controller/tick`` rows go out. Refused
+and counted (:mod:`~soft_arm_control.core.state_check`): other joints, wrong lengths,
+non-finite values, stamps that repeat or go back, implausible jumps; targets in a foreign
+frame or non-finite. ``sync_target: true`` (lockstep): a state waits until its target is
+settled, so σ does not depend on message timing. Live parameters: gains, singularity,
+reach, σ limit, ``target_extrapolation_s``; the model, synergy and rates are read-only.
 """
 from __future__ import annotations
 
@@ -69,6 +62,7 @@ LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_extrapolation_s')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
          for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + NODE_PARAMS]
+STALE_S = 1.0      # no state for this long (wall, s): the stream is stale
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
                  'a': (Vector3Stamped, topics.TARGET_ACCELERATION, 'vector')}
@@ -96,6 +90,7 @@ class ControllerNode(SoftArmNode):
         self.compute_ms: deque = deque(maxlen=10000)
         self.max_compute_ms, self.last_cond = 0.0, float('nan')
         self.last_stamp: int | None = None            # the latest state accepted, ns
+        self.last_state_wall: float | None = None     # steady s of it
         self.hold: np.ndarray | None = None           # x_d before the first target
         self.pending: deque = deque()                 # sync: (stamp, q, v) waiting
         self._sigma: Float64MultiArray | None = None  # refilled for every σ
@@ -149,7 +144,7 @@ class ControllerNode(SoftArmNode):
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.get_logger().warning('state stamps started again: following the new time line')
             self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer)
-        self.last_stamp = stamp
+        self.last_stamp, self.last_state_wall = stamp, time.monotonic()
         if not self.sync:
             self.answer(stamp, q, v)
             return
@@ -231,13 +226,17 @@ class ControllerNode(SoftArmNode):
         return vals
 
     def publish_diagnostics(self) -> None:
+        """Counters at 1 Hz; WARN when σ was non-finite, or the state stream stopped."""
         self.flush_ticks()
-        vals = self.values()
-        bad = vals['nonfinite_sigma'] > 0
-        self.pub_diag.publish(diagnostic_array(
-            self.NODE_NAME, WARN if bad else OK,
-            'non-finite σ replaced by zeros' if bad else 'running', vals,
-            self.last_stamp or 0))
+        vals, level, message = self.values(), OK, 'running'
+        quiet = time.monotonic() - self.last_state_wall if self.last_state_wall else 0.0
+        if quiet > STALE_S:
+            level, message = WARN, f'no state for {quiet:.1f} s (simulator stopped?)'
+            self.get_logger().warning(message, throttle_duration_sec=5.0)
+        elif vals['nonfinite_sigma'] > 0:
+            level, message = WARN, 'non-finite σ replaced by zeros'
+        self.pub_diag.publish(diagnostic_array(self.NODE_NAME, level, message, vals,
+                                               self.last_stamp or 0))
 
 
 def main(args=None) -> int:
