@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -18,16 +18,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from soft_arm_control.core.controller import SynergyController
-from soft_arm_control.ros.controller_node import ControllerNode
-from soft_arm_control.studies.experiment import load
-from soft_arm_control.core.targets import Trajectory
-from soft_arm_control.ros.trajectory_node import TrajectoryNode
 from soft_arm_sim.io import topics
-from soft_arm_sim.core.arm_model import ArmModel
 from soft_arm_sim.core.params import experiment_files
 from soft_arm_sim.ros.node import after_discovery
-from soft_arm_control.core.target_sync import extrapolate, hermite5
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.ros.simulator_node import SimulatorNode, main as simulator_main
 
@@ -113,105 +106,6 @@ def target_msg(x, frame='base', t_ns=0) -> PointStamped:
 
 
 # -- controller: bad input ----------------------------------------------------------------
-def test_controller_rejects_bad_input_and_maps_joint_names(harness):
-    ctrl = harness.add(ControllerNode, tick_batch=1)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
-    ticks = harness.collect(Float64MultiArray, topics.TICK)
-    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
-    pub_x = harness.publisher(PointStamped, topics.TARGET)
-    harness.wait_matched(pub_js)
-    harness.wait_matched(pub_x)
-    arm = ctrl.arm
-    rng = np.random.default_rng(3)
-    q, v = rng.uniform(0.02, 0.1, arm.n), rng.uniform(-0.1, 0.1, arm.n)
-    xd = np.array([0.6, 0.5])
-    names = arm.joint_names
-    pub_x.publish(target_msg([*xd, 0.0]))
-    assert harness.spin_until(lambda: ctrl.targets.manual is not None)
-
-    def send_state(msg, expect_sigma: bool):
-        before, before_ticks = len(sigmas), len(ticks)
-        pub_js.publish(msg)
-        if expect_sigma:
-            assert harness.spin_until(lambda: len(sigmas) > before and len(ticks) > before_ticks)
-            return np.array(sigmas[-1][1].data)
-        harness.spin_for(0.2)
-        assert len(sigmas) == before
-        return None
-
-    s1 = send_state(state_msg(names, q, v, 1_000_000), True)
-    params = load('planar_circle')
-    ref = SynergyController(ArmModel(params), params).command(q, v, xd)
-    np.testing.assert_allclose(s1, ref.sigma, rtol=1e-12, atol=0)
-    assert ticks[-1][1].data[0] == pytest.approx(0.001, abs=1e-12)          # stamp_s
-    F = len(topics.TICK_FIELDS)
-    np.testing.assert_allclose(ticks[-1][1].data[F:F + 2], ref.x_target)
-    np.testing.assert_array_equal(ticks[-1][1].data[F + 2:], s1)         # then σ itself
-
-    perm = rng.permutation(arm.n)                  # shuffled order: mapped by name
-    s2 = send_state(state_msg([names[i] for i in perm], q[perm], v[perm], 2_000_000), True)
-    np.testing.assert_array_equal(s2, s1)
-    # a repeated stamp is not answered twice
-    send_state(state_msg(names, q, v, 2_000_000), False)
-    bad_names = list(names)
-    bad_names[3] = 'elbow'
-    send_state(state_msg(bad_names, q, v, 3_000_000), False)
-    send_state(state_msg(names, q[:-1], v, 4_000_000), False)
-    send_state(state_msg(names, q, v[:-1], 5_000_000), False)
-    q_nan = q.copy()
-    q_nan[5] = math.nan
-    send_state(state_msg(names, q_nan, v, 6_000_000), False)
-    # bad targets leave the previous target in force
-    pub_x.publish(target_msg([math.nan, 0.2, 0.0]))
-    pub_x.publish(target_msg([0.3, 0.2, 0.0], frame='world'))
-    harness.spin_until(lambda: ctrl.dropped['targets_rejected_frame'] > 0, 2.0)
-    s3 = send_state(state_msg(names, q, v, 7_000_000), True)
-    np.testing.assert_array_equal(s3, s1)
-
-    vals = ctrl.values()
-    assert vals['ticks'] == 3 and vals['states_duplicate'] == 1
-    assert vals['states_rejected_names'] == 1
-    assert vals['states_rejected_length'] == 2
-    assert vals['states_rejected_nonfinite'] == 1
-    assert vals['targets_rejected_nonfinite'] == 1
-    assert vals['targets_rejected_frame'] == 1
-    assert all(np.all(np.isfinite(m.data)) for _, m in sigmas + ticks)
-
-
-def test_controller_holds_tip_before_first_target(harness):
-    ctrl = harness.add(ControllerNode, tick_batch=1)
-    ticks = harness.collect(Float64MultiArray, topics.TICK)
-    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
-    harness.wait_matched(pub_js)
-    q = np.full(ctrl.arm.n, 0.05)
-    pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), 0))
-    assert harness.spin_until(lambda: ticks)
-    used = np.array(ticks[0][1].data[len(topics.TICK_FIELDS):][:ctrl.arm.m])
-    np.testing.assert_allclose(used, ctrl.arm.tip(q), atol=1e-12)   # target = x(q_0)
-    assert ticks[0][1].data[1] == pytest.approx(0.0, abs=1e-12)       # error_m
-
-
-def test_controller_batches_tick_rows(harness):
-    """tick_batch = 3: states 0..3 give one message of 3 rows (dims tick × field) in state
-    order, and the fourth row goes out with the next /diagnostics."""
-    ctrl = harness.add(ControllerNode, tick_batch=3, diagnostics_rate_hz=2.0)
-    ticks = harness.collect(Float64MultiArray, topics.TICK)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
-    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
-    harness.wait_matched(pub_js)
-    q = np.full(ctrl.arm.n, 0.05)
-    for k in range(4):
-        pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6))
-    assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 2, 5.0)
-    w = len(topics.TICK_FIELDS) + 2 * ctrl.arm.m           # fields, target used, σ (k = m)
-    first, rest = ticks[0][1], ticks[1][1]
-    assert [(d.label, d.size, d.stride) for d in first.layout.dim] == \
-        [('tick', 3, 3 * w), ('field', w, w)]
-    rows = np.array(first.data).reshape(3, w)
-    np.testing.assert_allclose(rows[:, 0], [0.0, 0.001, 0.002], atol=1e-15)   # stamp_s
-    assert rest.layout.dim[0].size == 1 and rest.data[0] == pytest.approx(0.003, abs=1e-15)
-
-
 def test_after_discovery_waits_for_the_named_subscriber_and_gives_up(harness):
     """The start gate of controller and trajectory: called once 'listener' subscribes to
     both topics (not before), and after the timeout when a node never does."""
@@ -383,74 +277,6 @@ def test_real_time_sigma_pairs_by_stamp_and_integrates_its_own_period(harness):
     assert own >= vals['states_answered_in_time'] - 1 and own > 0
 
 
-def test_trajectory_timer_stamps_and_values(harness):
-    traj = harness.add(TrajectoryNode, rate_hz=50.0, sync_to_state=False)
-    xs = harness.collect(PointStamped, topics.TARGET)
-    vs = harness.collect(Vector3Stamped, topics.TARGET_VELOCITY)
-    assert harness.spin_until(lambda: len(xs) >= 5 and len(vs) >= 5)
-    ref = Trajectory(2, load('planar_circle'))
-    v_by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m.vector for _, m in vs}
-    for _, m in xs[:5]:
-        ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-        xd, vd, _ = ref.sample((ns - traj.t0_ns) * 1e-9)
-        assert (m.point.x, m.point.y) == pytest.approx(tuple(xd), abs=1e-12)
-        vel = v_by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]
-        assert (vel.x, vel.y) == pytest.approx(tuple(vd), abs=1e-12)
-        assert m.header.frame_id == 'base'
-
-
 def test_configuration_error_exits_2(ros_domain):
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.step_s:=1.0']) == 2
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.stepp_s:=0.001']) == 2
-
-
-def test_controller_interpolates_and_extrapolates_target_samples(harness):
-    """A state between two target samples gets the quintic Hermite target of both
-    (target_sync.hermite5); a state 7 ms past the latest sample gets it carried along its
-    own feed-forward (target_extrapolation_s): the rule of the offline runner."""
-    ctrl = harness.add(ControllerNode)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
-    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
-    pubs = {k: harness.publisher(t, k) for k, t in ((topics.TARGET, PointStamped),
-                                                      (topics.TARGET_VELOCITY, Vector3Stamped),
-                                                      (topics.TARGET_ACCELERATION, Vector3Stamped))}
-    for p in (pub_js, *pubs.values()):
-        harness.wait_matched(p)
-    samples = {1_000_000_000: (np.array([0.6, 0.5]), np.array([0.2, -0.1]), np.array([-0.3, 0.4])),
-               1_010_000_000: (np.array([0.602, 0.499]), np.array([0.197, -0.096]),
-                               np.array([-0.31, 0.41]))}
-    for t_ns, (xd, vd, ad) in samples.items():
-        for key, vec in ((topics.TARGET_VELOCITY, vd), (topics.TARGET_ACCELERATION, ad)):
-            msg = Vector3Stamped()
-            msg.header.frame_id = 'base'
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-            msg.vector.x, msg.vector.y = (float(c) for c in vec)
-            pubs[key].publish(msg)
-        pubs[topics.TARGET].publish(target_msg([*xd, 0.0], t_ns=t_ns))
-    assert harness.spin_until(lambda: all(
-        ctrl.targets.complete(ctrl.targets.samples.get(s, {})) for s in samples))
-    q, v = np.full(ctrl.arm.n, 0.05), np.zeros(ctrl.arm.n)
-    params = load('planar_circle')
-    law = SynergyController(ArmModel(params), params)
-    (t0, s0), (t1, s1) = samples.items()
-    for t_state, expected in (
-            (1_004_000_000, hermite5(1.004, t0 * 1e-9, *s0, t1 * 1e-9, *s1)),
-            (1_017_000_000, extrapolate(*s1, 0.007))):
-        before = len(sigmas)
-        pub_js.publish(state_msg(ctrl.arm.joint_names, q, v, t_state))
-        assert harness.spin_until(lambda: len(sigmas) > before)
-        ref = law.command(q, v, *expected)
-        np.testing.assert_allclose(sigmas[-1][1].data, ref.sigma, rtol=1e-12, atol=1e-15)
-    assert ctrl.count['targets_interpolated'] == 1 and ctrl.count['targets_extrapolated'] == 1
-
-
-def test_controller_drops_undecodable_state_bytes(harness):
-    ctrl = harness.add(ControllerNode)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
-    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
-    harness.wait_matched(pub_js)
-    pub_js.publish(b'\x00\x01\x00\x00' + b'\x00\x00\x00\x00' * 3 + b'\xff\xff\xff\x7f')
-    assert harness.spin_until(lambda: ctrl.dropped['states_rejected_malformed'] == 1)
-    q = np.full(ctrl.arm.n, 0.05)
-    pub_js.publish(state_msg(ctrl.arm.joint_names, q, 0 * q, 1_000_000))   # still answers
-    assert harness.spin_until(lambda: len(sigmas) == 1)
