@@ -43,7 +43,7 @@ from soft_arm_sim.core.arm_model import ArmModel
 from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
-from soft_arm_control.analysis.bag_read import ANALYSED, read_bag  # noqa: F401 (re-exported)
+from soft_arm_control.analysis.bag_read import ANALYSED, read_bag, release_memory  # noqa: F401
 from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics
 from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
@@ -184,6 +184,12 @@ def bag_to_runlog(path, params: dict | None = None,
                                   x[0], m, params.get('target_extrapolation_s', 0.05))
     else:
         xd, vd = np.repeat(x[:1], N, axis=0), np.zeros((N, m))
+    target_stamps = np.unique(tgt['stamp_ns']) if tgt else None
+    own = reader is not None                     # columns read here: free them when used
+    if own:
+        for t in (T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION):
+            data.pop(t, None)
+        tgt = tvel = tacc = None
     tick = data.get(T.TICK)
     answer, sigma_log = -np.ones(N, np.int64), np.zeros(0, np.int64)
     if tick:
@@ -199,13 +205,18 @@ def bag_to_runlog(path, params: dict | None = None,
         clamped = _hold(rows[:, 2] > 0.5, answer, np.array(False))
     else:
         sigma, cond, clamped = np.zeros((N, m)), np.full(N, np.nan), np.zeros(N, bool)
+    if own:
+        data.pop(T.TICK, None)
+        data.pop(T.SIGMA, None)
+        tick = rows = None
+        release_memory()
     tau = _shift_effort(eff, Synergy(arm, params).matrix(arm.jacobian(q[-1])) @ sigma[-1])
     log = RunLog(t=stamps * 1e-9, q=q, v=v, x=x, xd=xd, vd=vd, sigma=sigma, tau=tau,
                  cond=cond, clamped=clamped, params=params)
     done = answered_log_ns(answer, sigma_log)    # for the loop figure: latency per state
     log.loop_latency_ms = np.where(done >= 0, (done - state_log) * 1e-6, np.nan)
     loop = loop_metrics(state_log, answer, sigma_log, reader.diagnostics if reader else None)
-    loop['lost'] = _losses(params, stamps, answer, sigma_log, tgt)
+    loop['lost'] = _losses(params, stamps, answer, sigma_log, target_stamps)
     loop['states_lost'] = loop['lost']['states']
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
@@ -213,7 +224,7 @@ def bag_to_runlog(path, params: dict | None = None,
     return log, loop
 
 
-def _losses(params: dict, stamps, answer, sigma_log, tgt) -> dict:
+def _losses(params: dict, stamps, answer, sigma_log, target_stamps) -> dict:
     """What the bag misses, from the stamps (see :mod:`.loop`)."""
     rate = params.get('sim.publish_rate_hz')
     period = int(round(1e9 / rate)) if rate else None
@@ -223,8 +234,8 @@ def _losses(params: dict, stamps, answer, sigma_log, tgt) -> dict:
            'sigma_unanswered_states': int((answer < 0).sum()),
            'sigma_not_recorded': int(((answer >= 0) & (answered_log_ns(answer, sigma_log) < 0)).sum())
            if len(sigma_log) else None}
-    if tgt:
-        ts = np.unique(tgt['stamp_ns'])
+    if target_stamps is not None:
+        ts = target_stamps
         sample = params.get('trajectory.sample_period_s')
         out['targets'] = grid_losses(ts, int(round(sample * 1e9)) if sample else None)['lost']
     return out
@@ -242,6 +253,7 @@ def analyze_bag(path, params: dict | None = None) -> tuple[RunLog, dict]:
             log.params = params
     else:
         log, loop = bag_to_runlog(path, params)
+        release_memory()
     metrics = log.metrics()
     metrics.update({'experiment': log.params.get('experiment.name', ''), 'bag': str(path),
                     'loop': loop, 'analysis_wall_s': time.perf_counter() - w0,

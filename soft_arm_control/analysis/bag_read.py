@@ -208,10 +208,22 @@ class BagReader:
         return {t: dict(c) for t, c in self.skipped.items() if c}
 
 
+def release_memory() -> None:
+    """Give freed heap memory back to the system (glibc ``malloc_trim``; elsewhere a
+    no-op): the chunks' temporaries would otherwise stay in the process's RSS."""
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6').malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def read_bag(path, joint_names: list[str], m: int) -> tuple[dict, BagReader]:
     """(columns per topic, the reader with ``skipped`` counts and ``diagnostics``)."""
     with warnings.catch_warnings():        # iter_raw warns about a bad segment, once
         warnings.simplefilter('ignore')
         counts = {t: c for t, (_, c) in bagio.bag_info(path)['topics'].items()}
     reader = BagReader(joint_names, m, counts)
-    return reader.read(path), reader
+    data = reader.read(path)
+    release_memory()
+    return data, reader
