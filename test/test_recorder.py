@@ -226,3 +226,18 @@ def test_full_disk_closes_the_bag_and_exits_4(small_disk, publisher):
     info = yaml.safe_load((small_disk / 'full' / 'metadata.yaml').read_text())
     assert 0 < len(got) == info['rosbag2_bagfile_information']['message_count'] < k
     np.testing.assert_array_equal(got, np.arange(len(got)))
+
+
+def test_provenance_takes_only_parameter_files(tmp_path):
+    """config_files of a run: ROS parameter files only (their text goes into the bag)."""
+    from soft_arm_sim.core.params import ConfigError
+    from soft_arm_sim.ros.recorder_node import bag_path, run_config
+    good = tmp_path / 'run.yaml'
+    good.write_text('/**:\n  ros__parameters:\n    sim:\n      step_s: 0.001\n')
+    assert run_config([str(good)], [''])['files'] == {str(good): good.read_text()}
+    secret = tmp_path / 'id_rsa'
+    secret.write_text('-----BEGIN KEY-----\n')
+    for bad, words in ((secret, 'not a ROS parameter file'), ('/etc/passwd', 'not a ROS')):
+        with pytest.raises(ConfigError, match=words):
+            run_config([str(bad)], [''])
+    assert bag_path(str(tmp_path), 'run_1') == tmp_path / 'run_1'
