@@ -164,11 +164,20 @@ def find_config(name: str | os.PathLike, folder: str | os.PathLike | None = None
     raise ConfigError(f'config file {name!s} not found (looked in {folder})')
 
 
+class ParamFileLoader(yaml.SafeLoader):
+    """YAML's safe loader, reading the ``!!python/tuple`` sequences that launch_ros writes
+    into the parameter files it generates as lists (rcl reads them so too)."""
+
+
+ParamFileLoader.add_constructor('tag:yaml.org,2002:python/tuple',
+                                lambda loader, node: loader.construct_sequence(node))
+
+
 def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """``{section: {dotted_key: value}}`` of one ROS parameter file; ``section`` is the
     file's node-name key without its leading ``/`` (``**``, ``**/controller``, …)."""
     with open(path, encoding='utf-8') as fh:
-        tree = yaml.safe_load(fh) or {}
+        tree = yaml.load(fh, Loader=ParamFileLoader) or {}
     out = {}
     for node, section in tree.items():
         if not isinstance(section, dict) or 'ros__parameters' not in section:
