@@ -165,17 +165,26 @@ def find_config(name: str | os.PathLike, folder: str | os.PathLike | None = None
     raise ConfigError(f'config file {name!s} not found (looked in {folder})')
 
 
+class ParamFileLoader(yaml.SafeLoader):
+    """YAML's safe loader, reading the ``!!python/tuple`` sequences that launch_ros writes
+    into the parameter files it generates as lists (rcl reads them so too)."""
+
+
+ParamFileLoader.add_constructor('tag:yaml.org,2002:python/tuple',
+                                lambda loader, node: loader.construct_sequence(node))
+
+
 #: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
-#: and ``experiment`` (the offline runner's own keys). Any other top-level key is a typo.
+#: and ``experiment`` (the offline runner's own keys); see :func:`check_sections`.
 NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'trajectory', 'recorder',
                  'player')
 
 
-def _yaml(text, where: str) -> Any:
-    """``yaml.safe_load(text)``; a syntax error is one ConfigError line naming ``where``
-    and the line / column of the problem."""
+def _yaml(text, where: str, loader=yaml.SafeLoader) -> Any:
+    """``yaml.load(text, loader)`` (safe); a syntax error is one ConfigError line naming
+    ``where`` and the line / column of the problem."""
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=loader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
@@ -193,7 +202,7 @@ def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     of the stack."""
     try:
         with open(path, encoding='utf-8') as fh:
-            tree = _yaml(fh, str(path)) or {}
+            tree = _yaml(fh, str(path), ParamFileLoader) or {}
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f'{path}: cannot read the parameter file ({exc})') from None
     if not isinstance(tree, dict):
