@@ -41,6 +41,7 @@ setup(
             'trajectory = soft_arm_control.ros.trajectory_node:main',
             'soft-arm-launch = soft_arm_control.stack.bringup:main',
             'soft-arm-bench-stack = soft_arm_control.stack.bench_stack:main',
+            'soft-arm-soak = soft_arm_control.stack.soak:main',
             'soft-arm-experiment = soft_arm_control.studies.experiment:main',
             'soft-arm-analyze = soft_arm_control.analysis.analyze:main',
             'soft-arm-reach = soft_arm_control.studies.reach:main',

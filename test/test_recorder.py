@@ -98,6 +98,11 @@ def test_signal_closes_bag_with_every_message(tmp_path, publisher, storage, sig)
     assert info['message_count'] == N_MESSAGES and len(info['files']) >= 2
     assert info['topics_with_message_count'][0]['topic_metadata']['type'] == \
         TYPES[JOINT_STATES]
+    # absolute names, as rosbag2 stores them (an independent reader sees them so) …
+    from rosbags.rosbag2 import Reader
+    with Reader(bag) as reader:
+        assert {c.topic for c in reader.connections} == {'/' + JOINT_STATES}
+    assert set(bagio.bag_info(bag)['topics']) == {JOINT_STATES}   # … our reader: contract names
     assert bagio.read_metadata(bag)['recorder_params']['storage'] == storage
 
 

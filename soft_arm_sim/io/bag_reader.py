@@ -18,6 +18,8 @@ import yaml
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
+from soft_arm_sim.io.topics import contract_name
+
 _READERS = {'.mcap': McapReader, '.db3': Sqlite3Reader}
 
 
@@ -61,13 +63,21 @@ def _open_storage(path: Path):
         return None
 
 
-def _iter_storage(path: Path, reader, topics) -> Iterator[tuple[str, str, int, bytes]]:
+def _namespace(path: Path) -> str:
+    """The namespace the recorder ran in (its provenance), '/' for other bags."""
+    from soft_arm_sim.io.provenance import read_metadata
+    return read_metadata(path if path.is_dir() else path.parent).get('namespace') or '/'
+
+
+def _iter_storage(path: Path, reader, topics, ns: str = '/'
+                  ) -> Iterator[tuple[str, str, int, bytes]]:
     try:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        names = {c.id: contract_name(c.topic, ns) for c in reader.connections}
+        conns = [c for c in reader.connections if topics is None or names[c.id] in topics]
         if not conns:
             return
         for conn, t, raw in reader.messages(conns):
-            yield conn.topic, conn.msgtype, t, raw
+            yield names[conn.id], conn.msgtype, t, raw
     except Exception as exc:  # noqa: BLE001
         warnings.warn(f'bag segment {path} is damaged, stopped reading it: '
                       f'{type(exc).__name__}: {exc}', stacklevel=3)
@@ -90,7 +100,8 @@ def iter_raw(path: str | os.PathLike, topics: Iterable[str] | None = None
     spans = [(r.metadata.start_time, r.metadata.end_time) for _, r in opened]
     disjoint = all(spans[i][1] <= spans[i + 1][0] or spans[i][0] > spans[i][1]
                    for i in range(len(spans) - 1))
-    streams = [_iter_storage(p, r, wanted) for p, r in opened]
+    ns = _namespace(path)
+    streams = [_iter_storage(p, r, wanted, ns) for p, r in opened]
     if disjoint:
         for s in streams:
             yield from s
@@ -103,13 +114,14 @@ def bag_info(path: str | os.PathLike) -> dict:
     count)}, 'message_count', 'start_ns', 'end_ns'}`` (unreadable segments warn)."""
     topics: dict[str, list] = {}
     files, start, end = [], 2**63 - 1, 0
+    ns = _namespace(Path(path))
     for p in _segment_files(Path(path)):
         r = _open_storage(p)
         if r is None:
             continue
         files.append(str(p))
         for c in r.connections:
-            entry = topics.setdefault(c.topic, [c.msgtype, 0])
+            entry = topics.setdefault(contract_name(c.topic, ns), [c.msgtype, 0])
             entry[1] += c.msgcount
         if r.metadata.message_count:
             start, end = min(start, r.metadata.start_time), max(end, r.metadata.end_time - 1)

@@ -60,6 +60,17 @@ TYPES = {
 RECORDED = tuple(t for t in TYPES if t != TIP)
 
 
+def contract_name(stored: str, namespace: str = '/') -> str:
+    """The contract name of a topic as a bag stores it: rosbag2 stores absolute names
+    (``/joint_states``, ``/arm1/joint_states`` under namespace ``/arm1``); a relative
+    contract topic is given back relative, absolute ones (``/diagnostics``, ``/clock``)
+    and foreign ones as they are."""
+    prefix = namespace.rstrip('/') + '/'
+    if stored.startswith(prefix) and stored[len(prefix):] in TYPES:
+        return stored[len(prefix):]
+    return stored
+
+
 def stamp_to_s(sec: int, nanosec: int) -> float:
     """builtin_interfaces/Time → seconds."""
     return sec + 1e-9 * nanosec

@@ -155,9 +155,11 @@ class Recorder(SoftArmNode):
         meta.update(experiment=p['experiment'], recorder_params=p,
                     namespace=self.get_namespace())
         classes = {t: message_class(ty) for t, ty in self.types.items()}
+        self.stored = {t: self.resolve_topic_name(t) for t in self.types}   # absolute, as rosbag2
         self.writer = SegmentedBagWriter(
-            self.bag_path, storage=p['storage'], segment_s=p['segment_s'], topics=self.types,
-            metadata=meta, qos={t: transient_local_qos() for t in self.types
+            self.bag_path, storage=p['storage'], segment_s=p['segment_s'],
+            topics={self.stored[t]: ty for t, ty in self.types.items()},
+            metadata=meta, qos={self.stored[t]: transient_local_qos() for t in self.types
                                 if t in LATCHED_TOPICS},
             min_free_bytes=int(p['min_free_mb'] * 2**20))
         self.gaps = {t: GapCounter() for t in self.types if t in STAMP_OF}
@@ -185,9 +187,9 @@ class Recorder(SoftArmNode):
         write, got, gaps = self.writer.write, 0, self.gaps
         for topic, sub in self._subs.items():
             counter = gaps.get(topic)
-            stamp_of = STAMP_OF.get(topic)
+            stamp_of, stored = STAMP_OF.get(topic), self.stored[topic]
             for raw, received_ns in take_all(sub):
-                write(topic, received_ns, raw)
+                write(stored, received_ns, raw)
                 if counter is not None:
                     counter.add(stamp_of(raw))
                 got += 1
