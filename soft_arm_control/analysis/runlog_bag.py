@@ -21,6 +21,7 @@ from soft_arm_control.core.runlog import RunLog
 
 LOG_EPOCH_NS = 1_700_000_000 * 10**9     # log time of the first state, ns since the epoch
 TICK_BATCH = 10                          # controller/tick rows per message
+BLOCK = 10_000 * TICK_BATCH              # states encoded at once
 
 
 def _tick_batches(rows: np.ndarray) -> list[bytes]:
@@ -38,7 +39,7 @@ def _tick_batches(rows: np.ndarray) -> list[bytes]:
     return out
 
 
-def _templates(arm: ArmModel, k: int) -> dict:
+def _templates(arm: ArmModel) -> dict:
     """One rosbags-serialised example per written type, and its layout (numbers zero)."""
     ts = bagio.typestore().types
     hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
@@ -54,63 +55,102 @@ def _templates(arm: ArmModel, k: int) -> dict:
     }
     msgs[T.TARGET] = msgs[T.TIP]
 
-    def array(label, size):
-        dim = ts['std_msgs/msg/MultiArrayDimension'](label=label, size=size, stride=size)
-        return ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
-            dim=[dim], data_offset=0), data=np.zeros(size))
-
-    msgs[T.SIGMA] = array('sigma', k)
     out = {}
     for topic, msg in msgs.items():
         raw = bagio.serialize(msg, T.TYPES[topic])
-        lay = multiarray_layout(raw) if topic == T.SIGMA else \
-            cdr_layout(raw, T.TYPES[topic])
+        lay = cdr_layout(raw, T.TYPES[topic])
         out[topic] = (np.frombuffer(raw, np.uint8), lay)
     return out
 
 
-def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9) -> Path:
+def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9,
+                  tip: bool = True, target_every: int = 1) -> Path:
     """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
     benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
     sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
     default), +220 µs after the batch's last state; segments split every ``segment_s``;
-    one final /diagnostics per node. Provenance ``config.params`` = the run's params."""
+    one final /diagnostics per node; ``tip`` False: no ``tip`` topic (as the stack records
+    by default); ``target_every`` k: a target (and its velocity) with every k-th state
+    only (the stack's trajectory samples every 10 ms). Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
-    tpl = _templates(arm, k)
+    tpl = _templates(arm)
     stamp = np.round(np.asarray(log.t) * 1e9).astype(np.int64)
     effort = np.vstack([np.zeros((1, arm.n)), log.tau[:-1]])
     tick = np.zeros((N, len(T.TICK_FIELDS) + m + k))
     tick[:, 0], tick[:, 1] = log.t, np.linalg.norm(log.xd - log.x, axis=1)
     tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
     tick[:, 3], tick[:, len(T.TICK_FIELDS):-k], tick[:, -k:] = log.clamped, log.xd, log.sigma
-    us = 1000
-    last_row = np.minimum(np.arange(TICK_BATCH - 1, N + TICK_BATCH - 1, TICK_BATCH), N - 1)
-    streams = [
-        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
-            'position': log.q, 'velocity': log.v, 'effort': effort})),
-        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x})),
-        (T.TARGET, stamp - 50 * us, fill_template(tpl[T.TARGET], stamp, {'xyz': log.xd})),
-        (T.TARGET_VELOCITY, stamp - 49 * us,
-         fill_template(tpl[T.TARGET_VELOCITY], stamp, {'xyz': log.vd})),
-        (T.SIGMA, stamp + 210 * us, fill_template(tpl[T.SIGMA], None, {'data': log.sigma})),
-        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick)),
-    ]
-    events = sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
-                    for i, (topic, times, raws) in enumerate(streams)
-                    for t, raw in zip(times, raws))
-    end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * us
-    diag = _diagnostics(end, N, log)
-    now = [events[0][0]]
+    end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * 1000
     meta = bagio.provenance({'params': log.params})
     meta['experiment'] = log.params.get('experiment.name', '')
-    wanted = {t: T.TYPES[t] for t in [s[0] for s in streams] + [T.DIAGNOSTICS]}
-    with bagio.SegmentedBagWriter(path, storage, segment_s, wanted, meta,
+    topics = (T.JOINT_STATES,) + ((T.TIP,) if tip else ()) + (T.TARGET, T.TARGET_VELOCITY,
+                                                             T.SIGMA, T.TICK)
+    now = [LOG_EPOCH_NS + int(stamp[0]) - 50_000]
+    with bagio.SegmentedBagWriter(path, storage, segment_s,
+                                  {t: T.TYPES[t] for t in topics + (T.DIAGNOSTICS,)}, meta,
                                   clock=lambda: now[0] * 1e-9) as w:
-        for log_ns, _, topic, raw in events + [(end, 0, T.DIAGNOSTICS, diag)]:
-            now[0] = log_ns
-            w.write(topic, log_ns, raw)
+        for i in range(0, N, BLOCK):                  # a block at a time: bounded memory
+            rows = slice(i, min(i + BLOCK, N))
+            for log_ns, _, topic, raw in _events(tpl, stamp[rows], log, rows, effort, tick,
+                                                 target_every):
+                if topic not in topics:
+                    continue
+                now[0] = log_ns
+                w.write(topic, log_ns, raw)
+        now[0] = end
+        w.write(T.DIAGNOSTICS, end, _diagnostics(end, N, log))
     return Path(path)
+
+
+def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick,
+            target_every: int = 1) -> list:
+    """The messages of the states ``rows`` (a whole number of tick batches but the last),
+    (log time, stream, topic, raw) in log-time order; targets with every
+    ``target_every``-th state."""
+    us = 1000
+    n = len(stamp)
+    tr = np.arange(rows.start, rows.stop)
+    tr = tr[tr % target_every == 0]                  # the states that get a target
+    ts = stamp[tr - rows.start]
+    last_row = np.minimum(np.arange(TICK_BATCH - 1, n + TICK_BATCH - 1, TICK_BATCH), n - 1)
+    streams = [
+        (T.JOINT_STATES, stamp, fill_template(tpl[T.JOINT_STATES], stamp, {
+            'position': log.q[rows], 'velocity': log.v[rows], 'effort': effort[rows]})),
+        (T.TIP, stamp + 5 * us, fill_template(tpl[T.TIP], stamp, {'xyz': log.x[rows]})),
+        (T.TARGET, ts - 50 * us, fill_template(tpl[T.TARGET], ts, {'xyz': log.xd[tr]})),
+        (T.TARGET_VELOCITY, ts - 49 * us,
+         fill_template(tpl[T.TARGET_VELOCITY], ts, {'xyz': log.vd[tr]})),
+        (T.SIGMA, stamp + 210 * us, _sigma_messages(stamp, log.sigma[rows])),
+        (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick[rows])),
+    ]
+    return sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
+                  for i, (topic, times, raws) in enumerate(streams)
+                  for t, raw in zip(times, raws))
+
+
+def _sigma_messages(stamp: np.ndarray, sigma: np.ndarray) -> list[bytes]:
+    """σ messages labelled ``sigma@<stamp ns>`` as the controller sends them, in bulk: one
+    rosbags-serialised template per label length, digits and data written in place."""
+    ts = bagio.typestore().types
+    out: list = [None] * len(stamp)
+    digits = np.array([len(str(int(v))) for v in stamp])
+    for d in np.unique(digits):
+        sel = np.flatnonzero(digits == d)
+        dim = ts['std_msgs/msg/MultiArrayDimension'](label=T.sigma_label(10 ** (d - 1)),
+                                                      size=sigma.shape[1], stride=sigma.shape[1])
+        raw = bagio.serialize(ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim], data_offset=0), data=np.zeros(sigma.shape[1])), T.TYPES[T.SIGMA])
+        lay = multiarray_layout(raw)
+        rows = np.tile(np.frombuffer(raw, np.uint8), (len(sel), 1))
+        off, n = lay['labels'][0]
+        text = np.array([str(int(v)).encode() for v in stamp[sel]])
+        rows[:, off + n - int(d):off + n] = np.frombuffer(text.tobytes(), np.uint8).reshape(len(sel), -1)
+        doff, count = lay['data']
+        rows[:, doff:doff + 8 * count] = np.ascontiguousarray(sigma[sel], '<f8').view(np.uint8)
+        for i, r in zip(sel, rows):
+            out[i] = r.tobytes()
+    return out
 
 
 def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:

@@ -6,8 +6,9 @@ unit, allowed range). The same specs are used
 
 * by the ROS nodes, which declare every spec as a ROS parameter, and
 * by the offline tools, which read the same ``config/*.yaml`` ROS parameter files
-  with :func:`load_param_files` (``/**`` wildcard section first, then the node's own
-  section; later files override earlier ones, as ``--params-file`` does).
+  with :func:`load_param_files`: the sections that match the node's fully-qualified
+  name (``/**``, ``/**/controller``, ``/ns/controller``, ``controller``; ``*`` one name
+  token, ``**`` any number), merged as rcl does (:func:`load_param_files`).
 
 :func:`resolve` checks every value against its spec and raises :class:`ConfigError`
 naming the bad key and the allowed range.
@@ -35,6 +36,8 @@ class Param:
 
     ``lo``/``hi`` bound a number (or each element of a list), ``choices`` a string,
     ``length`` a list (an int, or a tuple of allowed lengths; ``None``: any).
+    ``dynamic``: a running node accepts a new value (``ros2 param set``); else the
+    parameter is read-only once the node has started.
     """
 
     key: str
@@ -44,6 +47,7 @@ class Param:
     hi: float | None = None
     choices: tuple[str, ...] | None = None
     length: Any = None
+    dynamic: bool = False
 
     def allowed(self) -> str:
         parts = []
@@ -91,7 +95,10 @@ def check_value(spec: Param, value: Any) -> Any:
         if isinstance(spec.length, int) and len(value) != spec.length or \
                 isinstance(spec.length, tuple) and len(value) not in spec.length:
             raise ConfigError(f'{key} has {len(value)} elements: must have {spec.length}')
-        if value and isinstance(value[0], str):
+        if spec.default and isinstance(list(spec.default)[0], str):     # a list of strings
+            bad = [v for v in value if not isinstance(v, str)]
+            if bad:
+                raise ConfigError(f'{key}: expected a list of strings, got {bad[0]!r}')
             return list(value)
         return [_check_number(spec, v, f'{key}[{i}]') for i, v in enumerate(value)]
     x = _check_number(spec, value, key)
@@ -145,47 +152,85 @@ def config_dir() -> Path:
     raise ConfigError('cannot find the soft_arm config/ folder')
 
 
-def find_config(name: str | os.PathLike) -> Path:
-    """A config file by path, or by name (with or without ``.yaml``) in config_dir()."""
+def find_config(name: str | os.PathLike, folder: str | os.PathLike | None = None) -> Path:
+    """A config file by path, or by name (with or without ``.yaml``) in ``folder``
+    (default :func:`config_dir`)."""
     p = Path(name)
     if p.is_file():
         return p
-    cand = config_dir() / (p.name if p.suffix == '.yaml' else p.name + '.yaml')
+    folder = Path(folder) if folder is not None else config_dir()
+    cand = folder / (p.name if p.suffix == '.yaml' else p.name + '.yaml')
     if cand.is_file():
         return cand
-    raise ConfigError(f'config file {name!s} not found (looked in {config_dir()})')
+    raise ConfigError(f'config file {name!s} not found (looked in {folder})')
+
+
+class ParamFileLoader(yaml.SafeLoader):
+    """YAML's safe loader, reading the ``!!python/tuple`` sequences that launch_ros writes
+    into the parameter files it generates as lists (rcl reads them so too)."""
+
+
+ParamFileLoader.add_constructor('tag:yaml.org,2002:python/tuple',
+                                lambda loader, node: loader.construct_sequence(node))
+
+
+#: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
+#: and ``experiment`` (the offline runner's own keys); see :func:`check_sections`.
+NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'trajectory', 'recorder',
+                 'player')
+
+
+def _yaml(text, where: str, loader=yaml.SafeLoader) -> Any:
+    """``yaml.load(text, loader)`` (safe); a syntax error is one ConfigError line naming
+    ``where`` and the line / column of the problem."""
+    try:
+        return yaml.load(text, Loader=loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ConfigError(f'{where}: malformed YAML{at}: {problem}') from None
 
 
 def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
-    """``{node_name: {dotted_key: value}}`` of one ROS parameter file."""
-    with open(path, encoding='utf-8') as fh:
-        tree = yaml.safe_load(fh) or {}
+    """``{section: {dotted_key: value}}`` of one ROS parameter file; ``section`` is the
+    file's node-name key without its leading ``/`` (``**``, ``**/controller``, …).
+
+    ConfigError (one line naming the file and the key) for malformed YAML, or a file that
+    is not a mapping of node sections holding ``ros__parameters``. Sections for any node
+    name are read (a renamed node); :func:`check_sections` refuses names that are no node
+    of the stack."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            tree = _yaml(fh, str(path), ParamFileLoader) or {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'{path}: cannot read the parameter file ({exc})') from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f'{path}: not a ROS parameter file (a mapping of node names to '
+                          f'ros__parameters), got a {type(tree).__name__}')
     out = {}
     for node, section in tree.items():
+        name = str(node).lstrip('/')
         if not isinstance(section, dict) or 'ros__parameters' not in section:
             raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
-        out[str(node).lstrip('/')] = flatten(section['ros__parameters'] or {})
+        params = section['ros__parameters'] or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
+        out[name] = flatten(params)
     return out
 
 
-def load_param_files(paths: Sequence[str | os.PathLike], node: str) -> dict[str, Any]:
-    """Parameters ``node`` receives from ``paths`` (as ``--params-file`` in order)."""
-    merged: dict[str, Any] = {}
+def check_sections(paths: Sequence[str | os.PathLike],
+                   known: Sequence[str] = NODE_SECTIONS) -> None:
+    """ConfigError (one line naming the file and the section) for a section of ``paths``
+    that addresses no node of ``known`` (a typo such as ``simulatr:`` is otherwise
+    silently ignored): the node name is the section's last component (``/**/controller``,
+    ``/arm1/simulator``)."""
     for path in paths:
-        sections = read_param_file(path)
-        merged.update(sections.get('**', {}))
-        merged.update(sections.get(node, {}))
-    return merged
-
-
-def experiment_files(name: str | os.PathLike) -> list[Path]:
-    """Parameter files of an experiment: its ``arm_file`` first, then itself."""
-    path = find_config(name)
-    shared = read_param_file(path).get('**', {})
-    files = [path]
-    if shared.get('arm_file'):
-        files.insert(0, find_config(shared['arm_file']))
-    return files
+        for section in read_param_file(path):
+            if section.rsplit('/', 1)[-1] not in known:
+                raise ConfigError(f'{path}: unknown top-level key {section!r}: no node of the '
+                                  'stack (' + ', '.join(known) + ')')
 
 
 def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:
@@ -228,14 +273,21 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         key, sep, value = item.partition('=')
         if not sep or not key:
             raise ConfigError(f'--set {item!r}: expected key=value')
-        out[key.strip()] = yaml.safe_load(value)
+        out[key.strip()] = _yaml(value, f'--set {key.strip()}')
     return out
 
 
 def experiment_params(name: str | os.PathLike, node: str,
                       overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What ``node`` receives from experiment ``name`` (arm file + experiment file),
-    with ``overrides`` on top."""
+    """What ``node`` receives from experiment ``name`` (its files, :func:`experiment_files`),
+    with ``overrides`` (:func:`node_overrides`) on top."""
     params = load_param_files(experiment_files(name), node)
-    params.update(overrides or {})
+    params.update(node_overrides(overrides, node))
     return params
+
+
+# the layering of parameter files (rcl's section matching), in their own module; here
+# for the callers that import them from params
+from soft_arm_sim.core.param_files import addressed_nodes, experiment_files, has_own_section, \
+    load_param_files, no_own_section, node_overrides, params_files_in, section_matches, \
+    sections_for  # noqa: E402,F401
