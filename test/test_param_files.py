@@ -104,7 +104,8 @@ def test_shipped_files_give_a_namespaced_node_its_sections(name):
 @pytest.mark.parametrize('name', EXPERIMENTS)
 def test_layered_files_give_every_node_what_it_had_before(name):
     """Frozen before the layering: each node's parameters from arm file + experiment file.
-    Now every node also gets the rates (sim.step_s, sim.publish_rate_hz) from /**."""
+    Now every node also gets the rates (sim.step_s, sim.publish_rate_hz) from /**, and the
+    controller the online identification (adaptation.*, added after the layering)."""
     before = json.loads((DATA / 'params_before_layering.json').read_text())[name]
     files = experiment_files(name)
     assert [f.name for f in files][:1] == ['defaults.yaml'] and files[-1].stem == name
@@ -112,7 +113,9 @@ def test_layered_files_give_every_node_what_it_had_before(name):
     for node, expected in before.items():
         got = load_param_files(files, node)
         assert got.pop('base_files') == [f.name for f in files[:-1]]
-        assert got == {**expected, **rates}, node
+        added = {k: v for k, v in got.items() if k.startswith('adaptation.')}
+        assert bool(added) is (node == 'controller') and added.get('adaptation.enabled', True)
+        assert got == {**expected, **rates, **added}, node
 
 
 def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():
