@@ -150,6 +150,6 @@ def test_cli_plant_set(tmp_path):
     m = json.loads((out / 'metrics.json').read_text())
     assert m['plant_set'] == {'arm.stiffness': [0.06]} and m['adaptation']['refits'] > 0
     rows = (out / 'adaptation.csv').read_text().splitlines()
-    assert rows[1].startswith('t_s,accepted,stiffness_0') and len(rows) >= 7
+    assert rows[1].startswith('t_s,applied,stiffness_0') and len(rows) >= 7
     assert experiment.main(['planar_circle', '--out', str(out), '--plant-set',
                             'gains.kp=[2.0]', '--no-figures']) == 2

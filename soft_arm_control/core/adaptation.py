@@ -257,18 +257,6 @@ class Adaptation:
         self.refits += 1
         return True
 
-    def write_history(self, path) -> None:
-        """The refits as CSV: t (s), accepted, then every value of :meth:`values`."""
-        names = [f'{k}_{i}' for k, v in self.values().items() for i in range(len(v))]
-        with open(path, 'w', encoding='utf-8') as fh:
-            fh.write('# online identification (soft_arm_control.core.adaptation); stiffness '
-                     'N*m/rad, damping N*m*s/rad, link_scale and gain relative\n')
-            fh.write(','.join(['t_s', 'accepted'] + names) + '\n')
-            for t, ok, x in self.history:
-                vals = np.concatenate(list(self.values(x).values()))
-                fh.write(','.join([f'{t:.6f}', str(int(ok))] + [f'{v:.9g}' for v in vals])
-                         + '\n')
-
     def values(self, x: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Physical values of an estimate: stiffness (n, N·m/rad), damping (n, N·m·s/rad),
         link_scale (N_links), gain (k)."""

@@ -133,11 +133,24 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     log.save(out / 'run.npz')
-    law.write_history(out / 'adaptation.csv')
+    write_history(law, out / 'adaptation.csv')
     if figures:
         from soft_arm_control.analysis.figures import all_figures
         all_figures(log, out)
     return metrics
+
+
+def write_history(law: Adaptation, path: Path) -> None:
+    """The law's refits as CSV: t (s), applied (0/1), then every value of its estimate."""
+    names = [f'{k}_{i}' for k, v in law.values().items() for i in range(len(v))]
+    with open(path, 'w', encoding='utf-8') as fh:
+        fh.write('# online identification (soft_arm_control.core.adaptation): stiffness '
+                 'N*m/rad, damping N*m*s/rad, link_scale and gain relative\n')
+        fh.write(','.join(['t_s', 'applied'] + names) + '\n')
+        for t, applied, x in law.history:
+            vals = np.concatenate(list(law.values(x).values()))
+            fh.write(','.join([f'{t:.6f}', str(int(applied))] + [f'{v:.9g}' for v in vals])
+                     + '\n')
 
 
 def main(argv=None) -> int:

@@ -111,7 +111,10 @@ def ray_init(engine: str, jobs: int) -> None:
     env: dict = {'env_vars': dict(ONE_THREAD)}
     kwargs: dict = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
     if engine == 'local':
-        ray.init(num_cpus=jobs, runtime_env=env, **kwargs)
+        # Ray starts its workers at nice 15 (its raylet stays responsive); here they share
+        # the machine with other work and run at normal priority, as the process pool does
+        ray.init(num_cpus=jobs, runtime_env=env, _system_config={'worker_niceness': 0},
+                 **kwargs)
     else:
         import soft_arm_control
         import soft_arm_sim
