@@ -27,7 +27,7 @@ controller:
     limits:
       sigma_max: 0.0            # |sigma_i| limit; 0: none
     sampling:
-      hold_s: 0.001             # s, sigma is held for one control period (1/publish_rate_hz); 0: continuous law
+      hold_s: -1.0              # s, sigma is held (zero-order hold) for this period, predicted; -1: the control period 1/sim.publish_rate_hz; 0: continuous law
 trajectory:
   ros__parameters:
     trajectory:

@@ -21,18 +21,13 @@ through q = 0; away from singularities the law is exact.
 
 Sampled data. The law is continuous; the loop is not: σ is computed at t_k and held
 (zero-order hold) for the control period Δ while the arm's fast internal modes
-(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar) relax within that period, so the task acceleration
-averaged over the hold differs from a_des by O(Δ·‖B⁻¹D‖) — for the spatial arm
-(eig B⁻¹D ≈ 3.8·10⁵ s⁻¹, Δ‖B⁻¹D‖ ≈ 380) that alone moves the tip centimetres off (26).
-With ``sampling.hold_s`` = Δ > 0 the controller asks for a_des as the *mean* acceleration
-over the hold of one linearly implicit Euler step of eq. (1) with B frozen and the elastic
-forces implicit: (B + Δ D + Δ² K) ā = τ − h − Δ K q̇. This replaces B by
-B̃ = B + Δ D + Δ² K (dense Cholesky) and h by h + Δ K q̇ in the formula above, and is
-the exact law again as Δ → 0. Measured at 1 kHz from a bent pose (test_controller.py,
-max deviation from (26) over 2 s): planar 1.1 mm → 0.14 mm (identity), spatial
-0.26 m → 6 mm (J(q̄)ᵀ). (B + Δ/2 D + Δ²/8 K, the small-Δ midpoint rule, is worse for
-the stiff spatial modes: 14 mm.)
-``sampling.hold_s = 0`` gives the paper's continuous law unchanged.
+(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar, ≈ 3.8·10⁵ s⁻¹ spatial) relax within that period, so the
+instantaneous law moves the spatial tip centimetres off (26). With a hold Δ > 0
+(``sampling.hold_s``; −1, the default: the control period 1/``sim.publish_rate_hz``) the
+controller predicts the held period with the plant's own step map and solves for the σ
+whose mean task acceleration over the hold equals that of the ideal loop (26) over the
+same hold (:mod:`soft_arm_control.core.hold`). ``sampling.hold_s = 0`` gives the paper's
+continuous law unchanged.
 
 Reach. (27) leaves the 1 m arm's reach for ≈ 15 % of every period, where exact tracking
 is impossible. The target's distance r from the base is saturated smoothly, r ↦ φ(r)
@@ -50,9 +45,12 @@ import numpy as np
 from scipy.linalg import lapack
 
 from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import SIM_PARAMS
 from soft_arm_sim.core.params import Param, check_spd, matrix_param, resolve
 
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
+
+from soft_arm_control.core.hold import HeldPeriod, check_hold
 
 CONTROL_PARAMS = [
     Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values', lo=-1e6,
@@ -67,9 +65,14 @@ CONTROL_PARAMS = [
     Param('reach.blend_m', 0.02, 'width of the smooth (C²) saturation below R, m', lo=1e-4,
           hi=1.0),
     Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
-    Param('sampling.hold_s', 0.0, 'zero-order-hold period Δ of σ, s, compensated as in the '
-          'module doc; 0: the continuous law', lo=0.0, hi=1.0),
+    Param('sampling.hold_s', -1.0, 'zero-order-hold period Δ of σ, s, predicted as in the '
+          'module doc; -1: the control period 1/sim.publish_rate_hz; 0: the continuous law',
+          lo=-1.0, hi=1.0),
 ]
+
+# The plant timing the held-period prediction needs (the simulator's own specs).
+SIM_TIMING_PARAMS = [s for s in SIM_PARAMS
+                     if s.key in ('sim.integrator', 'sim.step_s', 'sim.publish_rate_hz')]
 
 
 @dataclass
@@ -107,12 +110,13 @@ class SynergyController:
         self.reach = p['reach.clamp_ratio'] * arm.length
         self.blend = min(p['reach.blend_m'], 0.5 * self.reach)
         self.sigma_max = p['limits.sigma_max']
-        hold = p['sampling.hold_s']
-        self.hold = hold
-        self._B_shift = hold * arm.D + hold * hold * arm.K              # B̃ − B
-        Kv = hold * arm.K                                                 # h̃ − h = Δ K q̇
-        self._kv = np.diag(Kv).copy() if np.count_nonzero(Kv - np.diag(np.diag(Kv))) == 0 else Kv
-        self.params = {**p, **resolve(SYNERGY_PARAMS, params)}
+        sim = resolve(SIM_PARAMS, params)
+        self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
+        self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
+                                self.Kp, self.Kd) if self.hold > 0 else None)
+        self._c = None                                                 # W·B factor of the tick
+        self.params = {**p, **resolve(SYNERGY_PARAMS, params),
+                       **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
 
     # -- target --------------------------------------------------------------------
     def clamp(self, xd, vd, ad):
@@ -132,30 +136,37 @@ class SynergyController:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
         if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
             return np.full(len(b), np.nan), math.inf, 0.0
-        sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
+        w = s / (s * s + lam2)
+        self._dls = lambda rhs: Vt.T @ (w * (U.T @ rhs))       # the same solve, another b
+        sigma = self._dls(b)
         cond = smax / smin if smin > 0 else math.inf
         return sigma, cond, math.sqrt(lam2)
 
     def command(self, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
-                vd: np.ndarray | None = None, ad: np.ndarray | None = None) -> Command:
-        """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s²)."""
+                vd: np.ndarray | None = None, ad: np.ndarray | None = None,
+                jd: np.ndarray | None = None) -> Command:
+        """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s², and the
+        jerk x⃛_d m/s³ if known: it only refines the held-period target, see the module doc)."""
         arm = self.arm
         zero = np.zeros(arm.m)
         vd = zero if vd is None else vd
         ad = zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
-        t = arm.task_terms(q, v, factorise=self.hold == 0.0)
-        h = t.nle + arm.elastic(q, v)                    # C q̇ + G + K q + D q̇
-        if self.hold == 0.0:
-            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
-        else:                                            # B̃⁻¹ Jᵀ, see "Sampled data"
-            c, info = lapack.dpotrf(arm.data.M + self._B_shift, lower=0, clean=0)
-            Y = lapack.dpotrs(c, t.J.T)[0] if info == 0 else np.full(t.J.T.shape, np.nan)
-            h = h + (self._kv * v if self._kv.ndim == 1 else self._kv @ v)
+        t = arm.task_terms(q, v, factorise=self.held is None)
         S = self.synergy.matrix(t.J)
-        A = Y.T @ S                                      # J B⁻¹ S, eq. (12)
-        a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
-        sigma, cond, lam = self.solve(A, a_des - t.Jdot_qdot + Y.T @ h)
+        if self.held is None:                            # the continuous law (20)/(25)
+            h = t.nle + arm.elastic(q, v)                # C q̇ + G + K q + D q̇
+            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
+            A = Y.T @ S                                  # J B⁻¹ S, eq. (12)
+            a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
+            b = a_des - t.Jdot_qdot + Y.T @ h
+        else:                                            # the held period, see hold.py
+            A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
+        sigma, cond, lam = self.solve(A, b)
+        if self.held is not None and self.held.corrects and self._c is not None:
+            dv = self.held.correction(self._c, arm.data.M, S @ sigma, t.nle, sigma)
+            if dv is not None:                           # same A: reuse its factors
+                sigma = self._dls(b - (t.J @ dv) / self.hold)
         saturated = False
         if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
             sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)
@@ -164,6 +175,17 @@ class SynergyController:
         if not finite:
             sigma = np.zeros(arm.m)
         return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite)
+
+    def _held_system(self, q, v, t, S, xd, vd, ad, jd):
+        """(J P/Δ, rhs) of :mod:`soft_arm_control.core.hold` at the tick's state."""
+        held, M = self.held, self.arm.data.M
+        c = self._c = held.factor(M)
+        if c is None:
+            m = self.arm.m
+            return np.full((m, m), np.nan), np.full(m, np.nan)
+        JV = held.system(c, M, t.J, q, v, t.xdot, t.nle, S)
+        target = held.target_rate(xd - t.x, vd - t.xdot, vd, ad, jd)
+        return JV[:, 1:] / held.hold, (target - JV[:, 0]) / held.hold - t.Jdot_qdot
 
     def projector(self, q: np.ndarray) -> np.ndarray:
         """P_{S,B}(q) = (J B⁻¹ S)⁻¹ J B⁻¹, eq. (19) (for tests and analysis; k×n)."""

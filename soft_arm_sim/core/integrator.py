@@ -22,6 +22,8 @@ from scipy.linalg import blas, lapack
 from soft_arm_sim.core.arm_model import ArmModel
 from soft_arm_sim.core.params import Param, resolve
 
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)      # γ of ROS2 (Verwer et al. 1999)
+
 SIM_PARAMS = [
     Param('sim.integrator', 'ros2', 'plant integrator', choices=('ros2', 'euler')),
     Param('sim.step_s', 0.001, 'plant integration step, s', lo=1e-6, hi=0.1),
@@ -53,7 +55,7 @@ class Plant:
             from soft_arm_sim.core.params import ConfigError
             raise ConfigError(f'sim.initial_q has {q0.size} values: must have 1 or {arm.n}')
         self.q0 = np.full(arm.n, q0[0]) if q0.size == 1 else q0
-        self.gamma = 1.0 + 1.0 / math.sqrt(2.0) if self.method == 'ros2' else 1.0
+        self.gamma = ROS2_GAMMA if self.method == 'ros2' else 1.0
         self._set_h(self.h)
         self.reset()
 

@@ -1,0 +1,170 @@
+"""The held period: what one zero-order-held σ does to the arm over the control period.
+
+The law (22)/(28) asks for the task acceleration a_des at an instant; the loop holds σ
+(and so τ = Sσ) constant for the control period Δ while eq. (1) moves on. On the spatial
+arm the internal modes (eig B⁻¹D up to ≈ 3.8·10⁵ s⁻¹) relax within a few µs of every
+1-ms hold, so the task motion over the hold is not that of the instantaneous law: the
+sampled-data controller has to predict the held period and choose σ for it.
+
+:class:`HeldPeriod` predicts the state at the end of the hold with the plant's own step map
+(``sim.integrator``, ``sim.step_s`` steps per hold; :mod:`soft_arm_sim.core.integrator`)
+applied to eq. (1) with B, C q̇ + G frozen at the state of the tick (the stiff part, K
+and D, is linear and kept exact):
+
+    B q̈ = τ − n₀ − K q − D q̇,  n₀ = C(q,q̇)q̇ + G(q) at t_k.
+
+Each step of that frozen system is linear in (q, q̇, τ), so the end-of-hold velocity is
+affine in σ, q̇⁺ = q̂⁺ + P σ: the free motion and the m columns of S are propagated
+together (m + 1 right-hand sides, two n×n triangular solves per ROS2 step with the
+factor of B + γhD + γ²h²K). The task velocity at the end of the hold is
+ẋ⁺ ≈ J q̇⁺ + Δ J̇q̇ (J, J̇q̇ at t_k).
+
+The discrete-time target is the exact solution of (26) over the hold: from the tick's
+error e = x_d − x, ė = ẋ_d − ẋ, the ideal error rate at t_k + Δ is
+ė(Δ) = Φ₂₁ e + Φ₂₂ ė with Φ = exp([[0, I], [−K_p, −K_d]] Δ), and the target velocity
+ẋ_d(t_k + Δ) ≈ ẋ_d + Δ ẍ_d + ½ Δ² x⃛_d (x⃛_d if the caller has it, else 0). σ solves
+
+    (J P / Δ) σ = (ẋ_d(t_k + Δ) − ė(Δ) − J q̂⁺ − Δ J̇q̇) / Δ,
+
+i.e. the mean task acceleration over the hold equals that of the ideal loop (26). As
+Δ → 0, J P / Δ → J B⁻¹ S and the right-hand side → a_des − J̇q̇ + J B⁻¹(n₀ + Kq + Dq̇):
+the continuous law (20)/(25) is the limit, and condition (12) is checked on J P / Δ.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import blas, expm, lapack
+
+from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import ROS2_GAMMA
+from soft_arm_sim.core.params import ConfigError
+
+
+class HeldPeriod:
+    """Prediction of one hold of Δ = ``hold_s`` s: ``steps`` plant steps of ``step_s`` s
+    with ``method`` ('ros2' or 'euler'), gains K_p, K_d of (26) (m×m, 1/s², 1/s)."""
+
+    def __init__(self, arm: ArmModel, hold_s: float, step_s: float, method: str,
+                 Kp: np.ndarray, Kd: np.ndarray):
+        steps = int(round(hold_s / step_s))
+        if steps < 1 or abs(steps * step_s - hold_s) > 1e-9 * max(hold_s, 1e-3):
+            raise ConfigError(f'sampling.hold_s = {hold_s!r} s must be a whole number (≥ 1) '
+                              f'of plant steps sim.step_s = {step_s!r} s')
+        self.arm, self.hold, self.h, self.steps, self.method = arm, hold_s, step_s, steps, method
+        self.corrects = method == 'ros2' and steps == 1        # see :meth:`correction`
+        self._stage = None
+        gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
+        self.gh = gh
+        self._shift = gh * gh * arm.K + gh * arm.D                  # W·B − B
+        diag = not (np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or
+                    np.count_nonzero(arm.D - np.diag(np.diag(arm.D))))
+        # K, D as vectors (diagonal: elementwise, the usual case) or matrices
+        self._K, self._D = ((np.diag(arm.K).copy(), np.diag(arm.D).copy()) if diag
+                            else (arm.K, arm.D))
+        self._KDg = self._D + gh * self._K                           # D + γhK
+        self._E = step_s * self._D + 2.0 * gh * (step_s - gh) * self._K   # see system()
+        m = arm.m
+        Phi = expm(np.block([[np.zeros((m, m)), np.eye(m)], [-Kp, -Kd]]) * hold_s)
+        self.Phi21, self.Phi22 = Phi[m:, :m].copy(), Phi[m:, m:].copy()
+
+    @staticmethod
+    def _mul(A: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """A X for A a diagonal (as a vector) or a full matrix, X a vector or n×c."""
+        if A.ndim == 2:
+            return A @ X
+        return A * X if X.ndim == 1 else A[:, None] * X
+
+    def factor(self, M_upper: np.ndarray) -> np.ndarray | None:
+        """Cholesky factor of W·B = B + γhD + γ²h²K (B: upper triangle of crba), None if
+        not positive definite."""
+        c, info = lapack.dpotrf(M_upper + self._shift, lower=0, clean=0)
+        return c if info == 0 else None
+
+    def system(self, c: np.ndarray, M_upper: np.ndarray, J: np.ndarray, q: np.ndarray,
+               v: np.ndarray, xdot: np.ndarray, n0: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """J q̇⁺ at the end of the hold, m×(1 + k): column 0 for σ = 0 (the free motion
+        under −n₀), column 1 + j the sensitivity to σ_j (column j of S), m/s per unit σ.
+
+        ``c`` from :meth:`factor`; q (rad), q̇ (rad/s), ẋ = J q̇ (m/s), n₀ = C q̇ + G (N·m).
+        One step: closed form (one stage for Euler; ROS2's two stages folded into
+        q̇⁺ = q̇ + h W⁻¹(1.5 r₁ + 0.5 r₂), r₂ = r₁ + (2γh − h)Kq̇ − (2B + hD + 2γh(h − γh)K) k₁,
+        k₁ = W⁻¹ r₁, r₁ = F − Kq − (D + γhK)q̇). Several steps: the loop over the steps."""
+        h, mul = self.h, self._mul
+        self._stage = None
+        if self.steps > 1:
+            return J @ self._loop(c, M_upper, q, v, n0, S)
+        R1 = np.empty((len(q), 1 + S.shape[1]), order='F')
+        R1[:, 0] = -n0 - mul(self._K, q) - mul(self._KDg, v)
+        R1[:, 1:] = S
+        kv1 = lapack.dpotrs(c, R1)[0]
+        if self.method == 'euler':
+            JV = h * (J @ kv1)
+        else:
+            r2 = blas.dsymm(-2.0, M_upper, kv1, beta=1.0, c=R1, lower=0) - mul(self._E, kv1)
+            r2[:, 0] += (2.0 * self.gh - h) * mul(self._K, v)
+            JV = h * (J @ lapack.dpotrs(c, 1.5 * R1 + 0.5 * r2)[0])
+            self._stage = (q, v, kv1)
+        JV[:, 0] += xdot
+        return JV
+
+    def _loop(self, c, M_upper, q, v, n0, S) -> np.ndarray:
+        """q̇⁺ columns (n×(1 + k)) over ``steps`` steps of the frozen system."""
+        h, gh, mul = self.h, self.gh, self._mul
+        K, D = self._K, self._D
+        Q, V = np.zeros((len(q), 1 + S.shape[1])), np.zeros((len(q), 1 + S.shape[1]))
+        Q[:, 0], V[:, 0] = q, v
+        F = np.column_stack([-n0, S])
+        for i in range(self.steps):
+            f1 = F - mul(K, Q) - mul(D, V)
+            kv1 = lapack.dpotrs(c, f1 - gh * mul(K, V))[0]
+            kq1 = V + gh * kv1
+            if self.method == 'euler':
+                Q, V = Q + h * kq1, V + h * kv1
+                continue
+            rq2 = V + h * kv1 - 2.0 * kq1                      # v_s − 2 kq1
+            # B a_s − 2 B kv1 with B a_s = F − K q_s − D v_s (frozen B, n₀)
+            r2 = (f1 - h * (mul(K, kq1) + mul(D, kv1))
+                  - blas.dsymm(2.0, M_upper, kv1, lower=0) - gh * mul(K, rq2))
+            kv2 = lapack.dpotrs(c, r2)[0]
+            Q = Q + h * (1.5 * kq1 + 0.5 * (rq2 + gh * kv2))
+            V = V + h * (1.5 * kv1 + 0.5 * kv2)
+        return V
+
+    def correction(self, c: np.ndarray, M_upper: np.ndarray, tau0: np.ndarray,
+                   n0: np.ndarray, sigma0: np.ndarray) -> np.ndarray | None:
+        """q̇⁺(plant) − q̇⁺(frozen) of a one-step ROS2 hold under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G
+        at t_k, rad/s): the second stage evaluated as the plant does it, ``aba`` at
+        (q_s, q̇_s) (B, C, G there), instead of frozen. None when there is nothing to
+        correct (Euler: one step is exactly linear in τ; several steps: the frozen
+        prediction stands)."""
+        if self._stage is None:
+            return None
+        q, v, kv1 = self._stage
+        k1 = kv1[:, 0] + kv1[:, 1:] @ sigma0
+        qs, vs = q + self.h * (v + self.gh * k1), v + self.h * k1
+        arm = self.arm
+        f = tau0 - arm.elastic(qs, vs)
+        a = pin.aba(arm.model, arm.data, qs, vs, f)                        # leaves data.M
+        r = blas.dsymv(1.0, M_upper, a, lower=0) - (f - n0)                # B (a_s − a_frozen)
+        return 0.5 * self.h * lapack.dpotrs(c, r)[0]
+
+    def target_rate(self, e: np.ndarray, edot: np.ndarray, vd: np.ndarray, ad: np.ndarray,
+                    jd: np.ndarray | None) -> np.ndarray:
+        """ẋ at t_k + Δ on the ideal loop (26): ẋ_d(t_k + Δ) − ė(Δ), m/s."""
+        D = self.hold
+        v_end = vd + D * ad if jd is None else vd + D * ad + 0.5 * D * D * jd
+        return v_end - self.Phi21 @ e - self.Phi22 @ edot
+
+
+def check_hold(hold_s: float, publish_rate_hz: float) -> float:
+    """The hold Δ (s): ``sampling.hold_s``, or the control period 1/``sim.publish_rate_hz``
+    when it is −1 (auto); 0 is the continuous law."""
+    if hold_s == -1.0:
+        return 1.0 / publish_rate_hz
+    if hold_s < 0.0 or not math.isfinite(hold_s):
+        raise ConfigError(f'sampling.hold_s = {hold_s!r} is out of range: must be -1 (auto: '
+                          f'1/sim.publish_rate_hz), 0 (continuous law) or in (0, 1] s')
+    return hold_s
