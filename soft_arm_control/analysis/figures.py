@@ -8,7 +8,9 @@ and a recorded bag (rebuilt by :mod:`soft_arm_control.analysis.analyze`) are dra
   planar arms in 2-D equal-aspect axes, spatial arms in a 3-D view.
 * :func:`time_series_figure` — Fig. 6: σ(t), q(t) and x(t) against x_d(t).
 * :func:`error_figure` — |e(t)| (log scale) with the ideal error of (26) from the run's
-  own e(0), ė(0), the 1 cm line and shading where the target is out of reach.
+  own e(0), ė(0), the 1 cm line, shading where the target is not reachable (beyond
+  R − w, :mod:`soft_arm_control.core.metrics`) and the steady error band (median to max
+  over the steady window).
 * :func:`comparison_figure` — error curves of several runs overlaid, labelled by name.
 """
 from __future__ import annotations
@@ -24,8 +26,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 
 from soft_arm_sim.core.arm_model import ArmModel  # noqa: E402
 
-from soft_arm_control.core.controller import gain_matrix  # noqa: E402
-from soft_arm_control.core.metrics import CONVERGENCE_TOL_M, error_norms, ideal_error, target_jumps  # noqa: E402
+from soft_arm_control.core.metrics import (CONVERGENCE_TOL_M, error_norms, ideal_error,  # noqa: E402
+                                           reachable_mask, target_jumps, tracking_metrics)
 from soft_arm_control.core.runlog import RunLog  # noqa: E402
 
 MAX_PLOT_POINTS = 6000      # time series are decimated to at most this many samples
@@ -42,11 +44,8 @@ def ideal_run_error(log: RunLog, arm: ArmModel | None = None) -> np.ndarray:
     """e(t) of eq. (26) from the run's own e(0) = x_d(0) − x(0) and
     ė(0) = ẋ_d(0) − J(q(0)) q̇(0), restarted at target steps — the same inputs as
     :meth:`RunLog.metrics`; len×m, m."""
-    arm = arm or log.arm()
-    Kp = gain_matrix(log.params.get('gains.kp', [1.0]), arm.m, 'gains.kp')
-    Kd = gain_matrix(log.params.get('gains.kd', [2 ** 0.5]), arm.m, 'gains.kd')
-    edot0 = log.vd[0] - arm.jacobian(log.q[0]) @ log.v[0]
-    return ideal_error(log.t, log.xd[0] - log.x[0], edot0, Kp, Kd,
+    k = log.metric_inputs(arm)
+    return ideal_error(log.t, log.xd[0] - log.x[0], k['edot0'], k['Kp'], k['Kd'],
                        target_jumps(log.t, log.xd, log.vd))
 
 
@@ -149,28 +148,44 @@ def time_series_figure(log: RunLog, path: Path, title: str | None = None) -> Pat
     return _save(fig, path)
 
 
-def _shade_out_of_reach(ax, log: RunLog, reach_m: float) -> None:
-    out = np.linalg.norm(log.xd, axis=1) > reach_m
+def _shade_unreachable(ax, log: RunLog, inputs: dict) -> None:
+    out = ~reachable_mask(log.t, log.xd, inputs['reachable_m'], inputs['reach_margin_s'])
     if out.any():
         ax.fill_between(log.t, 0, 1, where=out, transform=ax.get_xaxis_transform(),
                         color='tab:orange', alpha=0.15, lw=0,
-                        label=f'target out of reach (> {reach_m:g} m)')
+                        label=f'target not reachable (> {inputs["reachable_m"]:.3g} m)')
+
+
+def _steady_band(ax, log: RunLog, inputs: dict) -> None:
+    """The steady error band: median to max of |e| over the steady window, drawn from the
+    window's first to its last sample, with its figures in the legend."""
+    met = tracking_metrics(log.t, log.x, log.xd, **inputs)
+    if met['steady_error_median_m'] is None:
+        return
+    t0 = log.t[0] + met['steady_start_s']
+    med, p95, top = (met[f'steady_error_{k}_m'] for k in ('median', 'p95', 'max'))
+    ax.fill_between([t0, log.t[-1]], med, top, color='tab:green', alpha=0.25, lw=0,
+                    label=f'steady (t ≥ {met["steady_start_s"]:.3g} s, reachable): median '
+                          f'{1e3 * med:.3g}, p95 {1e3 * p95:.3g}, max {1e3 * top:.3g} mm')
+    ax.hlines(med, t0, log.t[-1], color='tab:green', lw=1.0)
 
 
 def error_figure(log: RunLog, path: Path, title: str | None = None,
                  arm: ArmModel | None = None) -> Path:
-    """|e(t)| on a log scale against the ideal error of (26), the 1 cm line, and
-    shading where the target is out of reach."""
+    """|e(t)| on a log scale against the ideal error of (26), the 1 cm line, shading where
+    the target is not reachable, and the steady error band."""
     arm = arm or log.arm()
+    inputs = log.metric_inputs(arm)
     s = _stride(len(log))
     err = error_norms(log.x, log.xd)
     ideal = np.linalg.norm(ideal_run_error(log, arm), axis=1)
     floor = 1e-6
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    _shade_out_of_reach(ax, log, arm.length)
+    _shade_unreachable(ax, log, inputs)
     ax.semilogy(log.t[::s], np.maximum(err[::s], floor), lw=1.0, label='|e| run')
     ax.semilogy(log.t[::s], np.maximum(ideal[::s], floor), 'k--', lw=1.0,
                 label='|e| ideal, eq. (26)')
+    _steady_band(ax, log, inputs)
     ax.axhline(CONVERGENCE_TOL_M, color='tab:red', lw=0.8, ls=':', label='1 cm')
     ax.set_xlabel('t (s)')
     ax.set_ylabel('tracking error |x_d − x| (m)')

@@ -95,6 +95,13 @@ def gain_matrix(value, m: int, key: str) -> np.ndarray:
     return check_spd(matrix_param(value, m, key), key)
 
 
+def reach_limits(p: dict, length_m: float) -> tuple[float, float]:
+    """(R, w), m: the reach radius ``reach.clamp_ratio`` × arm length and the blend width
+    ``reach.blend_m`` (at most R/2); targets up to R − w are tracked unmodified."""
+    R = p['reach.clamp_ratio'] * length_m
+    return R, min(p['reach.blend_m'], 0.5 * R)
+
+
 class SynergyController:
     """σ from (q, q̇) and (x_d, ẋ_d, ẍ_d), eqs. (19), (20), (22), (28)."""
 
@@ -107,8 +114,7 @@ class SynergyController:
         self.Kd = gain_matrix(p['gains.kd'], m, 'gains.kd')
         self.rho0 = p['singularity.ratio']
         self.lam_rel = p['singularity.damping']
-        self.reach = p['reach.clamp_ratio'] * arm.length
-        self.blend = min(p['reach.blend_m'], 0.5 * self.reach)
+        self.reach, self.blend = reach_limits(p, arm.length)
         self.sigma_max = p['limits.sigma_max']
         sim = resolve(SIM_PARAMS, params)
         self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])

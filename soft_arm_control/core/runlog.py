@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.params import resolve
 
-from soft_arm_control.core.controller import gain_matrix
-from soft_arm_control.core.metrics import finite_or_none, tracking_metrics
+from soft_arm_control.core.controller import CONTROL_PARAMS, gain_matrix, reach_limits
+from soft_arm_control.core.metrics import METRICS_PARAMS, finite_or_none, tracking_metrics
 
 ARRAYS = ('t', 'q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')
 
@@ -44,14 +45,28 @@ class RunLog:
     def arm(self) -> ArmModel:
         return ArmModel(self.params)
 
+    def settings(self, specs) -> dict:
+        """The run's values of ``specs`` (defaults where the run's parameters lack them;
+        keys the specs do not know, e.g. of an older version, are left out)."""
+        known = {s.key for s in specs}
+        return resolve(specs, {k: v for k, v in self.params.items() if k in known})
+
+    def metric_inputs(self, arm: ArmModel | None = None) -> dict:
+        """Keyword arguments of :func:`tracking_metrics` for this run (after t, x, x_d)."""
+        arm = arm or self.arm()
+        c, w = self.settings(CONTROL_PARAMS), self.settings(METRICS_PARAMS)
+        R, blend = reach_limits(c, arm.length)
+        return {'edot0': self.vd[0] - arm.jacobian(self.q[0]) @ self.v[0],
+                'Kp': gain_matrix(c['gains.kp'], arm.m, 'gains.kp'),
+                'Kd': gain_matrix(c['gains.kd'], arm.m, 'gains.kd'),
+                'reach_m': arm.length, 'vd': self.vd, 'reachable_m': R - blend,
+                'ideal_tol_m': w['metrics.ideal_tol_m'],
+                'steady_start_s': w['metrics.steady_start_s'],
+                'reach_margin_s': w['metrics.reach_margin_s']}
+
     def metrics(self, arm: ArmModel | None = None) -> dict:
         """Tracking metrics (see :func:`tracking_metrics`) plus loop facts of the run."""
-        arm = arm or self.arm()
-        Kp = gain_matrix(self.params.get('gains.kp', [1.0]), arm.m, 'gains.kp')
-        Kd = gain_matrix(self.params.get('gains.kd', [2 ** 0.5]), arm.m, 'gains.kd')
-        xdot0 = arm.jacobian(self.q[0]) @ self.v[0]
-        out = tracking_metrics(self.t, self.x, self.xd, self.vd[0] - xdot0, Kp, Kd, arm.length,
-                               vd=self.vd)
+        out = tracking_metrics(self.t, self.x, self.xd, **self.metric_inputs(arm))
         dt = np.diff(self.t)
         out.update({
             'control_rate_hz': float(1.0 / np.median(dt)) if len(dt) else None,
