@@ -4,8 +4,11 @@ import pytest
 
 from conftest import arm_params
 from soft_arm_control.core.controller import SynergyController, saturate_radius
+from soft_arm_control.core.metrics import ideal_error
 from soft_arm_control.studies.experiment import load, run
 from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import Plant
+from soft_arm_sim.core.params import ConfigError
 
 FAMILIES = ['identity', 'jacobian', 'ramp', 'cosine']
 
@@ -28,9 +31,10 @@ def explicit_terms(arm, q, v):
 
 @pytest.fixture(params=FAMILIES)
 def controller(request, arm):
+    """The paper's continuous law (no hold)."""
     return SynergyController(arm, {'synergy.family': request.param,
                                    'synergy.q_bar': [np.pi / 40, -np.pi / 360],
-                                   'singularity.ratio': 0.0})
+                                   'singularity.ratio': 0.0, 'sampling.hold_s': 0.0})
 
 
 def test_identity_25_and_dynamic_consistency(controller, rng):
@@ -78,36 +82,75 @@ def test_commanded_task_acceleration_is_exact(controller, rng):
 
 
 @pytest.mark.parametrize('family', FAMILIES)
-def test_closed_loop_follows_ideal_26_within_1mm(family):
-    """Bent start, fixed target at 0.78 m, 1 kHz sampled loop with hold compensation."""
+def test_closed_loop_follows_ideal_26_within_0_1mm(family):
+    """Bent start, fixed target at 0.78 m, 1 kHz sampled loop with the held period predicted
+    (the one-step implicit compensation it replaced: 0.14 mm)."""
     overrides = {'synergy.family': family, 'sim.initial_q': [0.05], 'trajectory.type': 'point',
                  'trajectory.point': [0.5, 0.6], 'singularity.ratio': 0.0}
     log = run(load('planar_circle', overrides), 4.0)
     m = log.metrics()
     assert not log.diverged
     assert np.linalg.norm(log.xd[0] - log.x[0]) > 0.3           # a real transient
-    assert m['max_deviation_from_ideal_m'] < 1e-3
+    assert m['max_deviation_from_ideal_m'] < 1e-4
     plain = run(load('planar_circle', {**overrides, 'sampling.hold_s': 0.0}), 4.0).metrics()
-    assert plain['max_deviation_from_ideal_m'] > 2 * m['max_deviation_from_ideal_m']
+    assert plain['max_deviation_from_ideal_m'] > 10 * m['max_deviation_from_ideal_m']
 
 
-def test_spatial_closed_loop_follows_ideal_26():
+@pytest.mark.parametrize('step_s, integrator', [(0.001, 'ros2'), (0.001, 'euler'),
+                                                (0.0005, 'ros2')])
+def test_spatial_closed_loop_follows_ideal_26(step_s, integrator):
+    """The stiff spatial arm (eig B⁻¹D ≈ 3.8·10⁵ 1/s) from a bent pose to a reachable target
+    0.78 m away, 1 kHz, σ held over 1 or 2 plant steps: the tip follows (26) to 0.5 mm
+    over 4 s (the one-step implicit compensation it replaced: 6 mm in 2 s; none: 0.26 m)."""
     arm = ArmModel(arm_params('spatial'))
-    ctrl = SynergyController(arm, {'synergy.family': 'jacobian',
+    sim = {'sim.step_s': step_s, 'sim.integrator': integrator}
+    ctrl = SynergyController(arm, {'synergy.family': 'jacobian', **sim,
                                    'synergy.q_bar': [np.pi / 40, -np.pi / 360],
-                                   'singularity.ratio': 0.0, 'sampling.hold_s': 0.001})
-    from soft_arm_sim.core.integrator import Plant
-    plant = Plant(arm, {'sim.initial_q': [0.05]})
+                                   'singularity.ratio': 0.0, 'gains.kp': [4.0],
+                                   'gains.kd': [4.0]})
+    assert ctrl.hold == 0.001                                   # auto: 1/sim.publish_rate_hz
+    plant = Plant(arm, {'sim.initial_q': [0.05], **sim})
     target = np.array([0.6, 0.2, 0.3])
     e = []
-    for _ in range(2000):
+    for _ in range(4000):
         cmd = ctrl.command(plant.q, plant.v, target)
         e.append(target - cmd.x)
+        plant.advance(cmd.tau, 0.001)
+    ideal = ideal_error(np.arange(4000) * 1e-3, e[0], np.zeros(3), ctrl.Kp, ctrl.Kd)
+    assert np.linalg.norm(e[0]) > 0.7
+    assert np.max(np.linalg.norm(np.array(e) - ideal, axis=1)) < 5e-4
+    assert np.linalg.norm(e[-1]) < 3e-3                          # ideal: 2.35 mm at 4 s
+
+
+def test_hold_is_derived_from_the_control_period_and_checked(arm):
+    assert SynergyController(arm, {'sim.publish_rate_hz': 500.0}).hold == 0.002
+    assert SynergyController(arm, {'sampling.hold_s': 0.0}).held is None   # the paper's law
+    for bad in ({'sampling.hold_s': -0.5}, {'sampling.hold_s': 0.0015},
+                {'sampling.hold_s': -1.0, 'sim.publish_rate_hz': 300.0}):
+        with pytest.raises(ConfigError, match='sampling.hold_s'):
+            SynergyController(arm, bad)
+
+
+def test_held_period_prediction_is_the_plant_step(rng):
+    """With Euler (one step, exactly linear in τ) the predicted end-of-hold task velocity
+    for σ is the plant's own to rounding; ROS2 after the correction to ~1e-9 of the change."""
+    arm = ArmModel(arm_params('spatial'))
+    for integrator, rtol in (('euler', 1e-9), ('ros2', 1e-6)):
+        ctrl = SynergyController(arm, {'synergy.family': 'jacobian', 'sim.integrator': integrator,
+                                       'synergy.q_bar': [np.pi / 40, -np.pi / 360]})
+        q, v = bent_state(arm, rng)
+        cmd = ctrl.command(q, v, arm.tip(q) + np.array([-0.05, 0.03, 0.02]))
+        plant = Plant(arm, {'sim.integrator': integrator})
+        plant.reset(q, v)
         plant.step(cmd.tau)
-    from soft_arm_control.core.metrics import ideal_error
-    J0 = arm.jacobian(np.full(40, 0.05))
-    ideal = ideal_error(np.arange(2000) * 1e-3, e[0], -J0 @ np.zeros(40), ctrl.Kp, ctrl.Kd)
-    assert np.max(np.linalg.norm(np.array(e) - ideal, axis=1)) < 1e-2   # 0.26 m uncompensated
+        t = arm.task_terms(q, v, factorise=False)
+        c = ctrl.held.factor(arm.data.M)
+        S = ctrl.synergy.matrix(t.J)
+        JV = ctrl.held.system(c, arm.data.M, t.J, q, v, t.xdot, t.nle, S)
+        dv = ctrl.held.correction(c, arm.data.M, cmd.tau, t.nle, cmd.sigma)
+        pred = JV[:, 0] + JV[:, 1:] @ cmd.sigma + (0 if dv is None else t.J @ dv)
+        true = t.J @ plant.v
+        assert np.abs(pred - true).max() < rtol * np.abs(true - t.xdot).max()
 
 
 def test_straight_singular_pose_gives_bounded_sigma(arm):

@@ -74,3 +74,29 @@ def test_ideal_error_restarts_at_target_steps(tmp_path):
     jump = np.linalg.norm(log.xd[k] - log.xd[k - 1])
     assert jump > 0.4 and np.linalg.norm(e[k] - e[k - 1]) == pytest.approx(jump, rel=0.01)
     _png_ok(all_figures(log, tmp_path)[2])
+
+
+def test_error_figure_draws_the_steady_band(tmp_path):
+    """A synthetic planar run: (26) from 0.1 m plus a 0.2-mm residual; the error figure's
+    legend carries the steady band with the metrics' figures."""
+    import matplotlib.pyplot as plt
+    from soft_arm_control.analysis.figures import _steady_band
+    from soft_arm_control.core.metrics import ideal_error
+    params = {**experiment.load('planar_circle'), 'gains.kd': [2.0]}
+    arm = ArmModel(params)
+    N = 20000
+    t = np.arange(N) * 1e-3
+    xd = np.tile([0.5, 0.5], (N, 1))
+    e = ideal_error(t, np.array([0.1, 0.0]), np.zeros(2), np.eye(2), 2 * np.eye(2))
+    x = xd - e - [0.0, 2e-4]
+    q = np.zeros((N, arm.n))
+    log = RunLog(t=t, q=q, v=q, x=x, xd=xd, vd=np.zeros_like(x), sigma=np.zeros((N, 2)),
+                 tau=q, cond=np.ones(N), clamped=np.zeros(N, dtype=bool), params=params)
+    m = log.metrics(arm)
+    assert m['steady_error_median_m'] == pytest.approx(2e-4, abs=1e-5)
+    fig, ax = plt.subplots()
+    _steady_band(ax, log, log.metric_inputs(arm))
+    labels = [c.get_label() for c in ax.collections]
+    plt.close(fig)
+    assert any(f'median {1e3 * m["steady_error_median_m"]:.3g}' in lab for lab in labels)
+    _png_ok(all_figures(log, tmp_path)[2])

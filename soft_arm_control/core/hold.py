@@ -19,6 +19,14 @@ together (m + 1 right-hand sides, two n×n triangular solves per ROS2 step with 
 factor of B + γhD + γ²h²K). The task velocity at the end of the hold is
 ẋ⁺ ≈ J q̇⁺ + Δ J̇q̇ (J, J̇q̇ at t_k).
 
+Frozen B and C q̇ + G are not the plant's map: over a 1-ms hold gravity and inertia move
+with q enough to leave ≈ 1 % of the task acceleration unpredicted (≈ 1 mm of steady
+error on the spatial circle). So after the first solve, σ₀, the free motion is corrected
+by what the plant's own map does at σ₀ (:meth:`HeldPeriod.correction`; one ROS2 step:
+its second stage with ``aba`` at the stage point, as the plant; several steps: the
+plant's steps) and σ is solved again with the same matrix — one Newton step on the
+plant's map, its Jacobian in σ frozen.
+
 The discrete-time target is the exact solution of (26) over the hold: from the tick's
 error e = x_d − x, ė = ẋ_d − ẋ, the ideal error rate at t_k + Δ is
 ė(Δ) = Φ₂₁ e + Φ₂₂ ė with Φ = exp([[0, I], [−K_p, −K_d]] Δ), and the target velocity
@@ -39,7 +47,7 @@ import pinocchio as pin
 from scipy.linalg import blas, expm, lapack
 
 from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import ROS2_GAMMA
+from soft_arm_sim.core.integrator import ROS2_GAMMA, Divergence, Plant
 from soft_arm_sim.core.params import ConfigError
 
 
@@ -54,8 +62,13 @@ class HeldPeriod:
             raise ConfigError(f'sampling.hold_s = {hold_s!r} s must be a whole number (≥ 1) '
                               f'of plant steps sim.step_s = {step_s!r} s')
         self.arm, self.hold, self.h, self.steps, self.method = arm, hold_s, step_s, steps, method
-        self.corrects = method == 'ros2' and steps == 1        # see :meth:`correction`
+        # see :meth:`correction`: Euler's one step is exactly linear in τ
+        self.corrects = not (method == 'euler' and steps == 1)
         self._stage = None
+        self._plant = None
+        if steps > 1:                                            # the plant itself, own data
+            self._plant = Plant(ArmModel(arm.params), {'sim.step_s': step_s,
+                                                      'sim.integrator': method})
         gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
         self.gh = gh
         self._shift = gh * gh * arm.K + gh * arm.D                  # W·B − B
@@ -95,7 +108,9 @@ class HeldPeriod:
         h, mul = self.h, self._mul
         self._stage = None
         if self.steps > 1:
-            return J @ self._loop(c, M_upper, q, v, n0, S)
+            V = self._loop(c, M_upper, q, v, n0, S)
+            self._stage = (q, v, V)
+            return J @ V
         R1 = np.empty((len(q), 1 + S.shape[1]), order='F')
         R1[:, 0] = -n0 - mul(self._K, q) - mul(self._KDg, v)
         R1[:, 1:] = S
@@ -135,13 +150,22 @@ class HeldPeriod:
 
     def correction(self, c: np.ndarray, M_upper: np.ndarray, tau0: np.ndarray,
                    n0: np.ndarray, sigma0: np.ndarray) -> np.ndarray | None:
-        """q̇⁺(plant) − q̇⁺(frozen) of a one-step ROS2 hold under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G
-        at t_k, rad/s): the second stage evaluated as the plant does it, ``aba`` at
-        (q_s, q̇_s) (B, C, G there), instead of frozen. None when there is nothing to
-        correct (Euler: one step is exactly linear in τ; several steps: the frozen
-        prediction stands)."""
+        """q̇⁺(plant) − q̇⁺(frozen) under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G at t_k), rad/s: what
+        the frozen prediction of :meth:`system` misses of the plant's own map at σ₀ (B, C
+        and G moving over the hold). One ROS2 step: its second stage evaluated as the plant
+        does it, ``aba`` at (q_s, q̇_s); several steps: the plant's steps themselves (a
+        private :class:`Plant`, ``steps`` times the cost of a plant step). None for one
+        Euler step, which is exactly linear in τ."""
         if self._stage is None:
             return None
+        if self._plant is not None:
+            q, v, V = self._stage
+            self._plant.reset(q, v)
+            try:
+                self._plant.advance(tau0, self.hold)
+            except Divergence:
+                return None
+            return self._plant.v - (V[:, 0] + V[:, 1:] @ sigma0)
         q, v, kv1 = self._stage
         k1 = kv1[:, 0] + kv1[:, 1:] @ sigma0
         qs, vs = q + self.h * (v + self.gh * k1), v + self.h * k1
