@@ -147,8 +147,8 @@ def test_held_period_prediction_is_the_plant_step(rng):
         c = ctrl.held.factor(arm.data.M)
         S = ctrl.synergy.matrix(t.J)
         JV = ctrl.held.system(c, arm.data.M, t.J, q, v, t.xdot, t.nle, S)
-        dv = ctrl.held.correction(c, arm.data.M, cmd.tau, t.nle, cmd.sigma)
-        pred = JV[:, 0] + JV[:, 1:] @ cmd.sigma + (0 if dv is None else t.J @ dv)
+        dx = ctrl.held.correction(arm.data.M, t.J, cmd.tau, t.nle, cmd.sigma)
+        pred = JV[:, 0] + JV[:, 1:] @ cmd.sigma + (0 if dx is None else dx)
         true = t.J @ plant.v
         assert np.abs(pred - true).max() < rtol * np.abs(true - t.xdot).max()
 

@@ -170,9 +170,9 @@ class SynergyController:
             A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
         sigma, cond, lam = self.solve(A, b)
         if self.held is not None and self.held.corrects and self._c is not None:
-            dv = self.held.correction(self._c, arm.data.M, S @ sigma, t.nle, sigma)
-            if dv is not None:                           # same A: reuse its factors
-                sigma = self._dls(b - (t.J @ dv) / self.hold)
+            dx = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
+            if dx is not None:                           # same A: reuse its factors
+                sigma = self._dls(b - dx / self.hold)
         saturated = False
         if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
             sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)

@@ -111,17 +111,23 @@ class HeldPeriod:
             V = self._loop(c, M_upper, q, v, n0, S)
             self._stage = (q, v, V)
             return J @ V
-        R1 = np.empty((len(q), 1 + S.shape[1]), order='F')
-        R1[:, 0] = -n0 - mul(self._K, q) - mul(self._KDg, v)
-        R1[:, 1:] = S
-        kv1 = lapack.dpotrs(c, R1)[0]
+        k = S.shape[1]
         if self.method == 'euler':
-            JV = h * (J @ kv1)
+            R1 = np.empty((len(q), 1 + k), order='F')
+        else:                                      # and Jᵀ: Y = W⁻¹Jᵀ in the same solve
+            R1 = np.empty((len(q), 1 + k + J.shape[0]), order='F')
+            R1[:, 1 + k:] = J.T
+        R1[:, 0] = -n0 - mul(self._K, q) - mul(self._KDg, v)
+        R1[:, 1:1 + k] = S
+        X = lapack.dpotrs(c, R1)[0]
+        if self.method == 'euler':
+            JV = h * (J @ X)
         else:
+            kv1, Y, R1 = X[:, :1 + k], X[:, 1 + k:], R1[:, :1 + k]
             r2 = blas.dsymm(-2.0, M_upper, kv1, beta=1.0, c=R1, lower=0) - mul(self._E, kv1)
             r2[:, 0] += (2.0 * self.gh - h) * mul(self._K, v)
-            JV = h * (J @ lapack.dpotrs(c, 1.5 * R1 + 0.5 * r2)[0])
-            self._stage = (q, v, kv1)
+            JV = h * (Y.T @ (1.5 * R1 + 0.5 * r2))               # J W⁻¹ = Yᵀ (W symmetric)
+            self._stage = (q, v, kv1, Y)
         JV[:, 0] += xdot
         return JV
 
@@ -148,13 +154,13 @@ class HeldPeriod:
             V = V + h * (1.5 * kv1 + 0.5 * kv2)
         return V
 
-    def correction(self, c: np.ndarray, M_upper: np.ndarray, tau0: np.ndarray,
+    def correction(self, M_upper: np.ndarray, J: np.ndarray, tau0: np.ndarray,
                    n0: np.ndarray, sigma0: np.ndarray) -> np.ndarray | None:
-        """q̇⁺(plant) − q̇⁺(frozen) under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G at t_k), rad/s: what
-        the frozen prediction of :meth:`system` misses of the plant's own map at σ₀ (B, C
-        and G moving over the hold). One ROS2 step: its second stage evaluated as the plant
-        does it, ``aba`` at (q_s, q̇_s); several steps: the plant's steps themselves (a
-        private :class:`Plant`, ``steps`` times the cost of a plant step). None for one
+        """J (q̇⁺(plant) − q̇⁺(frozen)) under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G at t_k), m/s:
+        what the frozen prediction of :meth:`system` misses of the plant's own map at σ₀
+        (B, C and G moving over the hold). One ROS2 step: its second stage evaluated as the
+        plant does it, ``aba`` at (q_s, q̇_s); several steps: the plant's steps themselves
+        (a private :class:`Plant`, ``steps`` times the cost of a plant step). None for one
         Euler step, which is exactly linear in τ."""
         if self._stage is None:
             return None
@@ -165,15 +171,15 @@ class HeldPeriod:
                 self._plant.advance(tau0, self.hold)
             except Divergence:
                 return None
-            return self._plant.v - (V[:, 0] + V[:, 1:] @ sigma0)
-        q, v, kv1 = self._stage
+            return J @ (self._plant.v - (V[:, 0] + V[:, 1:] @ sigma0))
+        q, v, kv1, Y = self._stage
         k1 = kv1[:, 0] + kv1[:, 1:] @ sigma0
         qs, vs = q + self.h * (v + self.gh * k1), v + self.h * k1
         arm = self.arm
         f = tau0 - arm.elastic(qs, vs)
         a = pin.aba(arm.model, arm.data, qs, vs, f)                        # leaves data.M
         r = blas.dsymv(1.0, M_upper, a, lower=0) - (f - n0)                # B (a_s − a_frozen)
-        return 0.5 * self.h * lapack.dpotrs(c, r)[0]
+        return (0.5 * self.h) * (Y.T @ r)                                  # J h/2 W⁻¹ r
 
     def target_rate(self, e: np.ndarray, edot: np.ndarray, vd: np.ndarray, ad: np.ndarray,
                     jd: np.ndarray | None) -> np.ndarray:

@@ -5,6 +5,12 @@ plant step for n = 20 (planar) and n = 40 (spatial), each beside its *floor* —
 median time of the bare Pinocchio calls that step needs, measured in the same run — and
 the wall time of the 60-s planar circle offline at 1 kHz.
 
+Exactness (``--steady``): the steady tip error where the target is reachable (median, p95,
+max over the steady window of :mod:`soft_arm_control.core.metrics`) and the convergence
+time of the offline planar circle (60 s), ``spatial_circle_fast`` (60 s) and
+``spatial_circle`` with the paper's gains (150 s: its ideal (26) reaches 10 µm only after
+≈ 100 s), against the targets of "exact end to end".
+
 Tables (``--tables``): the planar circle (27) for every synergy family and the fully
 actuated baseline; the spatial circle (29) for both joint orders with the paper's gains
 and with ``spatial_circle_fast``. Figures are medians over ``--repeat`` timings; numbers
@@ -54,12 +60,16 @@ def speed_rows(experiment: str, repeat: int) -> list[dict]:
     def tick():
         ctrl.command(q, v, xd)
 
+    stage_aba = ctrl.held is not None and ctrl.held.corrects and ctrl.held.steps == 1
+
     def tick_floor_calls():
         pin.forwardKinematics(model, data, q, v, zero)
         pin.updateFramePlacement(model, data, frame)
         pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL_WORLD_ALIGNED)
         pin.nonLinearEffects(model, data, q, v)
         pin.crba(model, data, q)
+        if stage_aba:                              # the held period's ROS2 second stage
+            pin.aba(model, data, q, v, tau)
 
     def step():
         plant.q, plant.v = q.copy(), v.copy()
@@ -91,10 +101,14 @@ def print_speed(repeat: int) -> list[dict]:
     t0, c0 = time.perf_counter(), time.process_time()
     log = run(load('planar_circle'), 60.0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    met = log.metrics()
     rows.append({'what': 'planar circle 60 s offline at 1 kHz', 'wall_s': wall, 'cpu_s': cpu,
-                 'target_s': 8.0, 'rms_error_m': log.metrics()['rms_error_m']})
+                 'target_s': 8.0, 'rms_error_m': met['rms_error_m'],
+                 'steady_error_median_m': met['steady_error_median_m']})
+    steady = met['steady_error_median_m']
     print(f'planar circle, 60 s at 1 kHz offline: {wall:.2f} s wall, {cpu:.2f} s CPU '
-          f'(target ≤ 8 s), RMS {rows[-1]["rms_error_m"]:.4f} m')
+          f'(target ≤ 8 s), RMS {rows[-1]["rms_error_m"]:.4f} m, steady median '
+          + ('—' if steady is None else f'{1e3 * steady:.4f} mm'))
     return rows
 
 
@@ -153,9 +167,40 @@ def print_accuracy(T: float = 0.4, bend: float = 0.05) -> list[dict]:
 
 STEPS = (2e-3, 1e-3, 5e-4)
 
+# (experiment, duration s, steady median target m, steady max target m); None: no target
+STEADY_CASES = (('planar_circle', 60.0, 1e-4, None), ('spatial_circle_fast', 60.0, 3e-4, 1e-3),
+                ('spatial_circle', 150.0, None, None))
+
+
+def print_steady() -> list[dict]:
+    """The steady error where reachable and the convergence time of the offline runs."""
+    print('\noffline steady error where reachable (median / p95 / max over the steady window)')
+    print(f'{"experiment":22s} {"run s":>6s} {"from s":>7s} {"median mm":>10s} {"p95 mm":>8s} '
+          f'{"max mm":>8s} {"t<1cm s":>8s}  target')
+    rows = []
+    for name, duration, med_target, max_target in STEADY_CASES:
+        m = run(load(name), duration).metrics()
+        row = {'experiment': name, 'duration_s': duration, 'median_target_m': med_target,
+               'max_target_m': max_target,
+               **{k: m[k] for k in ('steady_start_s', 'steady_error_median_m',
+                                    'steady_error_p95_m', 'steady_error_max_m',
+                                    'convergence_time_s', 'diverged')}}
+        rows.append(row)
+
+        def mm(v):
+            return '—' if v is None else f'{1e3 * v:.4f}'
+        target = ' '.join(f'{k} ≤ {1e3 * v:g} mm' for k, v in (('median', med_target),
+                                                               ('max', max_target)) if v)
+        start, conv = row['steady_start_s'], row['convergence_time_s']
+        print(f'{name:22s} {duration:6.0f} {"—" if start is None else f"{start:.1f}":>7s} '
+              f'{mm(row["steady_error_median_m"]):>10s} {mm(row["steady_error_p95_m"]):>8s} '
+              f'{mm(row["steady_error_max_m"]):>8s} {"—" if conv is None else f"{conv:.2f}":>8s}'
+              f'  {target or "(paper gains, reported)"}', flush=True)
+    return rows
+
 TABLE_COLUMNS = ('rms_error_m', 'ideal_rms_error_m', 'convergence_time_s',
-                 'max_error_after_convergence_m', 'out_of_reach_fraction', 'max_abs_sigma',
-                 'diverged')
+                 'steady_error_median_m', 'steady_error_max_m', 'out_of_reach_fraction',
+                 'max_abs_sigma', 'diverged')
 
 
 def experiment_rows(duration: float | None) -> list[dict]:
@@ -185,6 +230,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='soft-arm-benchmark', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--tables', action='store_true', help='also run the experiment tables')
+    ap.add_argument('--steady', action='store_true',
+                    help='also print the steady error of the offline circles (≈ 4 min)')
     ap.add_argument('--no-speed', action='store_true', help='skip the speed figures')
     ap.add_argument('--accuracy', action='store_true',
                     help='also print the plant integrators\' error vs step size and energy drift')
@@ -195,6 +242,8 @@ def main(argv=None) -> int:
     out: dict = {}
     if not args.no_speed:
         out['speed'] = print_speed(args.repeat)
+    if args.steady:
+        out['steady'] = print_steady()
     if args.accuracy:
         out['accuracy'] = print_accuracy()
     if args.tables:
