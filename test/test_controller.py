@@ -146,9 +146,9 @@ def test_held_period_prediction_is_the_plant_step(rng):
         t = arm.task_terms(q, v, factorise=False)
         c = ctrl.held.factor(arm.data.M)
         S = ctrl.synergy.matrix(t.J)
-        JV = ctrl.held.system(c, arm.data.M, t.J, q, v, t.xdot, t.nle, S)
-        dx = ctrl.held.correction(arm.data.M, t.J, cmd.tau, t.nle, cmd.sigma)
-        pred = JV[:, 0] + JV[:, 1:] @ cmd.sigma + (0 if dx is None else dx)
+        G = ctrl.held.system(c, arm.data.M, t.J, q, v, t.xdot, t.nle, S)
+        da = ctrl.held.correction(arm.data.M, t.J, cmd.tau, t.nle, cmd.sigma)
+        pred = t.xdot + ctrl.hold * (G[:, 0] + G[:, 1:] @ cmd.sigma + (0 if da is None else da))
         true = t.J @ plant.v
         assert np.abs(pred - true).max() < rtol * np.abs(true - t.xdot).max()
 

@@ -298,6 +298,8 @@ def write_series(log: RunLog, path) -> Path:
 SUMMARY_COLUMNS = (('rms_error_m', 'RMS (m)', '.4f'), ('ideal_rms_error_m', 'ideal RMS (m)', '.4f'),
                    ('rms_deviation_from_ideal_m', 'RMS dev. from ideal (m)', '.4f'),
                    ('convergence_time_s', 't < 1 cm (s)', '.2f'),
+                   ('steady_error_median_m', 'steady median (m)', '.2e'),
+                   ('steady_error_p95_m', 'steady p95 (m)', '.2e'),
                    ('out_of_reach_fraction', 'out of reach', '.3f'),
                    ('duration_s', 'duration (s)', '.1f'), ('synergy', 'synergy', 's'))
 LOOP_COLUMNS = (('latency_median_ms', 'σ latency median (ms)', '.3f'),

@@ -121,6 +121,7 @@ class SynergyController:
         self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
                                 self.Kp, self.Kd) if self.hold > 0 else None)
         self._c = None                                                 # W·B factor of the tick
+        self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
                        **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
 
@@ -132,18 +133,19 @@ class SynergyController:
     # -- the law -------------------------------------------------------------------
     def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
         """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
-        if not math.isfinite(float(A.sum() + b.sum())):        # NaN/inf anywhere
+        if not math.isfinite(A.sum() + b.sum()):               # NaN/inf anywhere
             return np.full(len(b), np.nan), math.inf, 0.0
         U, s, Vt, info = lapack.dgesvd(A)                     # m×m: LAPACK, no wrapper cost
-        smax, smin = s[0], s[-1]
+        sl = s.tolist()
+        smax, smin = sl[0], sl[-1]
         rho = smin / smax if smax > 0 else 0.0
         lam2 = 0.0
         if rho < self.rho0:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
         if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
             return np.full(len(b), np.nan), math.inf, 0.0
-        w = s / (s * s + lam2)
-        self._dls = lambda rhs: Vt.T @ (w * (U.T @ rhs))       # the same solve, another b
+        V, w, Ut = Vt.T, (s / (s * s + lam2) if lam2 else 1.0 / s), U.T
+        self._dls = lambda rhs: V @ (w * (Ut @ rhs))           # the same solve, another b
         sigma = self._dls(b)
         cond = smax / smin if smin > 0 else math.inf
         return sigma, cond, math.sqrt(lam2)
@@ -154,9 +156,8 @@ class SynergyController:
         """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s², and the
         jerk x⃛_d m/s³ if known: it only refines the held-period target, see the module doc)."""
         arm = self.arm
-        zero = np.zeros(arm.m)
-        vd = zero if vd is None else vd
-        ad = zero if ad is None else ad
+        vd = self._zero if vd is None else vd            # read only
+        ad = self._zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
         t = arm.task_terms(q, v, factorise=self.held is None)
         S = self.synergy.matrix(t.J)
@@ -170,14 +171,14 @@ class SynergyController:
             A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
         sigma, cond, lam = self.solve(A, b)
         if self.held is not None and self.held.corrects and self._c is not None:
-            dx = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
-            if dx is not None:                           # same A: reuse its factors
-                sigma = self._dls(b - dx / self.hold)
+            da = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
+            if da is not None:                           # same A: reuse its factors
+                sigma = self._dls(b - da)
         saturated = False
         if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
             sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)
             saturated = True
-        finite = bool(np.all(np.isfinite(sigma)))
+        finite = math.isfinite(sigma.sum())
         if not finite:
             sigma = np.zeros(arm.m)
         return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite)
@@ -189,9 +190,8 @@ class SynergyController:
         if c is None:
             m = self.arm.m
             return np.full((m, m), np.nan), np.full(m, np.nan)
-        JV = held.system(c, M, t.J, q, v, t.xdot, t.nle, S)
-        target = held.target_rate(xd - t.x, vd - t.xdot, vd, ad, jd)
-        return JV[:, 1:] / held.hold, (target - JV[:, 0]) / held.hold - t.Jdot_qdot
+        G = held.system(c, M, t.J, q, v, t.xdot, t.nle, S)
+        return G[:, 1:], held.rhs(xd - t.x, vd - t.xdot, ad, jd, t.Jdot_qdot, G[:, 0])
 
     def projector(self, q: np.ndarray) -> np.ndarray:
         """P_{S,B}(q) = (J B⁻¹ S)⁻¹ J B⁻¹, eq. (19) (for tests and analysis; k×n)."""

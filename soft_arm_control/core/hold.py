@@ -28,6 +28,26 @@ plant's steps) and σ is solved again with the same matrix — one Newton step o
 plant's map, its Jacobian in σ frozen.
 
 The discrete-time target is the exact solution of (26) over the hold: from the tick's
+error e = x_d − x, ė = ẋ_d − ẋ the ideal error rate at t_k + Δ is ė(Δ) = Φ₂₁ e + Φ₂₂ ė,
+Φ = exp([[0, I], [−K_p, −K_d]] Δ), and the target velocity ẋ_d(t_k + Δ) ≈ ẋ_d + Δẍ_d
++ ½Δ²x⃛_d (x⃛_d if the caller has it, else 0). Asking the end-of-hold task velocity to be
+ẋ_d(t_k + Δ) − ė(Δ), i.e. the mean task acceleration over the hold to be that of (26):
+
+    (J P / Δ) σ = ẍ_d + ½Δ x⃛_d + K̃_d ė + K̃_p e − J̇q̇ − J (q̂⁺ − q̇) / Δ,
+
+with the exact discrete gains K̃_p = −Φ₂₁/Δ, K̃_d = (I − Φ₂₂)/Δ. As Δ → 0, K̃ → K,
+J P / Δ → J B⁻¹ S and J (q̂⁺ − q̇)/Δ → −J B⁻¹(n₀ + Kq + Dq̇): the continuous law
+(20)/(25) is the limit, and condition (12) is checked on J P / Δ.
+
+Frozen B and C q̇ + G are not the plant's map: over a 1-ms hold gravity and inertia move
+with q enough to leave ≈ 1 % of the task acceleration unpredicted (≈ 1 mm of steady
+error on the spatial circle). So after the first solve, σ₀, the free motion is corrected
+by what the plant's own map does at σ₀ (:meth:`HeldPeriod.correction`; one ROS2 step:
+its second stage with ``aba`` at the stage point, as the plant; several steps: the
+plant's steps) and σ is solved again with the same matrix — one Newton step on the
+plant's map, its Jacobian in σ frozen.
+
+The discrete-time target is the exact solution of (26) over the hold: from the tick's
 error e = x_d − x, ė = ẋ_d − ẋ, the ideal error rate at t_k + Δ is
 ė(Δ) = Φ₂₁ e + Φ₂₂ ė with Φ = exp([[0, I], [−K_p, −K_d]] Δ), and the target velocity
 ẋ_d(t_k + Δ) ≈ ẋ_d + Δ ẍ_d + ½ Δ² x⃛_d (x⃛_d if the caller has it, else 0). σ solves
@@ -72,16 +92,23 @@ class HeldPeriod:
         gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
         self.gh = gh
         self._shift = gh * gh * arm.K + gh * arm.D                  # W·B − B
+        self._scale = step_s / hold_s
         diag = not (np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or
                     np.count_nonzero(arm.D - np.diag(np.diag(arm.D))))
         # K, D as vectors (diagonal: elementwise, the usual case) or matrices
         self._K, self._D = ((np.diag(arm.K).copy(), np.diag(arm.D).copy()) if diag
                             else (arm.K, arm.D))
         self._KDg = self._D + gh * self._K                           # D + γhK
-        self._E = step_s * self._D + 2.0 * gh * (step_s - gh) * self._K   # see system()
+        E = step_s * self._D + 2.0 * gh * (step_s - gh) * self._K     # see system()
+        self._diag = diag
+        self._E2 = 0.5 * E[:, None] if diag else 0.5 * E
+        self._c2K = 0.5 * (2.0 * gh - step_s) * self._K
+        k = arm.m                                                    # k = m synergy inputs
+        self._R = np.zeros((arm.n, 1 + 2 * k if method == 'ros2' else 1 + k), order='F')
         m = arm.m
         Phi = expm(np.block([[np.zeros((m, m)), np.eye(m)], [-Kp, -Kd]]) * hold_s)
-        self.Phi21, self.Phi22 = Phi[m:, :m].copy(), Phi[m:, m:].copy()
+        self.Kp_hold = -Phi[m:, :m] / hold_s                      # K̃_p, 1/s²
+        self.Kd_hold = (np.eye(m) - Phi[m:, m:]) / hold_s         # K̃_d, 1/s
 
     @staticmethod
     def _mul(A: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -98,8 +125,9 @@ class HeldPeriod:
 
     def system(self, c: np.ndarray, M_upper: np.ndarray, J: np.ndarray, q: np.ndarray,
                v: np.ndarray, xdot: np.ndarray, n0: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """J q̇⁺ at the end of the hold, m×(1 + k): column 0 for σ = 0 (the free motion
-        under −n₀), column 1 + j the sensitivity to σ_j (column j of S), m/s per unit σ.
+        """G = (J q̇⁺ − [ẋ, 0]) / Δ, m×(1 + k): the mean of J q̈ over the hold; column 0 for
+        σ = 0 (the free motion under −n₀, m/s²), column 1 + j per unit σ_j (column j of S):
+        the matrix J P/Δ of the module doc.
 
         ``c`` from :meth:`factor`; q (rad), q̇ (rad/s), ẋ = J q̇ (m/s), n₀ = C q̇ + G (N·m).
         One step: closed form (one stage for Euler; ROS2's two stages folded into
@@ -110,25 +138,25 @@ class HeldPeriod:
         if self.steps > 1:
             V = self._loop(c, M_upper, q, v, n0, S)
             self._stage = (q, v, V)
-            return J @ V
-        k = S.shape[1]
+            G = J @ V
+            G[:, 0] -= xdot
+            return G / self.hold
+        k, R = S.shape[1], self._R                      # R: (r₁ free, S, Jᵀ), Fortran order
+        R[:, 0] = -(n0 + mul(self._K, q) + mul(self._KDg, v))
+        R[:, 1:1 + k] = S
         if self.method == 'euler':
-            R1 = np.empty((len(q), 1 + k), order='F')
-        else:                                      # and Jᵀ: Y = W⁻¹Jᵀ in the same solve
-            R1 = np.empty((len(q), 1 + k + J.shape[0]), order='F')
-            R1[:, 1 + k:] = J.T
-        R1[:, 0] = -n0 - mul(self._K, q) - mul(self._KDg, v)
-        R1[:, 1:1 + k] = S
-        X = lapack.dpotrs(c, R1)[0]
-        if self.method == 'euler':
-            JV = h * (J @ X)
-        else:
-            kv1, Y, R1 = X[:, :1 + k], X[:, 1 + k:], R1[:, :1 + k]
-            r2 = blas.dsymm(-2.0, M_upper, kv1, beta=1.0, c=R1, lower=0) - mul(self._E, kv1)
-            r2[:, 0] += (2.0 * self.gh - h) * mul(self._K, v)
-            JV = h * (Y.T @ (1.5 * R1 + 0.5 * r2))               # J W⁻¹ = Yᵀ (W symmetric)
-            self._stage = (q, v, kv1, Y)
-        JV[:, 0] += xdot
+            JV = J @ lapack.dpotrs(c, R)[0]
+        else:                                              # Y = W⁻¹Jᵀ in the same solve
+            R[:, 1 + k:] = J.T
+            X = lapack.dpotrs(c, R)[0]
+            kv1 = X[:, :1 + k]
+            Z = blas.dsymm(-1.0, M_upper, kv1, beta=2.0, c=R[:, :1 + k], lower=0)
+            Z -= self._E2 * kv1 if self._diag else self._E2 @ kv1
+            Z[:, 0] += mul(self._c2K, v)                   # Z = 1.5 r₁ + 0.5 r₂
+            Y = X[:, 1 + k:]
+            JV = Y.T @ Z                                   # J W⁻¹ = Yᵀ (W symmetric)
+            self._stage = (q + h * v, v, kv1, Y)
+        JV *= self._scale                                  # h/Δ
         return JV
 
     def _loop(self, c, M_upper, q, v, n0, S) -> np.ndarray:
@@ -156,7 +184,7 @@ class HeldPeriod:
 
     def correction(self, M_upper: np.ndarray, J: np.ndarray, tau0: np.ndarray,
                    n0: np.ndarray, sigma0: np.ndarray) -> np.ndarray | None:
-        """J (q̇⁺(plant) − q̇⁺(frozen)) under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G at t_k), m/s:
+        """J (q̇⁺(plant) − q̇⁺(frozen)) / Δ under τ₀ = Sσ₀ (N·m; n₀ = C q̇ + G at t_k), m/s²:
         what the frozen prediction of :meth:`system` misses of the plant's own map at σ₀
         (B, C and G moving over the hold). One ROS2 step: its second stage evaluated as the
         plant does it, ``aba`` at (q_s, q̇_s); several steps: the plant's steps themselves
@@ -171,22 +199,25 @@ class HeldPeriod:
                 self._plant.advance(tau0, self.hold)
             except Divergence:
                 return None
-            return J @ (self._plant.v - (V[:, 0] + V[:, 1:] @ sigma0))
-        q, v, kv1, Y = self._stage
-        k1 = kv1[:, 0] + kv1[:, 1:] @ sigma0
-        qs, vs = q + self.h * (v + self.gh * k1), v + self.h * k1
-        arm = self.arm
+            return J @ (self._plant.v - (V[:, 0] + V[:, 1:] @ sigma0)) / self.hold
+        qhv, v, kv1, Y = self._stage                     # q + h q̇, q̇, k₁ columns, W⁻¹Jᵀ
+        k1 = kv1[:, 1:] @ sigma0
+        k1 += kv1[:, 0]
+        h, arm = self.h, self.arm
+        qs, vs = qhv + (h * self.gh) * k1, v + h * k1
         f = tau0 - arm.elastic(qs, vs)
         a = pin.aba(arm.model, arm.data, qs, vs, f)                        # leaves data.M
-        r = blas.dsymv(1.0, M_upper, a, lower=0) - (f - n0)                # B (a_s − a_frozen)
-        return (0.5 * self.h) * (Y.T @ r)                                  # J h/2 W⁻¹ r
+        r = blas.dsymv(1.0, M_upper, a, beta=-1.0, y=f - n0, lower=0)     # B(a_s − a_frozen)
+        return Y.T @ ((0.5 * h / self.hold) * r)                            # J h/2 W⁻¹ r / Δ
 
-    def target_rate(self, e: np.ndarray, edot: np.ndarray, vd: np.ndarray, ad: np.ndarray,
-                    jd: np.ndarray | None) -> np.ndarray:
-        """ẋ at t_k + Δ on the ideal loop (26): ẋ_d(t_k + Δ) − ė(Δ), m/s."""
-        D = self.hold
-        v_end = vd + D * ad if jd is None else vd + D * ad + 0.5 * D * D * jd
-        return v_end - self.Phi21 @ e - self.Phi22 @ edot
+    def rhs(self, e: np.ndarray, edot: np.ndarray, ad: np.ndarray, jd: np.ndarray | None,
+            jdot_qdot: np.ndarray, G0: np.ndarray) -> np.ndarray:
+        """The right-hand side of (J P/Δ) σ = …, m/s²: the mean task acceleration of (26)
+        over the hold minus what the free motion brings, ẍ_d + ½Δx⃛_d + K̃_d ė + K̃_p e
+        − J̇q̇ − G₀ with the exact discrete gains K̃_p = −Φ₂₁/Δ, K̃_d = (I − Φ₂₂)/Δ (→ K_p,
+        K_d as Δ → 0)."""
+        b = ad + self.Kd_hold @ edot + self.Kp_hold @ e - jdot_qdot - G0
+        return b if jd is None else b + (0.5 * self.hold) * jd
 
 
 def check_hold(hold_s: float, publish_rate_hz: float) -> float:

@@ -95,8 +95,9 @@ def reachable_mask(t: np.ndarray, xd: np.ndarray, radius_m: float,
     out = np.flatnonzero(np.linalg.norm(xd, axis=1) > radius_m)
     ok = np.ones(len(t), dtype=bool)
     if out.size and margin_s > 0:
-        lo = np.searchsorted(t, t[out] - margin_s, side='left')
-        hi = np.searchsorted(t, t[out] + margin_s, side='right')
+        eps = 1e-6                                      # s: stamps rounded differently
+        lo = np.searchsorted(t, t[out] - margin_s - eps, side='left')
+        hi = np.searchsorted(t, t[out] + margin_s + eps, side='right')
         cover = np.zeros(len(t) + 1, dtype=int)        # interval union by difference array
         np.add.at(cover, lo, 1)
         np.add.at(cover, hi, -1)
@@ -118,11 +119,11 @@ def settled_mask(ideal_norm: np.ndarray, jumps: np.ndarray | None, tol: float) -
 
 
 def convergence_index(err: np.ndarray, reachable: np.ndarray, tol: float) -> int | None:
-    """First index after which err < ``tol`` at every reachable sample (None: never)."""
+    """First index after which err < ``tol`` at every reachable sample, of which there
+    must be one at least (None: never)."""
     bad = np.flatnonzero((err >= tol) & reachable)
-    if bad.size == 0:
-        return 0
-    return int(bad[-1]) + 1 if bad[-1] + 1 < len(err) else None
+    k = int(bad[-1]) + 1 if bad.size else 0
+    return k if reachable[k:].any() else None
 
 
 def tracking_metrics(t: np.ndarray, x: np.ndarray, xd: np.ndarray, edot0: np.ndarray,
