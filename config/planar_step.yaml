@@ -29,6 +29,7 @@ controller:
       sigma_max: 0.0            # |sigma_i| limit; 0: none
     sampling:
       hold_s: -1.0              # s, sigma is held (zero-order hold) for this period, predicted; -1: the control period 1/sim.publish_rate_hz; 0: continuous law
+      correct: false            # plant-map correction of the prediction (one more aba per tick); the planar arm is exact enough without
 trajectory:
   ros__parameters:
     trajectory:

@@ -68,6 +68,8 @@ CONTROL_PARAMS = [
     Param('sampling.hold_s', -1.0, 'zero-order-hold period Δ of σ, s, predicted as in the '
           'module doc; -1: the control period 1/sim.publish_rate_hz; 0: the continuous law',
           lo=-1.0, hi=1.0),
+    Param('sampling.correct', True, 'correct the frozen held-period prediction by the plant\'s '
+          'own map at the first σ (one more aba and DLS solve per tick)'),
 ]
 
 # The plant timing the held-period prediction needs (the simulator's own specs).
@@ -119,7 +121,8 @@ class SynergyController:
         sim = resolve(SIM_PARAMS, params)
         self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
         self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
-                                self.Kp, self.Kd) if self.hold > 0 else None)
+                                self.Kp, self.Kd, p['sampling.correct'])
+                     if self.hold > 0 else None)
         self._c = None                                                 # W·B factor of the tick
         self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),

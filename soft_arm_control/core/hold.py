@@ -73,20 +73,21 @@ from soft_arm_sim.core.params import ConfigError
 
 class HeldPeriod:
     """Prediction of one hold of Δ = ``hold_s`` s: ``steps`` plant steps of ``step_s`` s
-    with ``method`` ('ros2' or 'euler'), gains K_p, K_d of (26) (m×m, 1/s², 1/s)."""
+    with ``method`` ('ros2' or 'euler'), gains K_p, K_d of (26) (m×m, 1/s², 1/s);
+    ``correct``: :meth:`correction` is to be applied."""
 
     def __init__(self, arm: ArmModel, hold_s: float, step_s: float, method: str,
-                 Kp: np.ndarray, Kd: np.ndarray):
+                 Kp: np.ndarray, Kd: np.ndarray, correct: bool = True):
         steps = int(round(hold_s / step_s))
         if steps < 1 or abs(steps * step_s - hold_s) > 1e-9 * max(hold_s, 1e-3):
             raise ConfigError(f'sampling.hold_s = {hold_s!r} s must be a whole number (≥ 1) '
                               f'of plant steps sim.step_s = {step_s!r} s')
         self.arm, self.hold, self.h, self.steps, self.method = arm, hold_s, step_s, steps, method
         # see :meth:`correction`: Euler's one step is exactly linear in τ
-        self.corrects = not (method == 'euler' and steps == 1)
+        self.corrects = correct and not (method == 'euler' and steps == 1)
         self._stage = None
         self._plant = None
-        if steps > 1:                                            # the plant itself, own data
+        if steps > 1 and self.corrects:                                            # the plant itself, own data
             self._plant = Plant(ArmModel(arm.params), {'sim.step_s': step_s,
                                                       'sim.integrator': method})
         gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
