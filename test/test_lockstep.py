@@ -33,7 +33,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
         sigmas = h.collect(Float64MultiArray, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         h.add(ControllerNode, sync_target=True)
-        h.add(TrajectoryNode, sync_to_state=True, **(trajectory or {}))
+        h.add(TrajectoryNode, **{'sync_topic': topics.JOINT_STATES, **(trajectory or {})})
         on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
         sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states,
                     wait_for_subscribers=3 - on_clock,     # probe, controller (, trajectory)
@@ -74,12 +74,14 @@ def test_lockstep_equals_offline_runner(ros_domain, offline):
 
 def test_lockstep_on_sampled_targets_equals_offline_runner(ros_domain, offline):
     """Targets sampled every 10 ms, the trajectory driven by /clock, as in
-    soft-arm-launch: the offline runner carries the samples to the states with the same
-    arithmetic; and the sampling really changes σ (near the singular start)."""
+    soft-arm-launch: the offline runner interpolates the samples with the same arithmetic
+    (equal to rounding), and the quintic Hermite target at each state equals the target
+    evaluated there: the run equals the one with a target at every state."""
     sampled = run({**load('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
     got = lockstep_run(N_STATES, CLOCK)
     check_equal(got, sampled)
-    assert np.max(np.abs(got[0] - offline.sigma)) > 1e-9
+    check_equal(got, offline)
+    assert np.max(np.abs(sampled.x - offline.x)) < 1e-9               # m
 
 
 def test_lockstep_is_deterministic(ros_domain):
