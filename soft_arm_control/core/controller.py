@@ -26,8 +26,10 @@ instantaneous law moves the spatial tip centimetres off (26). With a hold Δ > 0
 (``sampling.hold_s``; −1, the default: the control period 1/``sim.publish_rate_hz``) the
 controller predicts the held period with the plant's own step map and solves for the σ
 whose mean task acceleration over the hold equals that of the ideal loop (26) over the
-same hold (:mod:`soft_arm_control.core.hold`). ``sampling.hold_s = 0`` gives the paper's
-continuous law unchanged.
+same hold (:mod:`soft_arm_control.core.hold`); ``sampling.correct`` adds the Newton step
+on the plant's own map there (gravity and inertia moving over the hold). With x⃛_d passed
+(``jd``) the target over the hold is exact to O(Δ²). ``sampling.hold_s = 0`` gives the
+paper's continuous law unchanged.
 
 Reach. (27) leaves the 1 m arm's reach for ≈ 15 % of every period, where exact tracking
 is impossible. The target's distance r from the base is saturated smoothly, r ↦ φ(r)
