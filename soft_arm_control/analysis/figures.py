@@ -26,8 +26,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 
 from soft_arm_sim.core.arm_model import ArmModel  # noqa: E402
 
-from soft_arm_control.core.metrics import (CONVERGENCE_TOL_M, error_norms, ideal_error,  # noqa: E402
-                                           reachable_mask, target_jumps, tracking_metrics)
+from soft_arm_control.core.metrics import (  # noqa: E402
+    CONVERGENCE_TOL_M, error_norms, ideal_error, reachable_mask, target_jumps, tracking_metrics)
 from soft_arm_control.core.runlog import RunLog  # noqa: E402
 
 MAX_PLOT_POINTS = 6000      # time series are decimated to at most this many samples

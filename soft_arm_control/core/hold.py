@@ -87,7 +87,7 @@ class HeldPeriod:
         self.corrects = correct and not (method == 'euler' and steps == 1)
         self._stage = None
         self._plant = None
-        if steps > 1 and self.corrects:                                            # the plant itself, own data
+        if steps > 1 and self.corrects:                          # the plant itself, own data
             self._plant = Plant(ArmModel(arm.params), {'sim.step_s': step_s,
                                                       'sim.integrator': method})
         gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
