@@ -109,10 +109,13 @@ def test_layered_files_give_every_node_what_it_had_before(name):
     files = experiment_files(name)
     assert [f.name for f in files][:1] == ['defaults.yaml'] and files[-1].stem == name
     rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz')}
+    # since: the hold derived from the control period (-1), the plant-map correction
+    since = {'controller': {'sampling.hold_s': -1.0,
+                            'sampling.correct': name.startswith('spatial')}}
     for node, expected in before.items():
         got = load_param_files(files, node)
         assert got.pop('base_files') == [f.name for f in files[:-1]]
-        assert got == {**expected, **rates}, node
+        assert got == {**expected, **rates, **since.get(node, {})}, node
 
 
 def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():
