@@ -28,6 +28,20 @@ def bag(offline, tmp_path_factory):
                                  segment_s=0.5)
 
 
+def raw_topics(bag) -> dict:
+    """Per topic: ``raw`` CDR list and ``type``, as recorded."""
+    got: dict = {}
+    for topic, msgtype, _, raw in bagio.iter_raw(bag):
+        got.setdefault(topic, {'type': msgtype, 'raw': []})['raw'].append(raw)
+    return got
+
+
+def columns(bag, params):
+    from soft_arm_sim.core.arm_model import ArmModel
+    arm = ArmModel(params)
+    return analyze.read_bag(bag, list(arm.joint_names), arm.m)[0]
+
+
 def _same_metrics(a: dict, b: dict, rel=1e-6):
     for key, va in a.items():
         vb = b[key]
@@ -38,7 +52,7 @@ def _same_metrics(a: dict, b: dict, rel=1e-6):
 
 
 def test_bulk_decoder_matches_rosbags(bag):
-    data = analyze.read_bag(bag)
+    data = raw_topics(bag)
     for topic in (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.SIGMA):
         raws, msgtype = data[topic]['raw'], data[topic]['type']
         assert msgtype == T.TYPES[topic] and len(raws) == 2000
@@ -61,7 +75,7 @@ def test_bulk_decoder_matches_rosbags(bag):
 def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
     """controller/tick comes in batches (rows × fields, the last batch shorter): the rows
     concatenate, in order, to one per σ; equal to rosbags' decoding."""
-    raws = analyze.read_bag(bag)[T.TICK]['raw']
+    raws = raw_topics(bag)[T.TICK]['raw']
     w = len(T.TICK_FIELDS) + 2 + 2                  # fields, target used, σ
     assert len(raws) == 200
     rows = multiarray_rows(raws, w)
@@ -77,9 +91,8 @@ def test_tick_batches_decode_to_one_row_per_sigma(bag, offline):
 def test_a_lost_sigma_message_shifts_nothing(offline, bag):
     """σ is matched to its tick row by value: without the first sigma message only state 0
     counts as not answered in time; σ itself comes from the rows, equal to offline."""
-    data = analyze.read_bag(bag)
-    data[T.SIGMA] = {**data[T.SIGMA], 'raw': data[T.SIGMA]['raw'][1:],
-                     'log_ns': data[T.SIGMA]['log_ns'][1:]}
+    data = columns(bag, offline.params)
+    data[T.SIGMA] = {k: v[1:] for k, v in data[T.SIGMA].items()}
     log, loop = analyze.bag_to_runlog(bag, offline.params, data)
     assert loop['missed_cycles'] == 1 and loop['states_answered'] == 2000
     np.testing.assert_array_equal(log.sigma, offline.sigma)
@@ -109,10 +122,16 @@ def test_sigma_with_stamp_labels_decodes_in_bulk():
                                    data=np.array([s * 1e-9, -1.0])), ty) for s in stamps]
     np.testing.assert_array_equal(decode_many(raws, ty)['data'][:, 0],
                                   np.array(stamps) * 1e-9)
+    from soft_arm_sim.io.cdr import decode_groups
+    groups = decode_groups(raws + [bagio.serialize(ts[ty](layout=Layout(dim=[Dim(
+        label='sigma', size=2, stride=2)], data_offset=0), data=np.zeros(2)), ty)], ty)
+    got = np.concatenate([g['label_stamp_ns'] for g in groups])[
+        np.argsort(np.concatenate([g['idx'] for g in groups]))]
+    np.testing.assert_array_equal(got, stamps + [-1])          # a plain label: no stamp
 
 
 def test_decoder_rejects_mixed_structure(bag):
-    raws = analyze.read_bag(bag)[T.TIP]['raw'][:3]
+    raws = raw_topics(bag)[T.TIP]['raw'][:3]
     other = bytearray(raws[1])
     other[16] ^= 0x20          # a letter of frame_id 'base' changes case: same length
     with pytest.raises(ValueError, match='different structure'):
@@ -123,9 +142,10 @@ def test_bag_metrics_equal_offline_metrics(offline, bag):
     log, met = analyze.analyze_bag(bag)
     assert len(log) == len(offline) == 2000
     np.testing.assert_allclose(log.t, offline.t, atol=1e-9)
-    for name in ('q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond'):
+    for name in ('q', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond'):
         np.testing.assert_allclose(getattr(log, name), getattr(offline, name), rtol=0,
                                    atol=1e-12, err_msg=name)
+    np.testing.assert_array_equal(log.v, offline.v[:1])     # q̇ of the first state only
     _same_metrics(offline.metrics(), met)
     loop = met['loop']
     # runlog_to_bag logs σ 210 µs after its state: the latency the recorder sees
@@ -184,7 +204,7 @@ def test_cli_two_bags(offline, bag, tmp_path):
 
 def test_tip_fallback_and_no_target(offline, tmp_path):
     """Without tip and target topics: x from forward kinematics, target = the first tip."""
-    full = analyze.read_bag(analyze.runlog_to_bag(offline, tmp_path / 'b'))
+    full = columns(analyze.runlog_to_bag(offline, tmp_path / 'b'), offline.params)
     data = {t: d for t, d in full.items() if t not in (T.TIP, T.TARGET, T.TARGET_VELOCITY)}
     log, _ = analyze.bag_to_runlog(tmp_path / 'b', offline.params, data)
     np.testing.assert_allclose(log.x[::200], offline.x[::200], atol=1e-12)
@@ -248,3 +268,92 @@ def test_targets_at_a_lower_rate_are_carried_to_each_state():
     held, _ = target_at_states(msgs(0), None, None, ts + 5, stamps, stamps + 7,
                                np.array([1.0, 0.0]), 2, 0.05)
     assert np.abs(held - exact).max() > 1e-3                  # without feed-forward: held
+
+
+def _rewrite(bag, path, extra=(), drop=lambda topic, i: False):
+    """A copy of ``bag`` without the messages ``drop`` names and with ``extra``
+    ``(topic, log_ns, raw)`` added (log-time order), as one segment."""
+    msgs = []
+    seen: dict = {}
+    for topic, _, log_ns, raw in bagio.iter_raw(bag):
+        i = seen[topic] = seen.get(topic, -1) + 1
+        if not drop(topic, i):
+            msgs.append((log_ns, topic, bytes(raw)))
+    msgs += [(t, topic, raw) for topic, t, raw in extra]
+    msgs.sort(key=lambda m: m[0])
+    meta = bagio.read_metadata(bag)
+    with bagio.SegmentedBagWriter(path, topics={t: T.TYPES[t] for t in {m[1] for m in msgs}},
+                                  metadata=meta, segment_s=1e9) as w:
+        for log_ns, topic, raw in msgs:
+            w.write(topic, log_ns, raw)
+    return path
+
+
+def _odd_messages(log_ns: int) -> list:
+    """Hostile but honest traffic: a target in frame 'world', a σ of 3 values, joint
+    states of another arm (other names; the right names but 3 joints), bytes that do not
+    parse, a /diagnostics that is not one."""
+    ts = bagio.typestore().types
+    hdr = lambda frame: ts['std_msgs/msg/Header'](   # noqa: E731
+        stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=5_000_000), frame_id=frame)
+    point = ts['geometry_msgs/msg/Point'](0.1, 0.2, 0.0)
+    dim = ts['std_msgs/msg/MultiArrayDimension'](label=T.sigma_label(5_000_000), size=3,
+                                                  stride=3)
+    sigma3 = ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
+        dim=[dim], data_offset=0), data=np.array([1e12, 1.0, 2.0]))
+    js = lambda names: ts[T.TYPES[T.JOINT_STATES]](   # noqa: E731
+        header=hdr('base'), name=names, position=np.full(len(names), 1e6),
+        velocity=np.zeros(len(names)), effort=np.zeros(len(names)))
+    msgs = [(T.TARGET, ts[T.TYPES[T.TARGET]](header=hdr('world'), point=point)),
+            (T.SIGMA, sigma3),
+            (T.JOINT_STATES, js([f'other_{i}' for i in range(20)])),
+            (T.JOINT_STATES, js(['joint_0', 'joint_1', 'joint_2']))]
+    out = [(topic, log_ns + i, bagio.serialize(msg, T.TYPES[topic]))
+           for i, (topic, msg) in enumerate(msgs)]
+    out += [(T.TIP, log_ns + 10, b'\x00\x01\x00\x00\x07'),             # cut short
+            (T.DIAGNOSTICS, log_ns + 11, b'\x00\x01\x00\x00' + bytes(3))]
+    return out
+
+
+def test_odd_traffic_is_skipped_and_counted(offline, bag, tmp_path):
+    from soft_arm_control.analysis.runlog_bag import LOG_EPOCH_NS
+    path = _rewrite(bag, tmp_path / 'odd', _odd_messages(LOG_EPOCH_NS + 5_000_000))
+    log, met = analyze.analyze_bag(path)
+    assert len(log) == 2000
+    np.testing.assert_allclose(log.x, offline.x, atol=1e-12)
+    _same_metrics(offline.metrics(), {k: met[k] for k in offline.metrics()})
+    skipped = met['loop']['skipped']
+    assert skipped[T.TARGET] == {'frame': 1} and skipped[T.SIGMA] == {'length': 1}
+    assert skipped[T.JOINT_STATES] == {'joint_names': 2}       # other names; 3 of 20
+    assert skipped[T.TIP] == {'unparseable': 1}
+    assert skipped[T.DIAGNOSTICS] == {'unparseable': 1}
+    assert met['loop']['skipped_total'] == 6
+
+
+def test_lost_states_and_targets_are_counted(offline, bag, tmp_path):
+    """States 100…149 and the 20 targets from 500 on missing from the bag: counted from
+    the stamps (one gap each), the rest analysed."""
+    path = _rewrite(bag, tmp_path / 'lossy', drop=lambda topic, i:
+                    (topic == T.JOINT_STATES and 100 <= i < 150) or
+                    (topic == T.TARGET and 500 <= i < 520))
+    log, met = analyze.analyze_bag(path)
+    lost = met['loop']['lost']
+    assert len(log) == 1950 and lost['states'] == 50 and lost['state_gaps'] == 1
+    assert lost['longest_state_gap_s'] == pytest.approx(0.05)
+    assert lost['targets'] == 20
+    assert lost['sigma_unanswered_states'] == 0      # the tick rows of lost states match none
+
+
+@pytest.mark.parametrize('fraction', [0.1, 0.5, 0.9])
+def test_truncated_first_segment_is_skipped(bag, tmp_path, fraction):
+    import shutil
+    cut = tmp_path / 'cut0'
+    shutil.copytree(bag, cut)
+    first = cut / 'planar2_0.mcap'
+    first.write_bytes(first.read_bytes()[:int(first.stat().st_size * fraction)])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        log, met = analyze.analyze_bag(cut)
+    assert any(first.name in str(w.message) for w in caught)
+    assert 1400 <= len(log) <= 1600 and log.t[0] >= 0.45
+    assert np.isfinite(met['rms_error_m'])

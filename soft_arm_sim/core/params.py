@@ -95,9 +95,10 @@ def check_value(spec: Param, value: Any) -> Any:
         if isinstance(spec.length, int) and len(value) != spec.length or \
                 isinstance(spec.length, tuple) and len(value) not in spec.length:
             raise ConfigError(f'{key} has {len(value)} elements: must have {spec.length}')
-        if spec.default and isinstance(spec.default[0], str):
-            if not all(isinstance(v, str) for v in value):
-                raise ConfigError(f'{key}: expected a list of strings, got {value!r}')
+        if spec.default and isinstance(list(spec.default)[0], str):     # a list of strings
+            bad = [v for v in value if not isinstance(v, str)]
+            if bad:
+                raise ConfigError(f'{key}: expected a list of strings, got {bad[0]!r}')
             return list(value)
         return [_check_number(spec, v, f'{key}[{i}]') for i, v in enumerate(value)]
     x = _check_number(spec, value, key)
@@ -164,17 +165,72 @@ def find_config(name: str | os.PathLike, folder: str | os.PathLike | None = None
     raise ConfigError(f'config file {name!s} not found (looked in {folder})')
 
 
+class ParamFileLoader(yaml.SafeLoader):
+    """YAML's safe loader, reading the ``!!python/tuple`` sequences that launch_ros writes
+    into the parameter files it generates as lists (rcl reads them so too)."""
+
+
+ParamFileLoader.add_constructor('tag:yaml.org,2002:python/tuple',
+                                lambda loader, node: loader.construct_sequence(node))
+
+
+#: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
+#: and ``experiment`` (the offline runner's own keys); see :func:`check_sections`.
+NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'trajectory', 'recorder',
+                 'player')
+
+
+def _yaml(text, where: str, loader=yaml.SafeLoader) -> Any:
+    """``yaml.load(text, loader)`` (safe); a syntax error is one ConfigError line naming
+    ``where`` and the line / column of the problem."""
+    try:
+        return yaml.load(text, Loader=loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ConfigError(f'{where}: malformed YAML{at}: {problem}') from None
+
+
 def read_param_file(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """``{section: {dotted_key: value}}`` of one ROS parameter file; ``section`` is the
-    file's node-name key without its leading ``/`` (``**``, ``**/controller``, …)."""
-    with open(path, encoding='utf-8') as fh:
-        tree = yaml.safe_load(fh) or {}
+    file's node-name key without its leading ``/`` (``**``, ``**/controller``, …).
+
+    ConfigError (one line naming the file and the key) for malformed YAML, or a file that
+    is not a mapping of node sections holding ``ros__parameters``. Sections for any node
+    name are read (a renamed node); :func:`check_sections` refuses names that are no node
+    of the stack."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            tree = _yaml(fh, str(path), ParamFileLoader) or {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'{path}: cannot read the parameter file ({exc})') from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f'{path}: not a ROS parameter file (a mapping of node names to '
+                          f'ros__parameters), got a {type(tree).__name__}')
     out = {}
     for node, section in tree.items():
+        name = str(node).lstrip('/')
         if not isinstance(section, dict) or 'ros__parameters' not in section:
             raise ConfigError(f'{path}: top-level key {node!r} must hold ros__parameters')
-        out[str(node).lstrip('/')] = flatten(section['ros__parameters'] or {})
+        params = section['ros__parameters'] or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
+        out[name] = flatten(params)
     return out
+
+
+def check_sections(paths: Sequence[str | os.PathLike],
+                   known: Sequence[str] = NODE_SECTIONS) -> None:
+    """ConfigError (one line naming the file and the section) for a section of ``paths``
+    that addresses no node of ``known`` (a typo such as ``simulatr:`` is otherwise
+    silently ignored): the node name is the section's last component (``/**/controller``,
+    ``/arm1/simulator``)."""
+    for path in paths:
+        for section in read_param_file(path):
+            if section.rsplit('/', 1)[-1] not in known:
+                raise ConfigError(f'{path}: unknown top-level key {section!r}: no node of the '
+                                  'stack (' + ', '.join(known) + ')')
 
 
 def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:
@@ -217,7 +273,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         key, sep, value = item.partition('=')
         if not sep or not key:
             raise ConfigError(f'--set {item!r}: expected key=value')
-        out[key.strip()] = yaml.safe_load(value)
+        out[key.strip()] = _yaml(value, f'--set {key.strip()}')
     return out
 
 
