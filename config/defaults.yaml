@@ -9,13 +9,13 @@
 # a node's section, in every file alike.
 /**:
   ros__parameters:
-    sim:                        # every node: the simulator runs them, the others derive the control period
+    sim:                        # every node: the simulator runs them, the controller predicts the held period with them
       step_s: 0.001             # s, plant step
       publish_rate_hz: 1000.0   # Hz, joint_states rate = control rate (one sigma per state)
+      integrator: ros2          # ros2 (2nd order, L-stable) | euler (linearly implicit, 1st order)
 /**/simulator:
   ros__parameters:
     sim:
-      integrator: ros2          # ros2 (2nd order, L-stable) | euler (linearly implicit, 1st order)
       initial_q: [0.0]          # rad: straight rest pose (a kinematic singularity of the tip)
 /**/controller:
   ros__parameters:

@@ -187,3 +187,15 @@ def test_reach_saturation_is_c2_and_flags(rng):
         assert np.allclose((xp[1] - xm[1]) / (2 * eps), ac, atol=1e-5)
     x = np.array([0.5, 0.3])
     assert saturate_radius(x, x, x, R, w)[3] is False
+
+
+def test_targets_near_the_base_are_pushed_out_and_flagged():
+    from soft_arm_control.studies.experiment import load
+    from soft_arm_sim.core.arm_model import ArmModel
+    params = load('planar_circle')
+    ctrl = SynergyController(ArmModel(params), params)
+    for xd in (np.zeros(2), np.array([0.01, -0.02])):
+        xc, vc, ac, flagged = ctrl.clamp(xd, np.ones(2), np.ones(2))
+        assert flagged and np.isclose(np.linalg.norm(xc), 0.1) and not vc.any() and not ac.any()
+    xd = np.array([0.3, 0.4])
+    assert ctrl.clamp(xd, np.ones(2), np.ones(2))[3] is False

@@ -68,4 +68,4 @@ def test_hostile_traffic_changes_nothing_that_matters(tmp_path, ros_domain):
     assert not metrics['diverged']
     err = np.linalg.norm(log.x - log.xd, axis=1)
     assert np.all(np.isfinite(err)) and err[-1] < err[0]            # still converging
-    assert 'dropped message' in out                                  # refusals were logged
+    assert metrics['loop']['skipped_total'] > 0       # the hostile traffic was there (the bag)

@@ -104,11 +104,13 @@ def test_shipped_files_give_a_namespaced_node_its_sections(name):
 @pytest.mark.parametrize('name', EXPERIMENTS)
 def test_layered_files_give_every_node_what_it_had_before(name):
     """Frozen before the layering: each node's parameters from arm file + experiment file.
-    Now every node also gets the rates (sim.step_s, sim.publish_rate_hz) from /**."""
+    Now every node also gets the rates and the integrator (sim.step_s, sim.publish_rate_hz,
+    sim.integrator: the controller predicts the held period with them) from /**."""
     before = json.loads((DATA / 'params_before_layering.json').read_text())[name]
     files = experiment_files(name)
     assert [f.name for f in files][:1] == ['defaults.yaml'] and files[-1].stem == name
-    rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz')}
+    rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz',
+                                                 'sim.integrator')}
     # since: the hold derived from the control period (-1), the plant-map correction
     since = {'controller': {'sampling.hold_s': -1.0,
                             'sampling.correct': name.startswith('spatial')}}

@@ -36,7 +36,9 @@ is impossible. The target's distance r from the base is saturated smoothly, r �
 (identity up to R − w, then R − w + w·tanh((r − R + w)/w) < R, C² at the junction),
 R = ``reach.clamp_ratio`` × arm length, w = ``reach.blend_m``; its velocity and
 acceleration are mapped exactly (chain rule), so the controller tracks a C² reference
-that stays in reach and eq. (26) holds for it. Targets beyond R − w are flagged.
+that stays in reach and eq. (26) holds for it. Targets beyond R − w are flagged. A target
+closer to the base than ``reach.min_radius_m`` is pushed out radially to it (at rest) and
+flagged too: it would fold the arm onto itself.
 """
 from __future__ import annotations
 
@@ -66,6 +68,9 @@ CONTROL_PARAMS = [
           lo=0.1, hi=1.0),
     Param('reach.blend_m', 0.02, 'width of the smooth (C²) saturation below R, m', lo=1e-4,
           hi=1.0),
+    Param('reach.min_radius_m', 0.1, 'targets closer to the base than this are pushed out '
+          'radially to it, at rest (flagged): a folded arm is no pose to track, m', lo=0.0,
+          hi=10.0),
     Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
     Param('sampling.hold_s', -1.0, 'zero-order-hold period Δ of σ, s, predicted as in the '
           'module doc; -1: the control period 1/sim.publish_rate_hz; 0: the continuous law',
@@ -126,13 +131,19 @@ class SynergyController:
                                 self.Kp, self.Kd, p['sampling.correct'])
                      if self.hold > 0 else None)
         self._c = None                                                 # W·B factor of the tick
+        self.min_radius = p['reach.min_radius_m']
         self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
                        **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
 
     # -- target --------------------------------------------------------------------
     def clamp(self, xd, vd, ad):
-        """The target mapped into the reach sphere by :func:`saturate_radius`."""
+        """The target mapped into the reach sphere by :func:`saturate_radius`, and out of
+        the ball of radius ``reach.min_radius_m`` around the base (at rest on its surface)."""
+        r = math.sqrt(float(xd @ xd))
+        if r < self.min_radius:
+            u = xd / r if r > 0 else np.eye(len(xd))[0]
+            return self.min_radius * u, self._zero, self._zero, True
         return saturate_radius(xd, vd, ad, self.reach, self.blend)
 
     # -- the law -------------------------------------------------------------------

@@ -193,14 +193,14 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
 # the metrics dict, or loop.<key> of its 'loop' dict; label)
 SHOWN_METRICS = (
     ('rms_error_m', 'RMS tip error, m'), ('ideal_rms_error_m', 'ideal (26) RMS, m'),
-    ('steady_error_median_m', 'steady error median, m'),
-    ('convergence_time_s', 'convergence time, s'),
-    ('robust_convergence_time_s', 'convergence time (robust), s'),
+    ('steady_error_median_m', 'steady error median, m'), ('steady_error_p95_m', 'p95, m'),
+    ('steady_error_max_m', 'max, m'), ('convergence_time_s', 'below 1 cm after, s'),
     ('final_error_m', 'final error, m'), ('control_rate_hz', 'control rate, Hz'),
     ('clamped_fraction', 'clamped fraction'), ('diverged', 'diverged'),
     ('loop.states', 'states'), ('loop.missed_cycles', 'missed cycles'),
     ('loop.latency_median_ms', 'state→σ latency median, ms'),
-    ('loop.latency_p99_ms', 'p99, ms'), ('loop.sim_in_time_fraction', 'in time (simulator)'))
+    ('loop.latency_p99_ms', 'p99, ms'), ('loop.sim_in_time_fraction', 'in time (simulator)'),
+    ('loop.states_lost', 'states lost'), ('loop.skipped_total', 'messages skipped'))
 
 
 def metrics_line(metrics: dict) -> str:
