@@ -9,13 +9,13 @@
 # a node's section, in every file alike.
 /**:
   ros__parameters:
-    sim:                        # every node: the simulator runs them, the others derive the control period
+    sim:                        # every node: the simulator runs them, the controller predicts the held period with them
       step_s: 0.001             # s, plant step
       publish_rate_hz: 1000.0   # Hz, joint_states rate = control rate (one sigma per state)
+      integrator: ros2          # ros2 (2nd order, L-stable) | euler (linearly implicit, 1st order)
 /**/simulator:
   ros__parameters:
     sim:
-      integrator: ros2          # ros2 (2nd order, L-stable) | euler (linearly implicit, 1st order)
       initial_q: [0.0]          # rad: straight rest pose (a kinematic singularity of the tip)
 /**/controller:
   ros__parameters:
@@ -31,7 +31,8 @@
     limits:
       sigma_max: 0.0            # |sigma_i| limit (N m for the planar arm, N spatial); 0: none
     sampling:
-      hold_s: 0.001             # s, sigma is held for one control period (1/publish_rate_hz); 0: continuous law
+      hold_s: -1.0              # s, sigma is held (zero-order hold) for this period, predicted; -1: the control period 1/sim.publish_rate_hz; 0: continuous law
+      correct: true             # correct the prediction by the plant's own map at the first sigma (one more aba per tick)
     adaptation:                 # online identification of K, D, link inertia, synergy gains (README "Robust exactness")
       enabled: true             # false: the paper's law on the nominal model
       estimate: [stiffness, damping, links, gain]  # parameter groups identified

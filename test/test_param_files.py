@@ -104,18 +104,23 @@ def test_shipped_files_give_a_namespaced_node_its_sections(name):
 @pytest.mark.parametrize('name', EXPERIMENTS)
 def test_layered_files_give_every_node_what_it_had_before(name):
     """Frozen before the layering: each node's parameters from arm file + experiment file.
-    Now every node also gets the rates (sim.step_s, sim.publish_rate_hz) from /**, and the
+    Now every node also gets the rates and the integrator (sim.step_s, sim.publish_rate_hz,
+    sim.integrator: the controller predicts the held period with them) from /**, and the
     controller the online identification (adaptation.*, added after the layering)."""
     before = json.loads((DATA / 'params_before_layering.json').read_text())[name]
     files = experiment_files(name)
     assert [f.name for f in files][:1] == ['defaults.yaml'] and files[-1].stem == name
-    rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz')}
+    rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz',
+                                                 'sim.integrator')}
+    # since: the hold derived from the control period (-1), the plant-map correction
+    since = {'controller': {'sampling.hold_s': -1.0,
+                            'sampling.correct': name.startswith('spatial')}}
     for node, expected in before.items():
         got = load_param_files(files, node)
         assert got.pop('base_files') == [f.name for f in files[:-1]]
         added = {k: v for k, v in got.items() if k.startswith('adaptation.')}
         assert bool(added) is (node == 'controller') and added.get('adaptation.enabled', True)
-        assert got == {**expected, **rates, **added}, node
+        assert got == {**expected, **rates, **since.get(node, {}), **added}, node
 
 
 def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():

@@ -21,25 +21,24 @@ through q = 0; away from singularities the law is exact.
 
 Sampled data. The law is continuous; the loop is not: σ is computed at t_k and held
 (zero-order hold) for the control period Δ while the arm's fast internal modes
-(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar) relax within that period, so the task acceleration
-averaged over the hold differs from a_des by O(Δ·‖B⁻¹D‖) — for the spatial arm
-(eig B⁻¹D ≈ 3.8·10⁵ s⁻¹, Δ‖B⁻¹D‖ ≈ 380) that alone moves the tip centimetres off (26).
-With ``sampling.hold_s`` = Δ > 0 the controller asks for a_des as the *mean* acceleration
-over the hold of one linearly implicit Euler step of eq. (1) with B frozen and the elastic
-forces implicit: (B + Δ D + Δ² K) ā = τ − h − Δ K q̇. This replaces B by
-B̃ = B + Δ D + Δ² K (dense Cholesky) and h by h + Δ K q̇ in the formula above, and is
-the exact law again as Δ → 0. Measured at 1 kHz from a bent pose (test_controller.py,
-max deviation from (26) over 2 s): planar 1.1 mm → 0.14 mm (identity), spatial
-0.26 m → 6 mm (J(q̄)ᵀ). (B + Δ/2 D + Δ²/8 K, the small-Δ midpoint rule, is worse for
-the stiff spatial modes: 14 mm.)
-``sampling.hold_s = 0`` gives the paper's continuous law unchanged.
+(eig B⁻¹D ≈ 1.9·10³ s⁻¹ planar, ≈ 3.8·10⁵ s⁻¹ spatial) relax within that period, so the
+instantaneous law moves the spatial tip centimetres off (26). With a hold Δ > 0
+(``sampling.hold_s``; −1, the default: the control period 1/``sim.publish_rate_hz``) the
+controller predicts the held period with the plant's own step map and solves for the σ
+whose mean task acceleration over the hold equals that of the ideal loop (26) over the
+same hold (:mod:`soft_arm_control.core.hold`); ``sampling.correct`` adds the Newton step
+on the plant's own map there (gravity and inertia moving over the hold). With x⃛_d passed
+(``jd``) the target over the hold is exact to O(Δ²). ``sampling.hold_s = 0`` gives the
+paper's continuous law unchanged.
 
 Reach. (27) leaves the 1 m arm's reach for ≈ 15 % of every period, where exact tracking
 is impossible. The target's distance r from the base is saturated smoothly, r ↦ φ(r)
 (identity up to R − w, then R − w + w·tanh((r − R + w)/w) < R, C² at the junction),
 R = ``reach.clamp_ratio`` × arm length, w = ``reach.blend_m``; its velocity and
 acceleration are mapped exactly (chain rule), so the controller tracks a C² reference
-that stays in reach and eq. (26) holds for it. Targets beyond R − w are flagged.
+that stays in reach and eq. (26) holds for it. Targets beyond R − w are flagged. A target
+closer to the base than ``reach.min_radius_m`` is pushed out radially to it (at rest) and
+flagged too: it would fold the arm onto itself.
 """
 from __future__ import annotations
 
@@ -50,9 +49,12 @@ import numpy as np
 from scipy.linalg import lapack
 
 from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import SIM_PARAMS
 from soft_arm_sim.core.params import Param, check_spd, matrix_param, resolve
 
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
+
+from soft_arm_control.core.hold import HeldPeriod, check_hold
 
 CONTROL_PARAMS = [
     Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values', lo=-1e6,
@@ -66,10 +68,20 @@ CONTROL_PARAMS = [
           lo=0.1, hi=1.0),
     Param('reach.blend_m', 0.02, 'width of the smooth (C²) saturation below R, m', lo=1e-4,
           hi=1.0),
+    Param('reach.min_radius_m', 0.1, 'targets closer to the base than this are pushed out '
+          'radially to it, at rest (flagged): a folded arm is no pose to track, m', lo=0.0,
+          hi=10.0),
     Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
-    Param('sampling.hold_s', 0.0, 'zero-order-hold period Δ of σ, s, compensated as in the '
-          'module doc; 0: the continuous law', lo=0.0, hi=1.0),
+    Param('sampling.hold_s', -1.0, 'zero-order-hold period Δ of σ, s, predicted as in the '
+          'module doc; -1: the control period 1/sim.publish_rate_hz; 0: the continuous law',
+          lo=-1.0, hi=1.0),
+    Param('sampling.correct', True, 'correct the frozen held-period prediction by the plant\'s '
+          'own map at the first σ (one more aba and DLS solve per tick)'),
 ]
+
+# The plant timing the held-period prediction needs (the simulator's own specs).
+SIM_TIMING_PARAMS = [s for s in SIM_PARAMS
+                     if s.key in ('sim.integrator', 'sim.step_s', 'sim.publish_rate_hz')]
 
 
 @dataclass
@@ -92,6 +104,13 @@ def gain_matrix(value, m: int, key: str) -> np.ndarray:
     return check_spd(matrix_param(value, m, key), key)
 
 
+def reach_limits(p: dict, length_m: float) -> tuple[float, float]:
+    """(R, w), m: the reach radius ``reach.clamp_ratio`` × arm length and the blend width
+    ``reach.blend_m`` (at most R/2); targets up to R − w are tracked unmodified."""
+    R = p['reach.clamp_ratio'] * length_m
+    return R, min(p['reach.blend_m'], 0.5 * R)
+
+
 class SynergyController:
     """σ from (q, q̇) and (x_d, ẋ_d, ẍ_d), eqs. (19), (20), (22), (28)."""
 
@@ -104,66 +123,91 @@ class SynergyController:
         self.Kd = gain_matrix(p['gains.kd'], m, 'gains.kd')
         self.rho0 = p['singularity.ratio']
         self.lam_rel = p['singularity.damping']
-        self.reach = p['reach.clamp_ratio'] * arm.length
-        self.blend = min(p['reach.blend_m'], 0.5 * self.reach)
+        self.reach, self.blend = reach_limits(p, arm.length)
         self.sigma_max = p['limits.sigma_max']
-        hold = p['sampling.hold_s']
-        self.hold = hold
-        self._B_shift = hold * arm.D + hold * hold * arm.K              # B̃ − B
-        Kv = hold * arm.K                                                 # h̃ − h = Δ K q̇
-        self._kv = np.diag(Kv).copy() if np.count_nonzero(Kv - np.diag(np.diag(Kv))) == 0 else Kv
-        self.params = {**p, **resolve(SYNERGY_PARAMS, params)}
+        sim = resolve(SIM_PARAMS, params)
+        self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
+        self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
+                                self.Kp, self.Kd, p['sampling.correct'])
+                     if self.hold > 0 else None)
+        self._c = None                                                 # W·B factor of the tick
+        self.min_radius = p['reach.min_radius_m']
+        self._zero = np.zeros(m)
+        self.params = {**p, **resolve(SYNERGY_PARAMS, params),
+                       **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
 
     # -- target --------------------------------------------------------------------
     def clamp(self, xd, vd, ad):
-        """The target mapped into the reach sphere by :func:`saturate_radius`."""
+        """The target mapped into the reach sphere by :func:`saturate_radius`, and out of
+        the ball of radius ``reach.min_radius_m`` around the base (at rest on its surface)."""
+        r = math.sqrt(float(xd @ xd))
+        if r < self.min_radius:
+            u = xd / r if r > 0 else np.eye(len(xd))[0]
+            return self.min_radius * u, self._zero, self._zero, True
         return saturate_radius(xd, vd, ad, self.reach, self.blend)
 
     # -- the law -------------------------------------------------------------------
     def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
         """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
-        if not math.isfinite(float(A.sum() + b.sum())):        # NaN/inf anywhere
+        if not math.isfinite(A.sum() + b.sum()):               # NaN/inf anywhere
             return np.full(len(b), np.nan), math.inf, 0.0
         U, s, Vt, info = lapack.dgesvd(A)                     # m×m: LAPACK, no wrapper cost
-        smax, smin = s[0], s[-1]
+        sl = s.tolist()
+        smax, smin = sl[0], sl[-1]
         rho = smin / smax if smax > 0 else 0.0
         lam2 = 0.0
         if rho < self.rho0:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
         if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
             return np.full(len(b), np.nan), math.inf, 0.0
-        sigma = Vt.T @ ((s / (s * s + lam2)) * (U.T @ b))
+        V, w, Ut = Vt.T, (s / (s * s + lam2) if lam2 else 1.0 / s), U.T
+        self._dls = lambda rhs: V @ (w * (Ut @ rhs))           # the same solve, another b
+        sigma = self._dls(b)
         cond = smax / smin if smin > 0 else math.inf
         return sigma, cond, math.sqrt(lam2)
 
     def command(self, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
-                vd: np.ndarray | None = None, ad: np.ndarray | None = None) -> Command:
-        """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s²)."""
+                vd: np.ndarray | None = None, ad: np.ndarray | None = None,
+                jd: np.ndarray | None = None) -> Command:
+        """σ for the state (q rad, q̇ rad/s) and target (x_d m, ẋ_d m/s, ẍ_d m/s², and the
+        jerk x⃛_d m/s³ if known: it only refines the held-period target, see the module doc)."""
         arm = self.arm
-        zero = np.zeros(arm.m)
-        vd = zero if vd is None else vd
-        ad = zero if ad is None else ad
+        vd = self._zero if vd is None else vd            # read only
+        ad = self._zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
-        t = arm.task_terms(q, v, factorise=self.hold == 0.0)
-        h = t.nle + arm.elastic(q, v)                    # C q̇ + G + K q + D q̇
-        if self.hold == 0.0:
-            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
-        else:                                            # B̃⁻¹ Jᵀ, see "Sampled data"
-            c, info = lapack.dpotrf(arm.data.M + self._B_shift, lower=0, clean=0)
-            Y = lapack.dpotrs(c, t.J.T)[0] if info == 0 else np.full(t.J.T.shape, np.nan)
-            h = h + (self._kv * v if self._kv.ndim == 1 else self._kv @ v)
+        t = arm.task_terms(q, v, factorise=self.held is None)
         S = self.synergy.matrix(t.J)
-        A = Y.T @ S                                      # J B⁻¹ S, eq. (12)
-        a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
-        sigma, cond, lam = self.solve(A, a_des - t.Jdot_qdot + Y.T @ h)
+        if self.held is None:                            # the continuous law (20)/(25)
+            h = t.nle + arm.elastic(q, v)                # C q̇ + G + K q + D q̇
+            Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
+            A = Y.T @ S                                  # J B⁻¹ S, eq. (12)
+            a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
+            b = a_des - t.Jdot_qdot + Y.T @ h
+        else:                                            # the held period, see hold.py
+            A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
+        sigma, cond, lam = self.solve(A, b)
+        if self.held is not None and self.held.corrects and self._c is not None:
+            da = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
+            if da is not None:                           # same A: reuse its factors
+                sigma = self._dls(b - da)
         saturated = False
         if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
             sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)
             saturated = True
-        finite = bool(np.all(np.isfinite(sigma)))
+        finite = math.isfinite(sigma.sum())
         if not finite:
             sigma = np.zeros(arm.m)
         return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite)
+
+    def _held_system(self, q, v, t, S, xd, vd, ad, jd):
+        """(J P/Δ, rhs) of :mod:`soft_arm_control.core.hold` at the tick's state."""
+        held, M = self.held, self.arm.data.M
+        c = self._c = held.factor(M)
+        if c is None:
+            m = self.arm.m
+            return np.full((m, m), np.nan), np.full(m, np.nan)
+        G = held.system(c, M, t.J, q, v, t.xdot, t.nle, S)
+        return G[:, 1:], held.rhs(xd - t.x, vd - t.xdot, ad, jd, t.Jdot_qdot, G[:, 0])
 
     def projector(self, q: np.ndarray) -> np.ndarray:
         """P_{S,B}(q) = (J B⁻¹ S)⁻¹ J B⁻¹, eq. (19) (for tests and analysis; k×n)."""
