@@ -107,9 +107,7 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     assert metrics['loop']['states_answered'] == metrics['loop']['states']
     # the lockstep stack is the offline closed loop (experiment.run), state for state
     from soft_arm_control.studies import experiment
-    # (the node runs the paper's law: online identification off until it runs core.adaptation)
-    offline = experiment.run({**experiment.load('planar_circle', {'adaptation.enabled': False}),
-                              **STACK_TARGETS}, duration)
+    offline = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS}, duration)
     assert len(log.t) == len(offline.t)
     np.testing.assert_allclose(log.x, offline.x, atol=1e-6)
 

@@ -17,9 +17,6 @@ from soft_arm_sim.ros.simulator_node import SimulatorNode
 from test_nodes import Harness
 
 N_STATES = 300          # 0.3 s of simulation at 1 kHz
-# The controller node runs the paper's law; the offline runner the same once its online
-# identification is off (until the node runs soft_arm_control.core.adaptation too).
-PLAIN = {'adaptation.enabled': False}
 
 
 # as soft-arm-launch runs the trajectory: driven by /clock, a target sample every 10 ms
@@ -56,7 +53,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
 
 @pytest.fixture(scope='module')
 def offline():
-    return run(load('planar_circle', PLAIN), N_STATES * 1e-3)   # x_d at every state
+    return run(load('planar_circle'), N_STATES * 1e-3)   # x_d at every state
 
 
 def check_equal(lockstep, offline):
@@ -80,7 +77,7 @@ def test_lockstep_on_sampled_targets_equals_offline_runner(ros_domain, offline):
     soft-arm-launch: the offline runner interpolates the samples with the same arithmetic
     (equal to rounding), and the quintic Hermite target at each state equals the target
     evaluated there: the run equals the one with a target at every state."""
-    sampled = run({**load('planar_circle', PLAIN), **STACK_TARGETS}, N_STATES * 1e-3)
+    sampled = run({**load('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
     got = lockstep_run(N_STATES, CLOCK)
     check_equal(got, sampled)
     check_equal(got, offline)

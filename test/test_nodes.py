@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rclpy.experimental import EventsExecutor
@@ -47,9 +48,11 @@ class Harness:
         self.nodes.append(node)
         return node
 
-    def collect(self, msg_type, topic, qos=STATE_QOS) -> list:
+    def collect(self, msg_type, topic, qos=None) -> list:
         """Every message received on ``topic``, with its arrival time (steady, s)."""
         got = []
+        # deep enough that a probe starved on a busy machine loses nothing (reliable)
+        qos = qos or QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
         self.probe.create_subscription(msg_type, topic,
                                        lambda m: got.append((time.monotonic(), m)), qos)
         return got

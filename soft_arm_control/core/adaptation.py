@@ -154,11 +154,18 @@ class Adaptation:
     # -- per state -----------------------------------------------------------------
     def command(self, t: float, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
                 vd: np.ndarray | None = None, ad: np.ndarray | None = None) -> Command:
-        """:meth:`update` with the previously commanded σ, then the law's command."""
-        self.update(t, q, v, self._sigma)
+        """The law's command, then :meth:`observe` (a node publishes σ in between, so the
+        identification's work never delays σ; a new model applies from the next state)."""
         cmd = self.controller.command(q, v, xd, vd, ad)
-        self._sigma = cmd.sigma
+        self.observe(t, q, v, cmd.sigma)
         return cmd
+
+    def observe(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray) -> bool:
+        """:meth:`update` with the σ commanded at the previous state, then keep ``sigma``
+        (the one just commanded for this state)."""
+        changed = self.update(t, q, v, self._sigma)
+        self._sigma = sigma
+        return changed
 
     def update(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray) -> bool:
         """Feed one state; True when the controller's model was just updated."""
@@ -245,7 +252,8 @@ class Adaptation:
             return False
         Phi = self.information()
         x = self.solve(Phi)
-        ok = bool(np.all(np.isfinite(x)) and self.misfit(x, Phi) <= self.misfit(self.x0, Phi))
+        ok = bool(np.all(np.isfinite(x)) and self.misfit(x, Phi) <= self.misfit(self.x0, Phi)
+                  and np.all(self.values(x)['gain'] > 0.0))
         changed = ok and float(np.max(np.abs(x - self.x))) > UNCHANGED
         self.history.append((t, changed, x))
         if not ok:
@@ -277,6 +285,8 @@ class Adaptation:
     def apply(self, x: np.ndarray) -> None:
         """Put the estimate into the controller's model and rebuild the controller."""
         val = self.values(x)
+        if np.any(val['gain'] <= 0.0):
+            raise ValueError(f'synergy gains {val["gain"]} are not positive')
         self.arm.set_dynamics(val['stiffness'], val['damping'], val['link_scale'])
         ctrl = SynergyController(self.arm, self.params)
         ctrl.synergy.set_gain(val['gain'])

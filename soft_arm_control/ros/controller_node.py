@@ -34,6 +34,7 @@ from soft_arm_sim.ros.node import Dropped, SoftArmNode, after_discovery, run_nod
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 
+from soft_arm_control.core.adaptation import ADAPTATION_PARAMS, Adaptation
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.state_check import REASONS, JointOrder, Plausibility, check_state, \
     check_vector
@@ -61,7 +62,8 @@ NODE_PARAMS = [
 LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_extrapolation_s')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
-         for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + NODE_PARAMS]
+         for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + ADAPTATION_PARAMS
+         + NODE_PARAMS]
 STALE_S = 1.0      # no state for this long (wall, s): the stream is stale
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
@@ -75,8 +77,8 @@ class ControllerNode(SoftArmNode):
         super().__init__(self.NODE_NAME, **kwargs)
         p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
-        self.ctrl = SynergyController(self.arm, p)
-        self.next_ctrl: SynergyController | None = None     # mailbox: ros2 param set
+        self.law = Adaptation(self.arm, p)                  # the law, identifying the plant
+        self.next_params: dict | None = None                # mailbox: ros2 param set
         self.sync, self.buffer, self.tick_batch = p['sync_target'], p['sync_buffer'], \
             p['tick_batch']
         self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer)
@@ -110,10 +112,16 @@ class ControllerNode(SoftArmNode):
         self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy '
                                f'{self.ctrl.synergy.describe()}, sync_target = {self.sync}')
 
+    @property
+    def ctrl(self) -> SynergyController:
+        """The law in force (rebuilt on each identified model)."""
+        return self.law.controller
+
     def on_params(self, values: dict, changed: set) -> None:
-        """ros2 param set of a live parameter: a new controller (ConfigError refuses it),
-        swapped in at the next state."""
-        self.next_ctrl = SynergyController(self.arm, values)
+        """ros2 param set of a live parameter: checked by building a controller
+        (ConfigError refuses it), applied at the next state on the current estimates."""
+        SynergyController(self.arm, values)
+        self.next_params = values
         self.targets.extrapolation_ns = int(values['target_extrapolation_s'] * 1e9)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
 
@@ -175,8 +183,10 @@ class ControllerNode(SoftArmNode):
 
     # -- the tick ------------------------------------------------------------------------
     def answer(self, stamp: int, q: np.ndarray, v: np.ndarray) -> None:
-        if self.next_ctrl is not None:
-            self.ctrl, self.next_ctrl = self.next_ctrl, None
+        if self.next_params is not None:
+            self.law.params.update(self.next_params)
+            self.law.apply(self.law.x)
+            self.next_params = None
         xd, vd, ad, how = self.targets.at(stamp)
         self.count[f'targets_{how}'] += 1
         if how == 'stale':
@@ -188,13 +198,14 @@ class ControllerNode(SoftArmNode):
                 self.get_logger().info(f'no target yet: holding the tip at {self.hold} m')
             xd = self.hold
         t0 = time.perf_counter()
-        cmd = self.ctrl.command(q, v, xd, vd, ad)
+        cmd = self.law.controller.command(q, v, xd, vd, ad)
         compute = time.perf_counter() - t0
         if not cmd.finite:
             self.count['nonfinite_sigma'] += 1
             self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
         self._sigma = sigma_msg(cmd.sigma, stamp, self._sigma)
         self.pub_sigma.publish(self._sigma)
+        self.law.observe(stamp * 1e-9, q, v, cmd.sigma)      # identification, after σ is out
         self.tick_rows.append(tick_row(stamp, cmd, xd, compute))
         if len(self.tick_rows) >= self.tick_batch:
             self.flush_ticks()
@@ -222,6 +233,7 @@ class ControllerNode(SoftArmNode):
         vals['max_compute_ms'] = self.max_compute_ms
         vals['median_compute_ms'] = float(np.median(ms)) if ms.size else float('nan')
         vals['cond'] = self.last_cond if np.isfinite(self.last_cond) else -1.0
+        vals.update({f'adaptation.{k}': v for k, v in self.law.estimates().items()})
         vals['clamped_fraction'] = self.count['clamped'] / max(self.count['ticks'], 1)
         return vals
 
