@@ -7,29 +7,21 @@ torque of eq. (20) and an actuation error τ = S diag(g) σ is *linear* in the u
     Σ_l ρ_l Y_l(q, q̇, q̈) π_l + diag(q) k + diag(q̇) d = S diag(g) σ,
 
 Y_l π_l the torques of link l with its nominal dynamic parameters π_l (Pinocchio's
-joint-torque regressor), ρ_l its density scale, k and d the per-joint stiffness and
-damping, g the synergy column gains. One sample per ``adaptation.sample_every``
-control periods: over a period σ is held (zero-order hold), so eq. (1) averaged over
-the period, with the midpoint rule q̄ = (q₀+q₁)/2, q̇̄ = (q̇₀+q̇₁)/2 for the slow terms
-and the exact means q̈ → (q̇₁−q̇₀)/Δ, q̇ → (q₁−q₀)/Δ for the inertial and damping terms,
-gives n equations. (The internal modes relax within a period — eig B⁻¹D ≈ 1.9·10³ s⁻¹
-planar, 3.8·10⁵ s⁻¹ spatial — so the mean velocity is not (q̇₀+q̇₁)/2: with that, the
-fit of an exact plant is 10 times worse, K off by 10⁻⁴, which alone costs 0.1 mm.) The unknowns are
-relative to the nominal model, x = (k/k₀, d/d₀, ρ, e) with g = 1 + N e. Gauge: scaling
-every force (k, d, ρ and g) by one factor leaves the motion under a given σ unchanged
-(and the law with it), so only the ratios of the gains are identifiable: Σ_j g_j = k
-(N spans the zero-sum vectors).
+joint-torque regressor), ρ_l its density scale, k, d the per-joint stiffness and damping,
+g the synergy column gains. A sample every ``adaptation.sample_every`` periods: σ is held
+over a period, so eq. (1) averaged over it (midpoint rule for the slow terms, the exact
+means q̈ → (q̇₁−q̇₀)/Δ, q̇ → (q₁−q₀)/Δ for the inertial and damping terms: the internal modes
+relax within a period) gives n equations. Unknowns relative to the nominal model:
+x = (k/k₀, d/d₀, ρ, e), g = 1 + N e. Gauge: one factor on every force leaves the motion
+under a given σ unchanged, so only the gains' ratios are identifiable: Σ_j g_j = k.
 
-Estimator: regularised (maximum a posteriori) least squares with the nominal model as
-the prior (weight ``prior_Nm``) and exponential forgetting (``memory_s``), in information
-form: Φ ← λΦ + AᵀA, r ← λr + Aᵀb per sample, x = (Φ + γI)⁻¹(r + γx₀), γ = prior_Nm²,
-solved every ``refit_s`` — every ``startup_refit_s``, with a sample every period, during
-the first ``startup_s``, when the arm leaves its rest pose and the estimate decides its
-path — and clipped to ``bounds``. A parameter the trajectory does not excite keeps (close
-to) its nominal value; a refit is applied only if it explains the data at least as well
-as the nominal model.
-Each refit updates the controller's :class:`ArmModel` in place (K, D, link inertias) and
-rebuilds the :class:`SynergyController` on it with S diag(ĝ).
+Estimator: regularised (MAP) least squares with the nominal model as the prior (weight
+``prior_Nm``) and exponential forgetting (``memory_s``), in information form, solved every
+``refit_s`` (every ``startup_refit_s``, a sample every period, for the first
+``startup_s``) and clipped to ``bounds``; an unexcited parameter keeps (close to) its
+nominal value, and a refit is applied only if it explains the data at least as well as the
+nominal model: the controller's :class:`ArmModel` is updated in place and the
+:class:`SynergyController` rebuilt on it with S diag(ĝ).
 """
 from __future__ import annotations
 

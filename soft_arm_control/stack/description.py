@@ -44,6 +44,10 @@ STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
 # before the next one 98.1-98.9 % -> 99.8 % (PM QoS on; the p99 latency 1.1-1.7 -> 0.8 ms).
 SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
+# In lockstep the loop never idles: a recorder below it starved and the publishers' history
+# (100 messages) overflowed — 228 of 1000 states in a bag with the identification on. There
+# the recorder, which sleeps between its 10-ms takes, runs above the loop.
+LOCKSTEP_RECORDER_PRIORITY = 25
 # ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
 # (realtime.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
 # 99.6-99.7 % answered in time, state -> sigma latency median 0.67 -> 0.53 ms.
@@ -145,7 +149,8 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     if record:
         specs.append(NodeSpec('recorder', *NODES['recorder'], env=env, params={
             'bag_dir': bag_dir, 'run_name': run_name, 'storage': storage,
-            'sched_priority': SCHED_PRIORITY['recorder'] if realtime else 0,
+            'sched_priority': (LOCKSTEP_RECORDER_PRIORITY if lockstep else
+                               SCHED_PRIORITY['recorder']) if realtime else 0,
             'experiment': stem, 'config_files': list(files),
             'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
     for name in CONFIGURED:

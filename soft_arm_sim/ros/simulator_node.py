@@ -26,7 +26,8 @@ from soft_arm_sim.core.loop_stats import LoopStats
 from soft_arm_sim.core.params import Param
 from soft_arm_sim.core.sigma_gate import SIGMA_REASONS, SigmaGate
 from soft_arm_sim.core.sim_loop import SimLoop
-from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
+from soft_arm_sim.core.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
+    actuation_gain
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN
 from soft_arm_sim.ros.executors import OwnSubscription
@@ -50,7 +51,7 @@ NODE_PARAMS = [
           'forever', lo=0.0),
 ]
 
-SPECS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + NODE_PARAMS   # every parameter it declares
+SPECS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + ACTUATION_PARAMS + NODE_PARAMS   # every parameter it declares
 
 
 class SimulatorNode(SoftArmNode):
@@ -61,6 +62,7 @@ class SimulatorNode(SoftArmNode):
         p = self.p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
         self.synergy = Synergy(self.arm, p)
+        self.synergy.set_gain(actuation_gain(p, self.arm.m))   # the plant's τ = S diag(g) σ
         self.loop = SimLoop(Plant(self.arm, p), self.synergy, p['max_steps'], p['duration_s'])
         self.period = self.loop.period
         self.lockstep = p['lockstep']
@@ -95,10 +97,9 @@ class SimulatorNode(SoftArmNode):
                 self.create_timer(0.005, self.lockstep_tick, clock=clock)
             else:
                 self.create_timer(self.period, self.realtime_tick, clock=clock)
-        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, {self.synergy.describe()}'
-                               f', {1 / self.period:g} Hz, {self.loop.substeps} × '
-                               f'{self.loop.plant.h:g} s steps, '
-                               f'{"lockstep" if self.lockstep else "real time"}')
+        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, {self.synergy.describe()}, '
+                               f'{1 / self.period:g} Hz, {self.loop.substeps} × {self.loop.plant.h:g}'
+                               f' s steps, {"lockstep" if self.lockstep else "real time"}')
 
     def on_params(self, values: dict, changed: set) -> None:
         self.gate.timeout, self.gate.limit = values['command_timeout_s'], values['sigma_limit']
@@ -203,7 +204,7 @@ class SimulatorNode(SoftArmNode):
         now = time.monotonic()
         if self.exit_code is not None or not self.start():
             return self.started
-        if self.gate.expired(now):
+        if self.gate.expired(now):                     # σ = 0, once per episode
             self.count['watchdog_events'] += 1
             self.loop.zero()
             self.get_logger().warning(f'no σ for {self.gate.timeout} s: σ = 0 (watchdog)')
@@ -213,7 +214,7 @@ class SimulatorNode(SoftArmNode):
             self.publish_diagnostics()
         return True
 
-    def on_resync(self) -> None:
+    def on_resync(self) -> None:  # noqa: D102
         self.count['resyncs'] += 1
 
     def publish_markers(self) -> None:
@@ -227,12 +228,9 @@ class SimulatorNode(SoftArmNode):
                 'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period}
 
     def publish_diagnostics(self) -> None:
-        if self.diverged:
-            level, message = ERROR, f'diverged: {self.diverge_message}'
-        elif self.gate.watchdog_active:
-            level, message = WARN, 'watchdog: no σ, σ = 0'
-        else:
-            level, message = OK, 'running'
+        level, message = ((ERROR, f'diverged: {self.diverge_message}') if self.diverged else
+                          (WARN, 'watchdog: no σ, σ = 0') if self.gate.watchdog_active else
+                          (OK, 'running'))
         self.out.publish_diagnostics(level, message, self.values(), self.loop.stamp_ns())
 
     def destroy_node(self):
