@@ -74,7 +74,7 @@ class RunLog:
             'diverged': bool(self.diverged),
             'synergy': self.params.get('synergy.family', 'jacobian'),
             'max_abs_sigma': float(np.max(np.abs(self.sigma))),
-            'max_abs_tau_Nm': float(np.max(np.abs(self.tau))),
+            'max_abs_tau_Nm': float(max(self.tau.max(), -self.tau.min())),   # no |τ| copy
             'clamped_fraction': float(np.mean(self.clamped)),
             'median_cond_JBinvS': finite_or_none(float(np.median(self.cond))),
         })

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from soft_arm_sim.core.params import Param
+
 #: Target frames the controller accepts ('' is taken as the base frame).
 FRAMES = ('', 'base')
 #: Every reason a check below can give (the counters on /diagnostics).
@@ -75,6 +77,17 @@ class Plausibility:
     same state comes again (the lockstep simulator republishes an unanswered state): a
     single spoofed state is dropped, a new time line is followed.
     """
+
+    PARAMS = [Param('state_jump_rad', 0.01, 'a state one period after the last whose positions '
+                    'moved more than this unlike its velocities is refused (until two agree), '
+                    'rad', lo=1e-9, hi=100.0)]
+
+    @classmethod
+    def from_params(cls, p: dict) -> 'Plausibility':
+        """From the node's parameters: ``sim.publish_rate_hz``, the simulator's divergence
+        bounds ``sim.max_abs_q``/``sim.max_abs_v`` and ``state_jump_rad``."""
+        return cls(int(round(1e9 / p['sim.publish_rate_hz'])), p['sim.max_abs_q'],
+                   p['sim.max_abs_v'], p['state_jump_rad'])
 
     def __init__(self, period_ns: int, max_abs_q: float, max_abs_v: float, jump_rad: float):
         self.period_ns, self.max_q, self.max_v, self.jump = period_ns, max_abs_q, max_abs_v, \

@@ -51,9 +51,6 @@ NODE_PARAMS = [
           "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (also sent with /diagnostics '
           'and at stop)', lo=1, hi=10000),
-    Param('state_jump_rad', 0.01, 'a state one period after the last whose positions moved '
-          'more than this unlike its velocities is refused (until two agree), rad', lo=1e-9,
-          hi=100.0),
     Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
           'sample (s) gets the sample carried to it with its feed-forward; older: stale',
           lo=0.0, hi=10.0, dynamic=True),
@@ -63,7 +60,7 @@ LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_extrapolation_s')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
          for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + ADAPTATION_PARAMS
-         + NODE_PARAMS]
+         + Plausibility.PARAMS + NODE_PARAMS]
 STALE_S = 1.0      # no state for this long (wall, s): the stream is stale
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
@@ -79,20 +76,18 @@ class ControllerNode(SoftArmNode):
         self.arm = ArmModel(p)
         self.law = Adaptation(self.arm, p)                  # the law, identifying the plant
         self.next_params: dict | None = None                # mailbox: ros2 param set
-        self.sync, self.buffer, self.tick_batch = p['sync_target'], p['sync_buffer'], \
-            p['tick_batch']
+        self.sync, self.buffer, self.tick_batch = (p[k] for k in ('sync_target', 'sync_buffer',
+                                                                 'tick_batch'))
         self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer)
         self.order = JointOrder(self.arm.joint_names)
-        self.plausible = Plausibility(int(round(1e9 / p['sim.publish_rate_hz'])),
-                                      p['sim.max_abs_q'], p['sim.max_abs_v'], p['state_jump_rad'])
+        self.plausible = Plausibility.from_params(p)
         self.decoder = JointStateDecoder()
         self.dropped = Dropped(self)
         self.count = {'ticks': 0, 'nonfinite_sigma': 0, 'clamped': 0, 'states_overflow': 0,
                       **{f'targets_{h}': 0 for h in HOW}}
         self.compute_ms: deque = deque(maxlen=10000)
         self.max_compute_ms, self.last_cond = 0.0, float('nan')
-        self.last_stamp: int | None = None            # the latest state accepted, ns
-        self.last_state_wall: float | None = None     # steady s of it
+        self.last_stamp = self.last_state_wall = None  # the latest state accepted: ns, steady s
         self.hold: np.ndarray | None = None           # x_d before the first target
         self.pending: deque = deque()                 # sync: (stamp, q, v) waiting
         self._sigma: Float64MultiArray | None = None  # refilled for every σ
@@ -109,8 +104,7 @@ class ControllerNode(SoftArmNode):
                                      STATE_QOS)
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
                           clock=steady_clock())
-        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy '
-                               f'{self.ctrl.synergy.describe()}, sync_target = {self.sync}')
+        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy {self.ctrl.synergy.describe()}, sync_target = {self.sync}')  # noqa: E501
 
     @property
     def ctrl(self) -> SynergyController:
@@ -125,7 +119,6 @@ class ControllerNode(SoftArmNode):
         self.targets.extrapolation_ns = int(values['target_extrapolation_s'] * 1e9)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
 
-    # -- input ---------------------------------------------------------------------------
     def on_state_raw(self, raw: bytes) -> None:
         """A serialized JointState, decoded in place (:class:`JointStateDecoder`)."""
         try:
@@ -181,7 +174,6 @@ class ControllerNode(SoftArmNode):
         while self.pending and self.targets.settled(self.pending[0][0]):
             self.answer(*self.pending.popleft())
 
-    # -- the tick ------------------------------------------------------------------------
     def answer(self, stamp: int, q: np.ndarray, v: np.ndarray) -> None:
         if self.next_params is not None:
             self.law.params.update(self.next_params)
@@ -224,7 +216,6 @@ class ControllerNode(SoftArmNode):
     def on_stop(self) -> None:
         self.flush_ticks()
 
-    # -- diagnostics ---------------------------------------------------------------------
     def values(self) -> dict:
         """Cumulative counters and timing figures (what /diagnostics reports)."""
         vals = {k: v for k, v in self.count.items() if k != 'clamped'}
