@@ -141,6 +141,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
     the node's exit code."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = pm_qos = None
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             node = node_cls()
@@ -173,5 +174,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         if pm_qos is not None:
             os.close(pm_qos)
         rclpy.try_shutdown()
+        for sig, handler in previous.items():   # a caller's (and its children's) handlers back
+            signal.signal(sig, handler)
     code = getattr(node, 'exit_code', None)
     return 0 if code is None else int(code)
