@@ -174,7 +174,12 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         if pm_qos is not None:
             os.close(pm_qos)
         rclpy.try_shutdown()
-        for sig, handler in previous.items():   # a caller's (and its children's) handlers back
-            signal.signal(sig, handler)
+        # SIGTERM back as it was: a caller running a node in-process (a test) would else
+        # leave it ignored, and processes it spawns inherit that (multiprocessing's terminate
+        # hangs). SIGINT stays ignored unless the caller had its own handler: a late second
+        # Ctrl-C must not raise at the very end of a node process.
+        signal.signal(signal.SIGTERM, previous[signal.SIGTERM])
+        if previous[signal.SIGINT] is not signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous[signal.SIGINT])
     code = getattr(node, 'exit_code', None)
     return 0 if code is None else int(code)
