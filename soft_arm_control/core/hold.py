@@ -38,25 +38,6 @@ error e = x_d − x, ė = ẋ_d − ẋ the ideal error rate at t_k + Δ is ė(�
 with the exact discrete gains K̃_p = −Φ₂₁/Δ, K̃_d = (I − Φ₂₂)/Δ. As Δ → 0, K̃ → K,
 J P / Δ → J B⁻¹ S and J (q̂⁺ − q̇)/Δ → −J B⁻¹(n₀ + Kq + Dq̇): the continuous law
 (20)/(25) is the limit, and condition (12) is checked on J P / Δ.
-
-Frozen B and C q̇ + G are not the plant's map: over a 1-ms hold gravity and inertia move
-with q enough to leave ≈ 1 % of the task acceleration unpredicted (≈ 1 mm of steady
-error on the spatial circle). So after the first solve, σ₀, the free motion is corrected
-by what the plant's own map does at σ₀ (:meth:`HeldPeriod.correction`; one ROS2 step:
-its second stage with ``aba`` at the stage point, as the plant; several steps: the
-plant's steps) and σ is solved again with the same matrix — one Newton step on the
-plant's map, its Jacobian in σ frozen.
-
-The discrete-time target is the exact solution of (26) over the hold: from the tick's
-error e = x_d − x, ė = ẋ_d − ẋ, the ideal error rate at t_k + Δ is
-ė(Δ) = Φ₂₁ e + Φ₂₂ ė with Φ = exp([[0, I], [−K_p, −K_d]] Δ), and the target velocity
-ẋ_d(t_k + Δ) ≈ ẋ_d + Δ ẍ_d + ½ Δ² x⃛_d (x⃛_d if the caller has it, else 0). σ solves
-
-    (J P / Δ) σ = (ẋ_d(t_k + Δ) − ė(Δ) − J q̂⁺ − Δ J̇q̇) / Δ,
-
-i.e. the mean task acceleration over the hold equals that of the ideal loop (26). As
-Δ → 0, J P / Δ → J B⁻¹ S and the right-hand side → a_des − J̇q̇ + J B⁻¹(n₀ + Kq + Dq̇):
-the continuous law (20)/(25) is the limit, and condition (12) is checked on J P / Δ.
 """
 from __future__ import annotations
 
