@@ -153,3 +153,43 @@ def test_cli_plant_set(tmp_path):
     assert rows[1].startswith('t_s,applied,stiffness_0') and len(rows) >= 7
     assert experiment.main(['planar_circle', '--out', str(out), '--plant-set',
                             'gains.kp=[2.0]', '--no-figures']) == 2
+
+
+def late_sigma_loop(duration: float, with_effort: bool, late_every: int = 4):
+    """The planar circle with the plant in :data:`COMBINED` error where every
+    ``late_every``-th σ misses its period (the plant holds the previous σ one more period,
+    as the real-time simulator does); the law gets the effort S σ held, or not."""
+    from soft_arm_control.core.targets import Trajectory
+    from soft_arm_sim.core.integrator import Plant
+    params = experiment.load('planar_circle', None, COMBINED)
+    pp = plant_params(params)
+    arm = ArmModel(pp)
+    plant, actuation = Plant(arm, pp), Synergy(arm, pp)
+    actuation.set_gain(actuation_gain(pp, arm.m))
+    law, traj = Adaptation(ArmModel(params), params), Trajectory(arm.m, params)
+    held, effort, err = np.zeros(arm.m), None, []
+    for i in range(int(duration * 1000)):
+        xd, vd, ad = traj.at_state(i * 1_000_000)
+        cmd = law.command(i * 1e-3, plant.q, plant.v, xd, vd, ad,
+                          effort if with_effort else None)
+        if i % late_every != late_every - 1:      # on time: the new σ is held
+            held = cmd.sigma
+        plant.step(actuation.S @ held)
+        effort = actuation.nominal(None) @ held
+        err.append(np.linalg.norm(arm.tip(plant.q) - xd))
+    return law, np.array(err)
+
+
+def test_late_sigma_is_paired_by_the_effort():
+    """A σ held one period longer is found by the state's effort (S σ held): the
+    identification still converges to the plant, which assuming the previous σ does not."""
+    law, err = late_sigma_loop(4.0, True)
+    count = law.applied.count
+    assert count['paired_late'] > 800 and count['unpaired'] == 0
+    est = law.values()
+    np.testing.assert_allclose(est['stiffness'], 0.06, rtol=2e-3)
+    np.testing.assert_allclose(est['gain'], [1.1, 0.9], rtol=2e-3)
+    blind, err_blind = late_sigma_loop(4.0, False)
+    assert blind.applied.count['paired'] == 0           # no effort: nothing to pair with
+    assert np.max(np.abs(blind.values()['stiffness'] / 0.06 - 1)) > \
+        5 * np.max(np.abs(est['stiffness'] / 0.06 - 1))

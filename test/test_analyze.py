@@ -13,6 +13,7 @@ from soft_arm_control.analysis import analyze
 
 from soft_arm_control.studies import experiment
 from soft_arm_sim.io.cdr import JointStateEncoder, decode_many, multiarray_rows
+from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
 from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
@@ -111,6 +112,13 @@ def test_joint_state_encoder_bytes_deserialize_to_the_message():
             np.testing.assert_array_equal(got, want)
         assert bagio.serialize(msg, T.TYPES[T.JOINT_STATES]) == enc.encode(12, 345_000_000,
                                                                           q, v, tau)
+        got = JointStateDecoder().decode(enc.encode(12, 345_000_000, q, v, tau))  # controller's
+        assert got[0] == tuple(names) and got[3] == 12_345_000_000
+        for have, want in zip(got[1:3] + got[4:], (q, v, tau)):
+            np.testing.assert_array_equal(have, want)
+        msg.effort = np.zeros(0)                              # a state without τ
+        no_effort = JointStateDecoder().decode(bagio.serialize(msg, T.TYPES[T.JOINT_STATES]))
+        assert no_effort[4].size == 0 and np.array_equal(no_effort[1], q)
 
 
 def test_sigma_with_stamp_labels_decodes_in_bulk():
@@ -268,3 +276,25 @@ def test_targets_at_a_lower_rate_are_carried_to_each_state():
     held, _ = target_at_states(msgs(0), None, None, ts + 5, stamps, stamps + 7,
                                np.array([1.0, 0.0]), 2, 0.05)
     assert np.abs(held - exact).max() > 1e-3                  # without feed-forward: held
+
+
+def test_the_tip_is_the_plants_when_the_models_differ(tmp_path, monkeypatch):
+    """A plant with longer links than the controller's model: the bag's analysis computes
+    the tip with the plant's kinematics (as the offline run does), from the provenance."""
+    from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel
+    params = experiment.load('planar_circle', None, {'arm.link_length': 0.055})
+    log = experiment.run(params, 0.3)
+    rebuilt, _ = analyze.analyze_bag(analyze.runlog_to_bag(log, tmp_path / 'b'))
+    np.testing.assert_allclose(rebuilt.x, log.x, atol=1e-12)
+    model_tip = np.array([ArmModel(params).tip(q) for q in log.q[::50]])
+    assert np.min(np.linalg.norm(model_tip - log.x[::50], axis=1)) > 0.05   # 1.1 m vs 1 m
+    # a stack bag stores each node's parameters: the simulator's own are the plant's
+    nodes = {'simulator': {'arm.link_length': 0.055, 'arm.stiffness': [0.06],
+                           'sim.step_s': 0.001},
+             'controller': {'arm.link_length': 0.05, 'arm.stiffness': [0.05],
+                            'sim.step_s': 0.001, 'gains.kp': [1.0]}}
+    monkeypatch.setattr(analyze.bagio, 'read_metadata',
+                        lambda path: {'experiment': 'planar_circle', 'config': {'nodes': nodes}})
+    got = analyze.params_of('a_stack_bag')
+    assert got['arm.link_length'] == 0.05 and got['gains.kp'] == [1.0]
+    assert got[PLANT_KEY] == {'arm.link_length': 0.055, 'arm.stiffness': [0.06]}

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.arm_model import PLANT_KEY, PLANT_NAMESPACES, ArmModel, plant_params
 from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
@@ -67,6 +67,10 @@ def params_of(path) -> dict:
         for node in ('experiment', 'trajectory', 'simulator', 'controller'):
             merged.update(nodes.get(node, {}))
         merged.setdefault('experiment.name', name)
+        plant = {k: v for k, v in nodes.get('simulator', {}).items()   # the plant's own model
+                 if k.split('.')[0] in PLANT_NAMESPACES and merged.get(k) != v}
+        if plant:
+            merged[PLANT_KEY] = plant
         return merged
     if name:
         return experiment.load(name, cfg.get('overrides') or {})
@@ -164,7 +168,7 @@ def bag_to_runlog(path, params: dict | None = None,
     ``data``: columns of :func:`~.bag_read.read_bag` (else read here)."""
     from soft_arm_sim.core.synergies import Synergy
     params = params_of(path) if params is None else params
-    arm = ArmModel(params)
+    arm = ArmModel(plant_params(params))                 # the tip of the arm that moved
     reader = None
     if data is None:
         data, reader = read_bag(path, list(arm.joint_names), arm.m)

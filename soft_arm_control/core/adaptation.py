@@ -15,13 +15,12 @@ relax within a period) gives n equations. Unknowns relative to the nominal model
 x = (k/k₀, d/d₀, ρ, e), g = 1 + N e. Gauge: one factor on every force leaves the motion
 under a given σ unchanged, so only the gains' ratios are identifiable: Σ_j g_j = k.
 
-Estimator: regularised (MAP) least squares with the nominal model as the prior (weight
-``prior_Nm``) and exponential forgetting (``memory_s``), in information form, solved every
-``refit_s`` (every ``startup_refit_s``, a sample every period, for the first
-``startup_s``) and clipped to ``bounds``; an unexcited parameter keeps (close to) its
-nominal value, and a refit is applied only if it explains the data at least as well as the
-nominal model: the controller's :class:`ArmModel` is updated in place and the
-:class:`SynergyController` rebuilt on it with S diag(ĝ).
+Estimator: :class:`~soft_arm_control.core.regression.ForgettingLeastSquares` (the nominal
+model as prior, weight ``prior_Nm``; forgetting ``memory_s``), solved every ``refit_s``
+(``startup_refit_s`` and a sample every period for the first ``startup_s``), clipped to
+``bounds`` and applied only if it explains the data at least as well as the nominal model;
+the σ held over each period is found from the state's effort
+(:mod:`~soft_arm_control.core.applied_sigma`). Design and figures: docs/robustness.md.
 """
 from __future__ import annotations
 
@@ -29,14 +28,17 @@ import math
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import blas, cho_factor, cho_solve
 
 from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.core.integrator import SIM_PARAMS
 from soft_arm_sim.core.params import ConfigError, Param, resolve
 
+from soft_arm_control.core.applied_sigma import AppliedSigma
 from soft_arm_control.core.controller import Command, SynergyController
+from soft_arm_control.core.identified_params import GROUPS, ParameterLayout, zero_sum_basis
+from soft_arm_control.core.regression import ForgettingLeastSquares
 
-GROUPS = ('stiffness', 'damping', 'links', 'gain')
+__all__ = ['ADAPTATION_PARAMS', 'Adaptation', 'zero_sum_basis']
 UNCHANGED = 1e-9          # an estimate closer than this (relative) to the current one is not applied
 
 ADAPTATION_PARAMS = [
@@ -63,17 +65,12 @@ ADAPTATION_PARAMS = [
 ]
 
 
-def zero_sum_basis(k: int) -> np.ndarray:
-    """k×(k−1) orthonormal basis of the vectors with Σ = 0 (the gain gauge)."""
-    Q, _ = np.linalg.qr(np.vstack([np.ones(k), np.eye(k)[:-1]]).T)
-    return Q[:, 1:]
-
-
 class Adaptation:
     """The law with online identification: ``command(t, q, v, x_d, ẋ_d, ẍ_d)`` per state.
 
     ``update(t, q, v, sigma)`` feeds one state (time t s, q rad, q̇ rad/s) and the σ held
-    over the period that ended at it; :meth:`command` does that with its own previous σ
+    over the period that ended at it; :meth:`command` finds that σ among its own recent
+    ones (:class:`AppliedSigma`, from the state's ``effort``; its previous σ without one)
     and returns the :class:`Command` of :attr:`controller`. :meth:`estimates` is the
     current identification (a flat dict, for diagnostics and logs). With
     ``adaptation.enabled: false`` this is the plain :class:`SynergyController`."""
@@ -97,6 +94,7 @@ class Adaptation:
         self.memory = p['adaptation.memory_s']
         self.gamma = p['adaptation.prior_Nm'] ** 2
         self.lo, self.hi = p['adaptation.bounds']
+        self.period = 1.0 / resolve(SIM_PARAMS, params)['sim.publish_rate_hz']
         if not self.lo < 1.0 < self.hi:
             raise ConfigError(f'adaptation.bounds = {[self.lo, self.hi]}: must be [low < 1, '
                               'high > 1]')
@@ -105,12 +103,11 @@ class Adaptation:
                              np.count_nonzero(arm.D - np.diag(np.diag(arm.D)))):
             raise ConfigError('adaptation.enabled: identification needs a diagonal '
                               'arm.stiffness and arm.damping (n values)')
-        self.k0 = np.diag(arm.K).copy()
-        self.D_nom = np.diag(arm.D).copy()
-        self.d0 = np.where(self.D_nom > 0, self.D_nom, 1.0)     # D_i = 0: absolute N·m·s/rad
+        self.layout = lay = ParameterLayout(arm, self.groups, self.uniform, (self.lo, self.hi))
+        self.k0, self.D_nom, self.d0, self._N = lay.k0, lay.D_nom, lay.d0, lay.N
+        self.slices, self.P, self.x0, i = lay.slices, lay.P, lay.x0, lay.P
         self._S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
             if not self.controller.synergy.state_dependent else None
-        self._N = zero_sum_basis(self.k)
         n, L = arm.n, arm.n_links
         self._Pi = np.zeros((10 * (arm.model.njoints - 1), L))   # block l: π_l (regressor → link)
         for l, j in enumerate(arm.link_joints):
@@ -118,61 +115,74 @@ class Adaptation:
         if self.uniform:
             self._Pi = self._Pi.sum(axis=1, keepdims=True)
         self._diag = np.arange(n)
-        sizes = {'stiffness': n, 'damping': n, 'links': 1 if self.uniform else L,
-                 'gain': self.k - 1}
-        self.slices, i = {}, 0
-        for g in self.groups:
-            self.slices[g] = slice(i, i + sizes[g])
-            i += sizes[g]
-        self.P = i
-        self.x0 = np.ones(i)
-        if 'gain' in self.slices:
-            self.x0[self.slices['gain']] = 0.0
-        self._lo, self._hi = np.full(i, self.lo), np.full(i, self.hi)
-        if 'damping' in self.slices:
-            self.x0[self.slices['damping']] = self.D_nom / self.d0
-            self._lo[self.slices['damping']][self.D_nom == 0] = 0.0
         self.x = self.x0.copy()
-        self.Phi, self.r, self.c = np.zeros((i, i)), np.zeros(i), 0.0
+        self.ls = ForgettingLeastSquares(i, self.memory, self.gamma, self.x0)
         self._A = np.zeros((n, i))             # one sample's rows, reused
-        self.samples = self.refits = self.rejected = 0
+        self.refits = self.rejected = 0
         self.history: list[tuple[float, bool, np.ndarray]] = []
         self._prev = None                      # (t, q, v) of the previous state
-        self._t_sample = 0.0
         self._count = 0
         self._next_refit = self.startup_refit
-        self._sigma = np.zeros(self.k)         # σ commanded at the previous state
+        self.applied = AppliedSigma()          # the recent σ, to pair periods with
+        self.gaps = 0                          # state pairs not one period apart: no sample
+        self._pending = None                   # an estimate, applied at the next state
+        self.yielded = 0                       # states whose work was put off (busy)
 
     # -- per state -----------------------------------------------------------------
     def command(self, t: float, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
-                vd: np.ndarray | None = None, ad: np.ndarray | None = None) -> Command:
+                vd: np.ndarray | None = None, ad: np.ndarray | None = None,
+                effort: np.ndarray | None = None) -> Command:
         """The law's command, then :meth:`observe` (a node publishes σ in between, so the
         identification's work never delays σ; a new model applies from the next state)."""
         cmd = self.controller.command(q, v, xd, vd, ad)
-        self.observe(t, q, v, cmd.sigma)
+        self.observe(t, q, v, cmd.sigma, effort)
         return cmd
 
-    def observe(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray) -> bool:
-        """:meth:`update` with the σ commanded at the previous state, then keep ``sigma``
-        (the one just commanded for this state)."""
-        changed = self.update(t, q, v, self._sigma)
-        self._sigma = sigma
-        return changed
-
-    def update(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray) -> bool:
-        """Feed one state; True when the controller's model was just updated."""
+    def observe(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray,
+                effort: np.ndarray | None = None, busy: bool = False) -> bool:
+        """:meth:`update` with the σ held over the period that ended at this state — the
+        recent σ whose S σ is ``effort`` (N·m, the state's τ commanded; None: the previous
+        σ) — then keep ``sigma``, the one just commanded for this state. ``busy`` (a
+        real-time controller behind its states): this state's work waits for a later one."""
         if not self.enabled:
             return False
-        prev = self._prev
+        if effort is None or not self.applied.recent:
+            held = self.applied.latest()
+        else:
+            held = self.applied.held(effort)
+        changed = self.update(t, q, v, held, busy)
+        syn = self.controller.synergy
+        self.applied.push(sigma, syn.nominal(self.arm.jacobian(q) if syn.state_dependent
+                                             else None) @ sigma)
+        return changed
+
+    def update(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray | None,
+               busy: bool = False) -> bool:
+        """Feed one state and the σ held since the previous one (None: not known, no
+        sample); True when the controller's model was just updated. A state does at most
+        one of: a sample, an estimate (:meth:`estimate`), applying the estimate of the
+        state before (:meth:`take`) — so that no state carries all of a refit's work."""
+        if not self.enabled:
+            return False
+        prev, self._prev = self._prev, (t, q.copy(), v.copy())
         early = t < self.startup
         self._count += 1
-        if prev is not None and (early or self._count >= self.every) and t > prev[0]:
-            self._count = 0
-            self._add_sample(prev, t, q, v, sigma)
-        self._prev = (t, q.copy(), v.copy())
+        if busy:
+            self.yielded += 1
+            return False
+        if self._pending is not None:
+            x, self._pending = self._pending, None
+            return self.take(x)
         if t + 1e-12 >= self._next_refit:
             self._next_refit = t + (self.startup_refit if early else self.refit_s)
-            return self.refit(t)
+            self._pending = self.estimate(t)
+            return False
+        if prev is not None and sigma is not None and (early or self._count >= self.every):
+            if abs(t - prev[0] - self.period) <= 1e-3 * self.period:
+                self._count = 0
+                self._add_sample(prev, t, q, v, sigma)
+            else:
+                self.gaps += 1                 # a state missed: σ over the gap unknown
         return False
 
     def _row_block(self, prev, t, q, v, sigma):
@@ -201,95 +211,70 @@ class Adaptation:
         return A, b
 
     def _add_sample(self, prev, t, q, v, sigma) -> None:
-        A, b = self._row_block(prev, t, q, v, sigma)
-        lam = math.exp(-(t - self._t_sample) / self.memory) if self.samples else 1.0
-        self._t_sample = t
-        self.Phi = blas.dsyrk(1.0, A, beta=lam, c=self.Phi, trans=1, lower=0, overwrite_c=1)
-        self.r *= lam
-        self.r += A.T @ b
-        self.c = lam * self.c + float(b @ b)
-        self.samples += 1
+        self.ls.add(*self._row_block(prev, t, q, v, sigma), t)
+
+    @property
+    def samples(self) -> int:
+        return self.ls.samples
 
     # -- refit ---------------------------------------------------------------------
-    def information(self) -> np.ndarray:
-        """Φ = Σ λ AᵀA (P×P, symmetric; the data's information about x)."""
-        return np.triu(self.Phi) + np.triu(self.Phi, 1).T
-
-    def misfit(self, x: np.ndarray, Phi: np.ndarray | None = None) -> float:
-        """Σ (forgetting-weighted) |A x − b|² over the data, N²·m²."""
-        Phi = self.information() if Phi is None else Phi
-        return float(x @ Phi @ x - 2.0 * x @ self.r + self.c)
-
-    def solve(self, Phi: np.ndarray | None = None) -> np.ndarray:
+    def solve(self) -> np.ndarray:
         """The MAP estimate from the data so far, clipped to ``adaptation.bounds``."""
-        Phi = self.information() if Phi is None else Phi
-        H = Phi + self.gamma * np.eye(self.P)
-        s = 1.0 / np.sqrt(np.diag(H))
-        x = s * cho_solve(cho_factor(H * s[:, None] * s[None, :]),
-                          s * (self.r + self.gamma * self.x0))
-        for g, sl in self.slices.items():
-            if g == 'gain':
-                e = x[sl]
-                gain = np.clip(1.0 + self._N @ e, self.lo, self.hi)
-                x[sl] = self._N.T @ (gain - 1.0)
-            else:
-                x[sl] = np.clip(x[sl], self._lo[sl], self._hi[sl])
-        return x
+        return self.layout.clip(self.ls.solve())
 
     def refit(self, t: float = math.nan) -> bool:
-        """Solve; apply the estimate unless it explains the data worse than the nominal
-        model (possible only where ``adaptation.bounds`` clipped it) or it is unchanged.
-        The result is appended to :attr:`history` as (t, applied, x)."""
+        """:meth:`estimate` and :meth:`take` at once; True if the model changed."""
+        x = self.estimate(t)
+        return x is not None and self.take(x)
+
+    def estimate(self, t: float = math.nan) -> np.ndarray | None:
+        """Solve; the estimate to apply, or None if it explains the data worse than the
+        nominal model (possible only where ``adaptation.bounds`` clipped it) or it is
+        unchanged. The result is appended to :attr:`history` as (t, to apply, x)."""
         if self.samples == 0:
-            return False
-        Phi = self.information()
-        x = self.solve(Phi)
-        ok = bool(np.all(np.isfinite(x)) and self.misfit(x, Phi) <= self.misfit(self.x0, Phi)
+            return None
+        x = self.solve()
+        ok = bool(np.all(np.isfinite(x)) and self.ls.misfit(x) <= self.ls.misfit(self.x0)
                   and np.all(self.values(x)['gain'] > 0.0))
         changed = ok and float(np.max(np.abs(x - self.x))) > UNCHANGED
         self.history.append((t, changed, x))
         if not ok:
             self.rejected += 1
-        if not changed:
-            return False
+        return x if changed else None
+
+    def take(self, x: np.ndarray) -> bool:
+        """Make ``x`` the estimate in force (:meth:`apply`)."""
         self.x = x
         self.apply(x)
         self.refits += 1
         return True
 
     def values(self, x: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Physical values of an estimate: stiffness (n, N·m/rad), damping (n, N·m·s/rad),
-        link_scale (N_links), gain (k)."""
-        x = self.x if x is None else x
-        out = {'stiffness': self.k0.copy(), 'damping': self.D_nom.copy(),
-               'link_scale': np.ones(self.arm.n_links), 'gain': np.ones(self.k)}
-        sl = self.slices
-        if 'stiffness' in sl:
-            out['stiffness'] = self.k0 * x[sl['stiffness']]
-        if 'damping' in sl:
-            out['damping'] = self.d0 * x[sl['damping']]
-        if 'links' in sl:
-            out['link_scale'] = np.broadcast_to(x[sl['links']], (self.arm.n_links,)).copy()
-        if 'gain' in sl:
-            out['gain'] = 1.0 + self._N @ x[sl['gain']]
-        return out
+        """Physical values of an estimate (:meth:`ParameterLayout.values`), default the
+        one in force."""
+        return self.layout.values(self.x if x is None else x)
 
-    def apply(self, x: np.ndarray) -> None:
-        """Put the estimate into the controller's model and rebuild the controller."""
+    def apply(self, x: np.ndarray, rebuild: bool = False) -> None:
+        """Put the estimate into the controller's model (in place); ``rebuild``: build the
+        controller anew from :attr:`params` (after a change of them)."""
         val = self.values(x)
         if np.any(val['gain'] <= 0.0):
             raise ValueError(f'synergy gains {val["gain"]} are not positive')
         self.arm.set_dynamics(val['stiffness'], val['damping'], val['link_scale'])
-        ctrl = SynergyController(self.arm, self.params)
-        ctrl.synergy.set_gain(val['gain'])
-        self.controller = ctrl
+        if rebuild:
+            self.controller = SynergyController(self.arm, self.params)
+        else:
+            self.controller.model_changed()
+        self.controller.synergy.set_gain(val['gain'])
 
     def estimates(self) -> dict[str, float]:
         """Flat summary for diagnostics: mean / min / max of each group relative to
         nominal, the gains, sample and refit counts."""
         val = self.values()
         out: dict[str, float] = {'enabled': float(self.enabled), 'samples': float(self.samples),
-                                 'refits': float(self.refits), 'rejected': float(self.rejected)}
+                                 'refits': float(self.refits), 'rejected': float(self.rejected),
+                                 'gaps': float(self.gaps), 'yielded': float(self.yielded),
+                                 **{f'sigma_{k}': float(v) for k, v in self.applied.count.items()}}
         for name, rel in (('stiffness', val['stiffness'] / self.k0),
                           ('damping', val['damping'] / self.d0),   # absolute where D = 0
                           ('link_scale', val['link_scale'])):

@@ -136,6 +136,13 @@ class SynergyController:
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
                        **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
 
+    def model_changed(self) -> None:
+        """The model's K, D or link inertias were changed in place
+        (:meth:`ArmModel.set_dynamics`): refresh what the law keeps of them."""
+        if self.held is not None:
+            self.held.model_changed()
+        self._c = None
+
     # -- target --------------------------------------------------------------------
     def clamp(self, xd, vd, ad):
         """The target mapped into the reach sphere by :func:`saturate_radius`, and out of
@@ -186,7 +193,8 @@ class SynergyController:
         else:                                            # the held period, see hold.py
             A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
         sigma, cond, lam = self.solve(A, b)
-        if self.held is not None and self.held.corrects and self._c is not None:
+        if self.held is not None and self.held.corrects and self._c is not None and \
+                math.isfinite(sigma.sum()):                     # else no factors to reuse
             da = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
             if da is not None:                           # same A: reuse its factors
                 sigma = self._dls(b - da)

@@ -71,12 +71,28 @@ class HeldPeriod:
         if steps > 1 and self.corrects:                          # the plant itself, own data
             self._plant = Plant(ArmModel(arm.params), {'sim.step_s': step_s,
                                                       'sim.integrator': method})
-        gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
-        self.gh = gh
-        self._shift = gh * gh * arm.K + gh * arm.D                  # W·B − B
+        self.gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
         self._scale = step_s / hold_s
+        self.model_changed()
+        k = arm.m                                                    # k = m synergy inputs
+        self._R = np.zeros((arm.n, 1 + 2 * k if method == 'ros2' else 1 + k), order='F')
+        m = arm.m
+        Phi = expm(np.block([[np.zeros((m, m)), np.eye(m)], [-Kp, -Kd]]) * hold_s)
+        self.Kp_hold = -Phi[m:, :m] / hold_s                      # K̃_p, 1/s²
+        self.Kd_hold = (np.eye(m) - Phi[m:, m:]) / hold_s         # K̃_d, 1/s
+
+    def model_changed(self) -> None:
+        """Re-read K, D (and, for the private plant, the link inertias) from the model:
+        after :meth:`ArmModel.set_dynamics` (online identification), without a rebuild."""
+        arm, gh, step_s = self.arm, self.gh, self.h
         diag = not (np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or
                     np.count_nonzero(arm.D - np.diag(np.diag(arm.D))))
+        if self._plant is not None and diag:
+            self._plant.arm.set_dynamics(np.diag(arm.K), np.diag(arm.D))
+            for j in arm.link_joints:
+                self._plant.arm.model.inertias[j] = arm.model.inertias[j].copy()
+            self._plant.model_changed()
+        self._shift = gh * gh * arm.K + gh * arm.D                  # W·B − B
         # K, D as vectors (diagonal: elementwise, the usual case) or matrices
         self._K, self._D = ((np.diag(arm.K).copy(), np.diag(arm.D).copy()) if diag
                             else (arm.K, arm.D))
@@ -85,12 +101,6 @@ class HeldPeriod:
         self._diag = diag
         self._E2 = 0.5 * E[:, None] if diag else 0.5 * E
         self._c2K = 0.5 * (2.0 * gh - step_s) * self._K
-        k = arm.m                                                    # k = m synergy inputs
-        self._R = np.zeros((arm.n, 1 + 2 * k if method == 'ros2' else 1 + k), order='F')
-        m = arm.m
-        Phi = expm(np.block([[np.zeros((m, m)), np.eye(m)], [-Kp, -Kd]]) * hold_s)
-        self.Kp_hold = -Phi[m:, :m] / hold_s                      # K̃_p, 1/s²
-        self.Kd_hold = (np.eye(m) - Phi[m:, m:]) / hold_s         # K̃_d, 1/s
 
     @staticmethod
     def _mul(A: np.ndarray, X: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 
 from soft_arm_control.core.adaptation import ADAPTATION_PARAMS, Adaptation
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
+from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS, JointOrder, Plausibility, check_state, \
     check_vector
 from soft_arm_control.core.target_sync import HOW, TargetStream
@@ -51,6 +52,9 @@ NODE_PARAMS = [
           "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (also sent with /diagnostics '
           'and at stop)', lo=1, hi=10000),
+    Param('identify_late_s', 3e-4, 'real time: a state answered this much later than usual '
+          '(wall, s) gets no identification work (it waits for a later state), so that the '
+          'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
     Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
           'sample (s) gets the sample carried to it with its feed-forward; older: stale',
           lo=0.0, hi=10.0, dynamic=True),
@@ -79,6 +83,8 @@ class ControllerNode(SoftArmNode):
         self.sync, self.buffer, self.tick_batch = (p[k] for k in ('sync_target', 'sync_buffer',
                                                                  'tick_batch'))
         self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer)
+        self.lateness = None if self.sync or p['identify_late_s'] <= 0 else Lateness()
+        self.late_s = p['identify_late_s']
         self.order = JointOrder(self.arm.joint_names)
         self.plausible = Plausibility.from_params(p)
         self.decoder = JointStateDecoder()
@@ -122,13 +128,14 @@ class ControllerNode(SoftArmNode):
     def on_state_raw(self, raw: bytes) -> None:
         """A serialized JointState, decoded in place (:class:`JointStateDecoder`)."""
         try:
-            names, q, v, stamp = self.decoder.decode(raw)
+            names, q, v, stamp, effort = self.decoder.decode(raw)
         except ValueError as exc:
             self.dropped.drop('states_rejected_malformed', str(exc))
             return
-        self.on_values(names, q, v, stamp)
+        self.on_values(names, q, v, stamp, effort)
 
-    def on_values(self, names: tuple, q: np.ndarray, v: np.ndarray, stamp: int) -> None:
+    def on_values(self, names: tuple, q: np.ndarray, v: np.ndarray, stamp: int,
+                  effort: np.ndarray | None = None) -> None:
         """Validate one state, map it to the model's joint order and answer it (or queue
         it for its target in sync mode)."""
         bad = check_state(self.order, names, q, v, stamp, self.last_stamp)
@@ -138,6 +145,7 @@ class ControllerNode(SoftArmNode):
         perm = self.order.permutation(names)
         if perm is not None:
             q, v = q[perm], v[perm]
+            effort = effort[perm] if effort is not None and effort.size == q.size else None
         bad = self.plausible.check(stamp, q, v)
         if bad is not None:
             self.dropped.drop(*bad)
@@ -146,10 +154,12 @@ class ControllerNode(SoftArmNode):
             self.get_logger().warning('state stamps started again: following the new time line')
             self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer)
         self.last_stamp, self.last_state_wall = stamp, time.monotonic()
+        if effort is not None and effort.size != q.size:
+            effort = None                          # no τ: the previous σ is taken as held
         if not self.sync:
-            self.answer(stamp, q, v)
+            self.answer(stamp, q, v, effort)
             return
-        self.pending.append((stamp, q, v))
+        self.pending.append((stamp, q, v, effort))
         if len(self.pending) > self.buffer:
             self.pending.popleft()
             self.count['states_overflow'] += 1
@@ -174,10 +184,11 @@ class ControllerNode(SoftArmNode):
         while self.pending and self.targets.settled(self.pending[0][0]):
             self.answer(*self.pending.popleft())
 
-    def answer(self, stamp: int, q: np.ndarray, v: np.ndarray) -> None:
+    def answer(self, stamp: int, q: np.ndarray, v: np.ndarray,
+               effort: np.ndarray | None = None) -> None:
         if self.next_params is not None:
             self.law.params.update(self.next_params)
-            self.law.apply(self.law.x)
+            self.law.apply(self.law.x, rebuild=True)
             self.next_params = None
         xd, vd, ad, how = self.targets.at(stamp)
         self.count[f'targets_{how}'] += 1
@@ -197,7 +208,9 @@ class ControllerNode(SoftArmNode):
             self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
         self._sigma = sigma_msg(cmd.sigma, stamp, self._sigma)
         self.pub_sigma.publish(self._sigma)
-        self.law.observe(stamp * 1e-9, q, v, cmd.sigma)      # identification, after σ is out
+        busy = (self.lateness is not None and
+                self.lateness.late(stamp, time.monotonic_ns()) > self.late_s)
+        self.law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, busy)   # after σ is out
         self.tick_rows.append(tick_row(stamp, cmd, xd, compute))
         if len(self.tick_rows) >= self.tick_batch:
             self.flush_ticks()

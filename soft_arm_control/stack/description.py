@@ -69,12 +69,6 @@ class NodeSpec:
     env: dict[str, str] = field(default_factory=dict)
 
 
-#: Real time: the online identification is off unless --set turns it on. It pairs each
-#: state with the σ held over the period before it; a late σ (held one more period) breaks
-#: that pairing, and the identification's start-up work made σ late (docs/robustness.md).
-REALTIME_CONTROLLER = {'adaptation.enabled': False}
-
-
 def stack_params(duration: float, lockstep: bool, record: bool,
                  realtime: bool = True) -> dict[str, dict]:
     """The parameters the stack sets on simulator, controller and trajectory (on top of
@@ -85,10 +79,10 @@ def stack_params(duration: float, lockstep: bool, record: bool,
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers,
                       'wait_for_clock_subscribers': 1,             # the trajectory
-                      'wait_for_sigma_publishers': 1},             # the controller
+                      'wait_for_sigma_publishers': 1,              # the controller
+                      'sigma_source': 'controller'},
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
-                       'wait_for_nodes': ['recorder'] if record else [''],
-                       **({} if lockstep else REALTIME_CONTROLLER)},
+                       'wait_for_nodes': ['recorder'] if record else ['']},
         'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
                        'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
@@ -155,7 +149,6 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
             'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
     for name in CONFIGURED:
         mine = node_overrides(overrides, name)
-        params = {**mine, **own[name], **{k: mine[k] for k in (*STACK_TARGETS,
-                                                                *REALTIME_CONTROLLER) if k in mine}}
+        params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
         specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env))
     return specs

@@ -85,20 +85,22 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
                                             ('sigma', m), ('tau', n))}
     cond, clamped, t = np.zeros(N), np.zeros(N, dtype=bool), np.arange(N) * period
     diverged, message, i = False, '', 0
+    effort = None                         # S σ held over the last period, as joint_states
     try:
         for i in range(N):
             xd, vd, ad = traj.at_state(i * period_ns)
             if tick_s is None:
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
+                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
             else:
                 t0 = time.perf_counter()
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad)
+                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
                 tick_s.append(time.perf_counter() - t0)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
             x = arm.tip(plant.q) if own_tip else cmd.x
-            tau = actuation.matrix(arm.jacobian(plant.q) if actuation.state_dependent
-                                   else None) @ cmd.sigma
+            J = arm.jacobian(plant.q) if actuation.state_dependent else None
+            tau = actuation.matrix(J) @ cmd.sigma
+            effort = actuation.nominal(J) @ cmd.sigma
             log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, x
             log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, tau
             cond[i], clamped[i] = cmd.cond, cmd.clamped

@@ -59,6 +59,10 @@ class Plant:
         self._set_h(self.h)
         self.reset()
 
+    def model_changed(self) -> None:
+        """Re-read K and D after :meth:`ArmModel.set_dynamics` of the plant's arm."""
+        self._set_h(self.h)
+
     def _set_h(self, h: float) -> None:
         g = self.gamma * h
         self._Wk = g * g * self.arm.K + g * self.arm.D   # added to B in W·B

@@ -38,9 +38,12 @@ class SimLoop:
     k : int
         Index of the current state (stamp k·period).
     tau : ndarray
-        τ applied from now on, N·m (eq. (20): τ = S σ).
+        τ applied from now on, N·m (eq. (20): τ = S diag(g) σ with the plant's actuation
+        error g).
     tau_held : ndarray
-        τ held over the period that ended at state k (published as ``effort``).
+        τ commanded over the period that ended at state k, S σ without the hidden g
+        (published as ``effort``: it tells which σ was held, see
+        :mod:`soft_arm_control.core.applied_sigma`).
     """
 
     def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0,
@@ -53,6 +56,7 @@ class SimLoop:
         self.published = 0           # states published (max_steps counts these)
         self.sigma = np.zeros(self.arm.m)
         self.tau = np.zeros(self.arm.n)
+        self.tau_cmd = np.zeros(self.arm.n)
         self.tau_held = np.zeros(self.arm.n)
         self.period_done = False     # the period after state k is integrated already
         self.requests: deque = deque(maxlen=1)      # mailbox: 'reset' from another thread
@@ -64,12 +68,14 @@ class SimLoop:
     def command(self, sigma: np.ndarray) -> None:
         """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``)."""
         self.sigma = sigma
-        self.tau = (self.synergy.matrix(self.arm.jacobian(self.plant.q)) @ sigma
-                    if self.synergy.state_dependent else self.synergy.S @ sigma)
+        J = self.arm.jacobian(self.plant.q) if self.synergy.state_dependent else None
+        self.tau = self.synergy.matrix(J) @ sigma
+        self.tau_cmd = self.synergy.nominal(J) @ sigma
 
     def zero(self) -> None:
         """σ = 0 (the watchdog)."""
         self.sigma, self.tau = np.zeros(self.arm.m), np.zeros(self.arm.n)
+        self.tau_cmd = np.zeros(self.arm.n)
 
     def integrate_period(self) -> None:
         """Integrate the period after state k under the held τ, once (a σ in early gets
@@ -79,7 +85,7 @@ class SimLoop:
             return
         for _ in range(self.substeps):
             self.plant.step(self.tau)
-        self.tau_held = self.tau.copy()
+        self.tau_held = self.tau_cmd.copy()
         self.period_done = True
 
     def next_state(self) -> bool:
@@ -88,7 +94,7 @@ class SimLoop:
         if self.requests and self.requests.popleft() == 'reset':
             self.plant.reset()
             self.zero()
-            self.tau_held = self.tau.copy()
+            self.tau_held = self.tau_cmd.copy()
         else:
             self.integrate_period()
         self.period_done = False

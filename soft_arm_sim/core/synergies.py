@@ -95,6 +95,10 @@ class Synergy:
             return self.S
         return J.T if self.gain is None else J.T * self.gain
 
+    def nominal(self, J: np.ndarray) -> np.ndarray:
+        """S at the current state without the column gains (what eq. (20) commands)."""
+        return self._S1 if self._S1 is not None else J.T
+
     def describe(self) -> str:
         return self.family
 

@@ -18,7 +18,8 @@ _TYPE = topics.TYPES[topics.JOINT_STATES]
 
 
 class JointStateDecoder:
-    """``decode(raw) -> (names, position, velocity, stamp_ns)``; ValueError if undecodable."""
+    """``decode(raw) -> (names, position, velocity, stamp_ns, effort)``; ValueError if
+    undecodable (``effort`` may be empty)."""
 
     MAX_LAYOUTS = 16
 
@@ -32,16 +33,18 @@ class JointStateDecoder:
                 lay = self._parse(raw)
             except (ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
                 raise ValueError(f'undecodable joint_states ({exc})') from None
-        (po, pn), (vo, vn) = lay['position'], lay['velocity']
+        (po, pn), (vo, vn), (eo, en) = lay['position'], lay['velocity'], lay['effort']
         sec, nsec = struct.unpack_from('<iI', raw, 4)
         return (lay['names'], np.frombuffer(raw, '<f8', pn, po).copy(),
-                np.frombuffer(raw, '<f8', vn, vo).copy(), sec * 1_000_000_000 + nsec)
+                np.frombuffer(raw, '<f8', vn, vo).copy(), sec * 1_000_000_000 + nsec,
+                np.frombuffer(raw, '<f8', en, eo).copy() if en else np.empty(0))
 
     def _parse(self, raw: bytes) -> dict:
         lay = cdr_layout(raw, _TYPE)
-        (po, pn), (vo, vn), (eo, _) = lay['position'], lay['velocity'], lay['effort']
+        (po, pn), (vo, vn), (eo, en) = lay['position'], lay['velocity'], lay['effort']
         spans = [(12, po), (po + 8 * pn, vo), (vo + 8 * vn, eo)]     # all but stamp, floats
         lay = {'names': tuple(lay['names']), 'position': (po, pn), 'velocity': (vo, vn),
+               'effort': (eo, en),
                'fixed': [(a, b, bytes(raw[a:b])) for a, b in spans]}
         if len(self._layouts) < self.MAX_LAYOUTS:
             self._layouts[len(raw)] = lay

@@ -44,6 +44,9 @@ NODE_PARAMS = [
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
     *SimOutputs.PARAMS,
+    Param('sigma_source', 'any', "any: σ labelled by a controller, or unlabelled (by hand) "
+          "while no controller publishes; controller: labelled σ only (the stack's setting: "
+          "no stray σ before the controller's first)", choices=('any', 'controller')),
     Param('sigma_limit', 1e4, 'each |σ_i| is clipped to this (N or N·m; counted): the '
           'plant stays integrable whatever is published; 0: no limit', lo=0.0, dynamic=True),
     Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
@@ -67,7 +70,8 @@ class SimulatorNode(SoftArmNode):
         self.period = self.loop.period
         self.lockstep = p['lockstep']
         self.started, self.diverged, self.diverge_message = False, False, ''
-        self.gate = SigmaGate(self.arm.m, self.period, p['command_timeout_s'], p['sigma_limit'])
+        self.gate = SigmaGate(self.arm.m, self.period, p['command_timeout_s'], p['sigma_limit'],
+                              p['sigma_source'] == 'controller')
         self.stats = LoopStats()         # which σ answered which state, latencies
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
                       'states_republished': 0, 'resyncs': 0}
@@ -150,6 +154,11 @@ class SimulatorNode(SoftArmNode):
             return
         self.count['sigma_received'] += 1
         if self.lockstep:
+            stamp = topics.answered_stamp(label or '')
+            if stamp is not None and stamp != self.loop.stamp_ns():
+                self.dropped.drop('sigma_dropped_other_state', f'σ answers state {stamp} ns, '
+                                  f'not the current {self.loop.stamp_ns()} ns')
+                return
             first = self.stats.first_after_publication(now)
             if not first:
                 return                           # a second σ for one state: ignored

@@ -1,0 +1,85 @@
+"""The unknowns of the online identification and their physical values (no ROS).
+
+x = (k/k₀, d/d₀, ρ, e): per-joint stiffness and damping relative to the nominal model
+(damping absolute, N·m·s/rad, where the nominal D_i = 0), one density scale per link (or
+one for the arm) and the synergy gains g = 1 + N e, N an orthonormal basis of the vectors
+with Σ = 0: one factor on every force leaves the motion under a given σ unchanged, so only
+the gains' ratios are identifiable (Σ_j g_j = k). See
+:mod:`~soft_arm_control.core.adaptation`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from soft_arm_sim.core.arm_model import ArmModel
+
+GROUPS = ('stiffness', 'damping', 'links', 'gain')
+
+
+def zero_sum_basis(k: int) -> np.ndarray:
+    """k×(k−1) orthonormal basis of the vectors with Σ = 0 (the gain gauge)."""
+    Q, _ = np.linalg.qr(np.vstack([np.ones(k), np.eye(k)[:-1]]).T)
+    return Q[:, 1:]
+
+
+class ParameterLayout:
+    """Where each group sits in x, its nominal value x₀ and bounds.
+
+    Parameters
+    ----------
+    arm : ArmModel
+        The nominal model (diagonal K and D).
+    groups : tuple of str
+        The identified groups, a subset of :data:`GROUPS` in that order.
+    uniform : bool
+        One density scale for the whole arm instead of one per link.
+    bounds : (float, float)
+        Every estimate stays within [low, high] × nominal.
+    """
+
+    def __init__(self, arm: ArmModel, groups: tuple, uniform: bool, bounds: tuple):
+        n, L, self.k, self.n_links = arm.n, arm.n_links, arm.m, arm.n_links
+        self.lo, self.hi = bounds
+        self.k0 = np.diag(arm.K).copy()
+        self.D_nom = np.diag(arm.D).copy()
+        self.d0 = np.where(self.D_nom > 0, self.D_nom, 1.0)     # D_i = 0: absolute N·m·s/rad
+        self.N = zero_sum_basis(self.k)
+        sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L, 'gain': self.k - 1}
+        self.slices, i = {}, 0
+        for g in groups:
+            self.slices[g] = slice(i, i + sizes[g])
+            i += sizes[g]
+        self.P = i
+        self.x0 = np.ones(i)
+        if 'gain' in self.slices:
+            self.x0[self.slices['gain']] = 0.0
+        self._lo, self._hi = np.full(i, self.lo), np.full(i, self.hi)
+        if 'damping' in self.slices:
+            self.x0[self.slices['damping']] = self.D_nom / self.d0
+            self._lo[self.slices['damping']][self.D_nom == 0] = 0.0
+
+    def clip(self, x: np.ndarray) -> np.ndarray:
+        """x with every group within its bounds (the gains as gains), in place."""
+        for g, sl in self.slices.items():
+            if g == 'gain':
+                gain = np.clip(1.0 + self.N @ x[sl], self.lo, self.hi)
+                x[sl] = self.N.T @ (gain - 1.0)
+            else:
+                x[sl] = np.clip(x[sl], self._lo[sl], self._hi[sl])
+        return x
+
+    def values(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """Physical values of x: stiffness (n, N·m/rad), damping (n, N·m·s/rad),
+        link_scale (N_links), gain (k); the nominal value for a group not identified."""
+        out = {'stiffness': self.k0.copy(), 'damping': self.D_nom.copy(),
+               'link_scale': np.ones(self.n_links), 'gain': np.ones(self.k)}
+        sl = self.slices
+        if 'stiffness' in sl:
+            out['stiffness'] = self.k0 * x[sl['stiffness']]
+        if 'damping' in sl:
+            out['damping'] = self.d0 * x[sl['damping']]
+        if 'links' in sl:
+            out['link_scale'] = np.broadcast_to(x[sl['links']], (self.n_links,)).copy()
+        if 'gain' in sl:
+            out['gain'] = 1.0 + self.N @ x[sl['gain']]
+        return out
