@@ -37,8 +37,8 @@
       enabled: true             # false: the paper's law on the nominal model
       estimate: [stiffness, damping, links, gain]  # parameter groups identified
       links: per_link           # per_link: one density scale per link | uniform: one for the arm
-      startup_s: 1.0            # s, start-up: a regression sample every control period ...
-      startup_refit_s: 0.01     # s, ... and a refit (controller update) every 10 ms
+      startup_s: 0.003          # s, start-up: a regression sample every control period ...
+      startup_refit_s: 0.002    # s, ... and the first refit at 2 ms (the inertia, from the start's accelerations)
       sample_every: 10          # then a sample every 10 control periods ...
       refit_s: 0.05             # s, ... and a refit every 50 ms
       memory_s: 60.0            # s, forgetting time constant of the data

@@ -64,7 +64,7 @@ def test_mismatched_plant_tracks_below_1mm_and_identifies_it():
     assert flat['stiffness_rel_mean'] == pytest.approx(1.2, rel=1e-3)
     assert flat['gain_0'] == pytest.approx(1.1, rel=1e-3) and flat['refits'] > 50
     times = [t for t, applied, _ in law.history if applied]
-    assert times[0] == pytest.approx(0.01, abs=2e-3)
+    assert times[0] == pytest.approx(0.002, abs=1e-3)           # from the start's accelerations
 
 
 def test_stiffness_error_alone_converges_below_1mm():

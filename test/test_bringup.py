@@ -84,6 +84,21 @@ def test_real_time_run(tmp_path, ros_domain):
     real_time_run(tmp_path, 1.0)
 
 
+def test_real_time_identification_finds_the_plant(tmp_path, ros_domain):
+    """Real time, the simulated arm 20 % stiffer than the controller's model: the estimates
+    on the bag's /diagnostics converge to the plant's, the σ held are paired by the effort."""
+    from soft_arm_control.analysis import identification
+    proc, bag = launch(tmp_path, 'rt_k', '--duration', '3', '--set',
+                       'simulator:arm.stiffness=[0.06]')
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log, metrics = analyze.analyze_bag(bag)
+    assert not metrics['diverged']
+    ident = identification.series(log.identification)
+    assert len(ident['t']) >= 2 and ident['samples'][-1] > 100
+    assert ident['stiffness_rel_mean'][-1] == pytest.approx(1.2, rel=0.02)
+    assert ident['sigma_unpaired'][-1] < 0.05 * len(log.t)
+
+
 @pytest.mark.timing
 def test_real_time_run_keeps_its_rate_and_converges(tmp_path, ros_domain):
     duration = 3.0

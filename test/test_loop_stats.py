@@ -131,3 +131,28 @@ def test_pm_qos_request_is_held_until_closed():
     finally:
         os.close(fd)
     assert current() > 7, 'request not released'
+
+
+def test_sigma_gate_controller_only_refuses_unlabelled_sigma_from_the_start():
+    import numpy as np
+    from soft_arm_sim.core.sigma_gate import SigmaGate
+    anyone = SigmaGate(2, 1e-3, 0.1, 1e4)
+    assert anyone.check(np.ones(2), None, 0.0) is None              # by hand, no controller
+    assert anyone.check(np.ones(2), sigma_label(0), 0.01) is None
+    assert anyone.check(np.ones(2), None, 0.02)[0] == 'sigma_dropped_unlabelled'
+    stack = SigmaGate(2, 1e-3, 0.1, 1e4, controller_only=True)
+    assert stack.check(np.ones(2), None, 0.0)[0] == 'sigma_dropped_unlabelled'   # before any
+    assert stack.check(np.ones(2), sigma_label(0), 0.01) is None
+    assert stack.check(np.ones(2), None, 10.0)[0] == 'sigma_dropped_unlabelled'  # and after
+
+
+def test_lateness_follows_the_floor_of_wall_minus_stamp():
+    from soft_arm_control.core.lateness import Lateness
+    lat = Lateness(rise_ns=2_000)
+    wall0 = 5_000 * MS
+    assert lat.late(0, wall0 + 400_000) == 0.0                   # the first sets the floor
+    assert lat.late(1 * MS, wall0 + 1 * MS + 300_000) == 0.0     # a faster one lowers it
+    assert lat.late(2 * MS, wall0 + 2 * MS + 1_300_000) == pytest.approx(1e-3 - 2e-6)
+    for k in range(3, 3000):                                     # the schedule moved 5 ms
+        late = lat.late(k * MS, wall0 + k * MS + 5_300_000)
+    assert late == 0.0                                           # followed within 2.5 s

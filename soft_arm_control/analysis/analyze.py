@@ -225,6 +225,7 @@ def bag_to_runlog(path, params: dict | None = None,
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
     loop['recorder'] = bagio.read_recorder_status(path) if Path(path).exists() else {}
+    log.identification = reader.identification if reader else []
     return log, loop
 
 

@@ -90,6 +90,7 @@ class BagReader:
         }
         self.skipped: dict[str, Counter] = {t: Counter() for t in ANALYSED}
         self.diagnostics: dict = {}
+        self.identification: list = []     # (stamp ns, {adaptation.* key: text}) per report
         self.seen: Counter = Counter()
         self.v0: tuple[int, np.ndarray] | None = None     # (stamp, q̇) of the first state
 
@@ -173,7 +174,10 @@ class BagReader:
         try:
             msg = bagio.deserialize(raw, T.TYPES[T.DIAGNOSTICS])
             for st in msg.status:
-                self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
+                values = self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
+                if values.get('adaptation.enabled') == '1.0':
+                    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    self.identification.append((stamp, values))
         except Exception:  # noqa: BLE001 - a foreign or broken message is skipped
             self.skipped[T.DIAGNOSTICS]['unparseable'] += 1
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_control.analysis import analyze
+from soft_arm_control.analysis import analyze, identification
 from soft_arm_control.analysis.analyze import analyze_bag
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.studies import experiment
@@ -76,6 +76,13 @@ def report(bags: list, out: Path, figures: bool = True,
             all_figures(log, where)
             if np.isfinite(getattr(log, 'loop_latency_ms', np.array([np.nan]))).any():
                 loop_figure(log, where / 'loop.png', f'{name}: state → σ at the recorder')
+        series = identification.series(getattr(log, 'identification', []))
+        if series:
+            identification.write_csv(series, where / 'identification.csv')
+            met['identification'] = {k: float(v[-1]) for k, v in series.items()}
+            if figures:
+                identification.figure(series, where / 'identification.png',
+                                      f'{name}: online identification (controller diagnostics)')
         results[name], logs[name] = met, log
     (out / 'summary.md').write_text(summary_table(results))
     if figures and len(bags) > 1:

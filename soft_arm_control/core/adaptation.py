@@ -48,9 +48,9 @@ ADAPTATION_PARAMS = [
           + ', '.join(GROUPS)),
     Param('adaptation.links', 'per_link', 'link inertia: one density scale per link or one '
           'for the whole arm', choices=('per_link', 'uniform')),
-    Param('adaptation.startup_s', 1.0, 'start-up: for this long a regression sample every '
+    Param('adaptation.startup_s', 0.003, 'start-up: for this long a regression sample every '
           'control period and a refit every startup_refit_s, s', lo=0.0),
-    Param('adaptation.startup_refit_s', 0.01, 'refit period during the start-up (and the '
+    Param('adaptation.startup_refit_s', 0.002, 'refit period during the start-up (and the '
           'first refit), s', lo=1e-4),
     Param('adaptation.sample_every', 10, 'after the start-up: one regression sample every '
           'this many control periods', lo=1, hi=10000),
@@ -159,9 +159,9 @@ class Adaptation:
     def update(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray | None,
                busy: bool = False) -> bool:
         """Feed one state and the σ held since the previous one (None: not known, no
-        sample); True when the controller's model was just updated. A state does at most
-        one of: a sample, an estimate (:meth:`estimate`), applying the estimate of the
-        state before (:meth:`take`) — so that no state carries all of a refit's work."""
+        sample); True when the controller's model was just updated. Besides its sample, a
+        state does at most one of: an estimate (:meth:`estimate`), applying the estimate of
+        the state before (:meth:`take`) — no state carries all of a refit's work."""
         if not self.enabled:
             return False
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
@@ -170,19 +170,18 @@ class Adaptation:
         if busy:
             self.yielded += 1
             return False
-        if self._pending is not None:
-            x, self._pending = self._pending, None
-            return self.take(x)
-        if t + 1e-12 >= self._next_refit:
-            self._next_refit = t + (self.startup_refit if early else self.refit_s)
-            self._pending = self.estimate(t)
-            return False
         if prev is not None and sigma is not None and (early or self._count >= self.every):
             if abs(t - prev[0] - self.period) <= 1e-3 * self.period:
                 self._count = 0
                 self._add_sample(prev, t, q, v, sigma)
             else:
                 self.gaps += 1                 # a state missed: σ over the gap unknown
+        if self._pending is not None:
+            x, self._pending = self._pending, None
+            return self.take(x)
+        if t + 1e-12 >= self._next_refit:
+            self._next_refit = t + (self.startup_refit if early else self.refit_s)
+            self._pending = self.estimate(t)
         return False
 
     def _row_block(self, prev, t, q, v, sigma):
