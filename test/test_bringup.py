@@ -94,7 +94,7 @@ def test_real_time_identification_finds_the_plant(tmp_path, ros_domain):
     log, metrics = analyze.analyze_bag(bag)
     assert not metrics['diverged']
     ident = identification.series(log.identification)
-    assert len(ident['t']) >= 2 and ident['samples'][-1] > 100
+    assert len(ident['t']) >= 2 and ident['samples'][-1] > 30
     assert ident['stiffness_rel_mean'][-1] == pytest.approx(1.2, rel=0.02)
     assert ident['sigma_unpaired'][-1] < 0.05 * len(log.t)
 

@@ -136,3 +136,7 @@ def test_plausibility_drops_a_spoofed_state_and_follows_a_reset():
     assert chk.check(3 * P, rest, 0 * v)[0] == 'states_rejected_jump'
     assert chk.check(3 * P, rest, 0 * v) is None                           # republished
     assert chk.check(4 * P, rest, 0 * v) is None
+    # after lost states the trapezoid rule still holds: a spoofed state ahead is refused
+    assert chk.check(9 * P, rest + 0.3, 0 * v)[0] == 'states_rejected_jump'
+    assert chk.check(5 * P, rest, 0 * v) is None                           # the real next
+    assert chk.check(8 * P, rest + 3e-3 * v, v) is None                   # 2 lost, moving

@@ -39,6 +39,7 @@ from soft_arm_control.core.identified_params import GROUPS, ParameterLayout, zer
 from soft_arm_control.core.regression import ForgettingLeastSquares
 
 __all__ = ['ADAPTATION_PARAMS', 'Adaptation', 'zero_sum_basis']
+PUT_OFF_MAX = 10          # busy states in a row whose work waits; the next one works anyway
 UNCHANGED = 1e-9          # an estimate closer than this (relative) to the current one is not applied
 
 ADAPTATION_PARAMS = [
@@ -127,6 +128,7 @@ class Adaptation:
         self.gaps = 0                          # state pairs not one period apart: no sample
         self._pending = None                   # an estimate, applied at the next state
         self.yielded = 0                       # states whose work was put off (busy)
+        self._put_off = 0                      # ... in a row
 
     # -- per state -----------------------------------------------------------------
     def command(self, t: float, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
@@ -143,7 +145,9 @@ class Adaptation:
         """:meth:`update` with the σ held over the period that ended at this state — the
         recent σ whose S σ is ``effort`` (N·m, the state's τ commanded; None: the previous
         σ) — then keep ``sigma``, the one just commanded for this state. ``busy`` (a
-        real-time controller behind its states): this state's work waits for a later one."""
+        real-time controller behind its states): this state's work waits for a later one
+        (at most :data:`PUT_OFF_MAX` states in a row, so the identification always
+        progresses)."""
         if not self.enabled:
             return False
         if effort is None or not self.applied.recent:
@@ -167,9 +171,11 @@ class Adaptation:
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
         early = t < self.startup
         self._count += 1
-        if busy:
+        if busy and self._put_off < PUT_OFF_MAX:
+            self._put_off += 1
             self.yielded += 1
             return False
+        self._put_off = 0
         if prev is not None and sigma is not None and (early or self._count >= self.every):
             if abs(t - prev[0] - self.period) <= 1e-3 * self.period:
                 self._count = 0

@@ -69,9 +69,9 @@ class Plausibility:
 
     A state is implausible when a joint is beyond the simulator's divergence bounds
     (``sim.max_abs_q`` rad, ``sim.max_abs_v`` rad/s), or when it follows the last accepted
-    state by one period but its positions moved unlike its velocities,
-    |Δq − Δt (q̇₀ + q̇₁)/2| > ``jump_rad`` (the trapezoid rule; the plant's own states stay
-    within ≈ 10⁻⁶ rad at 1 kHz). A real discontinuity — a reset of the simulator, or a
+    state by Δt (one period, or more after lost states) but its positions moved unlike its
+    velocities, |Δq − Δt (q̇₀ + q̇₁)/2| > ``jump_rad`` per period (the trapezoid rule; the
+    plant's own states stay within ≈ 10⁻⁶ rad at 1 kHz). A real discontinuity — a reset of the simulator, or a
     restarted one whose stamps start again — is accepted once two consecutive states agree
     with each other (the second one period after the first, plausible from it), or once the
     same state comes again (the lockstep simulator republishes an unanswered state): a
@@ -97,10 +97,11 @@ class Plausibility:
 
     def _follows(self, prev, stamp: int, q, v) -> bool:
         s0, q0, v0 = prev
-        if stamp - s0 != self.period_ns:
-            return stamp > s0 + self.period_ns      # a gap (lost states): nothing to compare
-        dt = self.period_ns * 1e-9
-        return float(np.max(np.abs(q - q0 - 0.5 * dt * (v0 + v)))) <= self.jump
+        gap = (stamp - s0) / self.period_ns         # periods; > 1: states were lost
+        if gap < 1.0 - 1e-9:
+            return False
+        dt = (stamp - s0) * 1e-9
+        return float(np.max(np.abs(q - q0 - 0.5 * dt * (v0 + v)))) <= self.jump * gap
 
     def check(self, stamp: int, q: np.ndarray, v: np.ndarray):
         """None (and the state becomes the last accepted), or (reason, detail)."""

@@ -52,7 +52,7 @@ NODE_PARAMS = [
           "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (also sent with /diagnostics '
           'and at stop)', lo=1, hi=10000),
-    Param('identify_late_s', 3e-4, 'real time: a state answered this much later than usual '
+    Param('identify_late_s', 5e-4, 'real time: a state answered this much later than usual '
           '(wall, s) gets no identification work (it waits for a later state), so that the '
           'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
     Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
