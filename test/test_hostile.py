@@ -63,7 +63,6 @@ def test_hostile_traffic_changes_nothing_that_matters(tmp_path, ros_domain):
             proc.kill()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-    (tmp_path.parent / "hostile_out.txt").write_text(out)
     assert proc.returncode == 0, out[-4000:]
     log, metrics = analyze.analyze_bag(run)
     assert not metrics['diverged']
