@@ -12,6 +12,7 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
+from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
 
 from soft_arm_sim.core.arm_model import ArmModel
@@ -47,11 +48,18 @@ def test_hostile_traffic_changes_nothing_that_matters(tmp_path, ros_domain):
     rclpy.init(context=ctx)
     node = rclpy.create_node('intruder', context=ctx)
     pubs = {t: node.create_publisher(type(m), t, STATE_QOS) for t, m in hostile_messages(names)}
+    newest = [-1]
+
+    def on_state(msg):
+        newest[0] = max(newest[0], msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    node.create_subscription(JointState, topics.JOINT_STATES, on_state, STATE_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
     try:
         deadline = time.monotonic() + 60.0
-        while node.count_subscribers(topics.SIGMA) == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)                           # the simulator listens: the run is up
-        assert node.count_subscribers(topics.SIGMA) > 0
+        while newest[0] < 10_000_000 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)       # the run is up: 10 states answered
+        assert newest[0] >= 10_000_000, "the stack did not start"
         end = time.monotonic() + 3.0
         while proc.poll() is None and time.monotonic() < end:
             for topic, msg in hostile_messages(names):
