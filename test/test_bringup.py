@@ -1,4 +1,5 @@
 """soft-arm-launch end to end: four real node processes, a real bag, read back."""
+import json
 import py_compile
 import signal
 import struct
@@ -97,6 +98,11 @@ def test_real_time_identification_finds_the_plant(tmp_path, ros_domain):
     assert len(ident['t']) >= 2 and ident['samples'][-1] > 30
     assert ident['stiffness_rel_mean'][-1] == pytest.approx(1.2, rel=0.02)
     assert ident['sigma_unpaired'][-1] < 0.05 * len(log.t)
+    from soft_arm_control.analysis import report        # soft-arm-analyze: CSV, figure, json
+    report.report([bag], tmp_path / 'an')
+    met = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
+    assert met['identification']['stiffness_rel_mean'] == ident['stiffness_rel_mean'][-1]
+    assert (tmp_path / 'an' / 'identification.png').stat().st_size > 0
 
 
 @pytest.mark.timing

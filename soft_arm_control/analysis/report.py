@@ -69,13 +69,6 @@ def report(bags: list, out: Path, figures: bool = True,
         where = out if len(bags) == 1 else out / name
         where.mkdir(parents=True, exist_ok=True)
         log, met = analyze_bag(bag, params)
-        (where / 'metrics.json').write_text(json.dumps(met, indent=2, default=str) + '\n')
-        write_series(log, where / 'series.csv')
-        if figures:
-            from soft_arm_control.analysis.figures import all_figures, loop_figure
-            all_figures(log, where)
-            if np.isfinite(getattr(log, 'loop_latency_ms', np.array([np.nan]))).any():
-                loop_figure(log, where / 'loop.png', f'{name}: state → σ at the recorder')
         series = identification.series(getattr(log, 'identification', []))
         if series:
             identification.write_csv(series, where / 'identification.csv')
@@ -83,6 +76,13 @@ def report(bags: list, out: Path, figures: bool = True,
             if figures:
                 identification.figure(series, where / 'identification.png',
                                       f'{name}: online identification (controller diagnostics)')
+        (where / 'metrics.json').write_text(json.dumps(met, indent=2, default=str) + '\n')
+        write_series(log, where / 'series.csv')
+        if figures:
+            from soft_arm_control.analysis.figures import all_figures, loop_figure
+            all_figures(log, where)
+            if np.isfinite(getattr(log, 'loop_latency_ms', np.array([np.nan]))).any():
+                loop_figure(log, where / 'loop.png', f'{name}: state → σ at the recorder')
         results[name], logs[name] = met, log
     (out / 'summary.md').write_text(summary_table(results))
     if figures and len(bags) > 1:
