@@ -193,3 +193,20 @@ def test_late_sigma_is_paired_by_the_effort():
     assert blind.applied.count['paired'] == 0           # no effort: nothing to pair with
     assert np.max(np.abs(blind.values()['stiffness'] / 0.06 - 1)) > \
         5 * np.max(np.abs(est['stiffness'] / 0.06 - 1))
+
+
+def test_applied_sigma_pairs_exactly_and_never_guesses():
+    from soft_arm_control.core.applied_sigma import AppliedSigma
+    S = np.array([[1.0, 0.5], [0.2, -1.0], [0.3, 0.3]])
+    sigmas = [np.array([0.1 * i, -0.05 * i]) for i in range(1, 5)]
+    fixed, moving = AppliedSigma(depth=3), AppliedSigma(depth=3, state_dependent=True)
+    for s in sigmas:
+        fixed.push(s, S @ s)
+        moving.push(s, S @ s)
+    assert fixed.held(S @ sigmas[-1]) is sigmas[-1]                 # in time
+    assert fixed.held(S @ sigmas[-2]) is sigmas[-2]                 # one period late
+    assert fixed.held(S @ sigmas[0]) is None                        # older than the depth
+    assert fixed.held(1.001 * (S @ sigmas[-1])) is None             # close is not enough
+    assert fixed.count == {'paired': 1, 'paired_late': 1, 'unpaired': 2}
+    assert moving.held(1.001 * (S @ sigmas[-1])) is sigmas[-1]      # S(q) moved: nearest
+    assert moving.held(1.5 * (S @ sigmas[-1])) is None

@@ -124,7 +124,7 @@ class Adaptation:
         self._prev = None                      # (t, q, v) of the previous state
         self._count = 0
         self._next_refit = self.startup_refit
-        self.applied = AppliedSigma()          # the recent σ, to pair periods with
+        self.applied = AppliedSigma(state_dependent=self.controller.synergy.state_dependent)
         self.gaps = 0                          # state pairs not one period apart: no sample
         self._pending = None                   # an estimate, applied at the next state
         self.yielded = 0                       # states whose work was put off (busy)

@@ -26,10 +26,15 @@ class AppliedSigma:
     ----------
     depth : int
         How many σ back a period's σ may be (a σ late by more is not paired).
+    state_dependent : bool
+        The synergy is S(q) (``identity``): S σ is recomputed by the simulator at the state
+        the σ arrived in, so the nearest within :data:`NEAR` is taken; otherwise only an
+        exact match pairs.
     """
 
-    def __init__(self, depth: int = 8):
+    def __init__(self, depth: int = 32, state_dependent: bool = False):
         self.recent: deque = deque(maxlen=depth)      # (σ, S σ), newest last
+        self.near = state_dependent                   # S(q): the nearest, else exact only
         self.count = {'paired': 0, 'paired_late': 0, 'unpaired': 0}
 
     def push(self, sigma: np.ndarray, tau: np.ndarray) -> None:
@@ -40,8 +45,9 @@ class AppliedSigma:
         return self.recent[-1][0] if self.recent else None
 
     def held(self, effort: np.ndarray) -> np.ndarray | None:
-        """The σ whose S σ is ``effort`` (n, N·m): exactly (newest first), else the nearest
-        within :data:`NEAR` (relative, ∞-norm); None if none is."""
+        """The σ whose S σ is ``effort`` (n, N·m): exactly (newest first), else — for a
+        state-dependent S only — the nearest within :data:`NEAR` (relative, ∞-norm); None
+        if none is."""
         if not self.recent or effort.shape != self.recent[-1][1].shape:
             self.count['unpaired'] += 1
             return None
@@ -50,6 +56,9 @@ class AppliedSigma:
             if tau.tobytes() == raw:
                 self.count['paired_late' if age else 'paired'] += 1
                 return sigma
+        if not self.near:
+            self.count['unpaired'] += 1
+            return None
         scale = max(float(np.max(np.abs(effort))), 1e-300)
         best, best_r = None, NEAR
         for age, (sigma, tau) in enumerate(reversed(self.recent)):
