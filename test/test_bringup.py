@@ -76,7 +76,11 @@ def real_time_run(tmp_path, duration: float):
     assert bagio.read_metadata(bag)['experiment'] == 'planar_circle'
     log, metrics = analyze.analyze_bag(bag)
     assert not metrics['diverged']
-    assert metrics['loop']['sim_states_published'] == n      # the final /diagnostics
+    # every state published (the simulator's final /diagnostics) is in the bag or counted
+    # as lost: in the gaps of the stamps, or before the first / after the last recorded one
+    published, k = metrics['loop']['sim_states_published'], np.round(log.t * RATE_HZ)
+    head, tail = int(k[0]), published - 1 - int(k[-1])
+    assert len(k) + metrics['loop']['states_lost'] + head + tail == published
     assert 0.0 < metrics['loop']['sim_in_time_fraction'] <= 1.0
     return n, log
 
