@@ -140,3 +140,41 @@ def test_plausibility_drops_a_spoofed_state_and_follows_a_reset():
     assert chk.check(9 * P, rest + 0.3, 0 * v)[0] == 'states_rejected_jump'
     assert chk.check(5 * P, rest, 0 * v) is None                           # the real next
     assert chk.check(8 * P, rest + 3e-3 * v, v) is None                   # 2 lost, moving
+
+
+def test_smooth_samples_are_continuous_and_a_step_is_not():
+    """The circle (27) sampled every 10 ms passes the smoothness test by 5 orders of
+    magnitude; a 1-mm step, a velocity jump and a 0.42-m step do not."""
+    from soft_arm_control.core.target_sync import continuous
+    traj = Trajectory(2, {})
+    for t in np.arange(0.0, 7.0, 0.37):
+        assert continuous(0.01, *traj.sample(t), *traj.sample(t + 0.01), 1e-9)
+    z = np.zeros(2)
+    x = np.array([0.6, 0.4])
+    assert not continuous(0.01, x, z, z, x + 1e-3, z, z)
+    assert not continuous(0.01, x, z, z, x, np.array([0.0, 1.0]), z)
+    assert not continuous(0.01, x, z, z, np.array([0.3, 0.7]), z, z)
+    assert continuous(0.01, x, z, z, x, z, z)
+
+
+def test_a_step_is_never_interpolated_by_any_consumer():
+    """planar_step's samples around its first step (10 s): the stream, the offline runner
+    (Trajectory.at_state) and the analysis (targets_at) all hold the old point until the
+    step's sample, then the new one: the dense trajectory's targets, no feed-forward."""
+    params = {'trajectory.type': 'steps', 'trajectory.times': [0.0, 10.0],
+              'trajectory.points': [0.6, 0.4, 0.3, 0.7], 'trajectory.sample_period_s': 0.01}
+    traj, dense = Trajectory(2, params), Trajectory(2, {**params, 'trajectory.sample_period_s': 0.0})
+    grid = np.arange(995, 1003) * 10_000_000
+    X, V, A = (np.array([traj.sample(t * 1e-9)[i] for t in grid]) for i in range(3))
+    s = stream_with({int(t): (X[i], V[i], A[i]) for i, t in enumerate(grid)}, buffer=1000)
+    states = np.arange(9_960, 10_010) * 1_000_000
+    xd, vd, how = targets_at(states, grid, X, V, A, 50_000_000)
+    for k, t in enumerate(states):
+        want = dense.sample(t * 1e-9)
+        x, v, a, h = s.at(int(t))
+        assert h == ('step' if 9_990_000_000 < t < 10_000_000_000 else
+                     'exact' if t % 10_000_000 == 0 else 'interpolated')
+        assert HOW[how[k]] == h
+        for got in (x, xd[k], traj.at_state(int(t))[0]):
+            np.testing.assert_array_equal(got, want[0])
+        assert not np.any(v) and not np.any(vd[k]) and not np.any(a)

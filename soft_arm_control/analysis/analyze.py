@@ -48,7 +48,7 @@ from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_me
 from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
 from soft_arm_control.core.runlog import RunLog
-from soft_arm_control.core.target_sync import HOW, targets_at
+from soft_arm_control.core.target_sync import HOW, JUMP_M, targets_at
 from soft_arm_control.studies import experiment
 
 
@@ -95,7 +95,7 @@ def _hold(values: np.ndarray, idx: np.ndarray, initial: np.ndarray) -> np.ndarra
 
 
 def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
-                     window_s: float):
+                     window_s: float, jump_m: float = JUMP_M):
     """(x_d, ẋ_d) at every state stamp by the controller's rule
     (:func:`~soft_arm_control.core.target_sync.targets_at`) from the samples whose target,
     velocity and acceleration all arrived (a feed-forward topic absent from the bag counts
@@ -114,7 +114,7 @@ def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
         xd, vd, how = _blocked_targets_at(stamps, ts[full][order],
                                           tgt['xyz'][full][order, :m],
                                           ff['v'][1][full][order], ff['a'][1][full][order],
-                                          int(window_s * 1e9))
+                                          int(window_s * 1e9), jump_m=jump_m)
     else:
         k = np.searchsorted(target_log, state_log, side='left') - 1
         xd, vd = _hold(tgt['xyz'][:, :m], k, x0), np.zeros((N, m))
@@ -124,10 +124,11 @@ def target_at_states(tgt, tvel, tacc, target_log, stamps, state_log, x0, m: int,
     return xd, vd
 
 
-def _blocked_targets_at(stamps, *samples, block: int = 65536):
+def _blocked_targets_at(stamps, *samples, jump_m: float = JUMP_M, block: int = 65536):
     """:func:`~soft_arm_control.core.target_sync.targets_at` a block of states at a time
     (it is per state): its temporaries stay a block long, not the bag's length."""
-    parts = [targets_at(stamps[i:i + block], *samples) for i in range(0, len(stamps), block)]
+    parts = [targets_at(stamps[i:i + block], *samples, jump_m=jump_m)
+             for i in range(0, len(stamps), block)]
     return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
 
 
@@ -185,7 +186,8 @@ def bag_to_runlog(path, params: dict | None = None,
     tgt, tvel, tacc = (data.get(t) for t in (T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION))
     if tgt:
         xd, vd = target_at_states(tgt, tvel, tacc, tgt['log_ns'], stamps, state_log,
-                                  x[0], m, params.get('target_extrapolation_s', 0.05))
+                                  x[0], m, params.get('target_extrapolation_s', 0.05),
+                                  params.get('target_jump_m', JUMP_M))
     else:
         xd, vd = np.repeat(x[:1], N, axis=0), np.zeros((N, m))
     target_stamps = np.unique(tgt['stamp_ns']) if tgt else None

@@ -8,10 +8,17 @@ answered with the target *at t*, by one rule used by the controller node
 (:func:`targets_at`):
 
 * ``exact`` — a sample stamped t: used as it is.
-* ``interpolated`` — samples at s₀ < t < s₁ (s₁ − s₀ ≤ ``max_gap_ns``): the quintic Hermite
-  polynomial through both samples' position, velocity and acceleration
-  (:func:`hermite5`) — exact for trajectories that are polynomials of degree ≤ 5, C²
-  across samples, error O(Δ⁶ x_d⁽⁶⁾) (≈ 10⁻¹⁵ m for (27) at Δ = 10 ms).
+* ``interpolated`` — samples at s₀ < t < s₁ (s₁ − s₀ ≤ ``max_gap_ns``) that belong to
+  one smooth trajectory (:func:`continuous`): the quintic Hermite polynomial through both
+  samples' position, velocity and acceleration (:func:`hermite5`) — exact for
+  trajectories that are polynomials of degree ≤ 5, C² across samples, error
+  O(Δ⁶ x_d⁽⁶⁾) (≈ 10⁻¹⁵ m for (27) at Δ = 10 ms).
+* ``step`` — samples at s₀ < t < s₁ that do *not* belong to one smooth trajectory (a step,
+  a teleport, a target set by hand between streamed ones): never interpolated, which
+  would differentiate through the jump (a 0.42-m step over 10 ms is 10⁴ m/s² of
+  feed-forward); s₀ is carried to t (:func:`extrapolate`) and s₁ applies from its stamp
+  on, as a dense stream of the same trajectory would give. The law then moves the tip
+  there along its own transient (26), within the controller's limits.
 * ``extrapolated`` — only s₀ < t (the next sample is not in yet) and t − s₀ ≤
   ``extrapolation_ns``: the sample carried along its own second-order Taylor expansion
   (:func:`extrapolate`; error ≈ x⃛_d (t − s₀)³/6).
@@ -30,8 +37,46 @@ from collections import OrderedDict
 
 import numpy as np
 
+from soft_arm_sim.core.params import Param
+
 #: How a target was formed, in the order of :data:`HOW`; the node counts each.
-HOW = ('exact', 'interpolated', 'extrapolated', 'stale', 'manual', 'none')
+HOW = ('exact', 'interpolated', 'extrapolated', 'stale', 'manual', 'none', 'step')
+
+#: The rule's parameters (the controller node declares them; the offline runner and the
+#: analysis read them from the experiment's parameters).
+TARGET_PARAMS = [
+    Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
+          'sample (s) gets the sample carried to it with its feed-forward; older: stale',
+          lo=0.0, hi=10.0, dynamic=True),
+    Param('target_jump_m', 1e-4, 'two target samples whose positions and velocities '
+          'disagree by more than this with one smooth trajectory between them (m) are a '
+          'step: never interpolated (see soft_arm_control/core/target_sync.py)', lo=0.0,
+          hi=10.0, dynamic=True),
+]
+JUMP_M = TARGET_PARAMS[1].default
+
+
+def continuous(h, x0, v0, a0, x1, v1, a1, jump_m: float = JUMP_M):
+    """Whether two samples h s apart (x m, v m/s, a m/s²) can be one smooth trajectory.
+
+    The residuals of the corrected trapezoid rules, exact for a cubic x(t),
+    r_x = x₁ − x₀ − h(v₀ + v₁)/2 + h²(a₁ − a₀)/12 (error h⁵ x⁽⁵⁾/720) and
+    r_v = h (v₁ − v₀ − h(a₀ + a₁)/2) (error h⁴ x⁽⁴⁾/12), m, are at most ``jump_m`` in every
+    component (≈ 2·10⁻¹⁰ m for (27) at h = 10 ms). Broadcasts over rows (vectors in the
+    last axis; h a column); returns a bool or a bool per row.
+    """
+    rx = x1 - x0 - 0.5 * h * (v0 + v1) + (h * h / 12.0) * (a1 - a0)
+    rv = h * (v1 - v0 - 0.5 * h * (a0 + a1))
+    return np.max(np.maximum(np.abs(rx), np.abs(rv)), axis=-1) <= jump_m
+
+
+def between(t: float, t0: float, s0, t1: float, s1, jump_m: float = JUMP_M):
+    """(x_d, ẋ_d, ẍ_d, how) at t s strictly between two complete samples ``s0`` at t0 and
+    ``s1`` at t1 (each (x, v, a)): ``interpolated`` if :func:`continuous`, else ``step``
+    (s0 carried to t). The one rule of the node, the offline runner and the analysis."""
+    if continuous(t1 - t0, *s0, *s1, jump_m):
+        return (*hermite5(t, t0, *s0, t1, *s1), 'interpolated')
+    return (*extrapolate(*s0, t - t0), 'step')
 
 
 def hermite5(t, t0, x0, v0, a0, t1, x1, v1, a1):
@@ -77,11 +122,14 @@ class TargetStream:
         starts a new segment, e.g. a step of a ``steps`` trajectory published late).
     buffer : int
         Samples kept (older ones are dropped once a later state needs them no more).
+    jump_m : float
+        ``target_jump_m``: the tolerance of :func:`continuous`, m.
     """
 
     def __init__(self, extrapolation_ns: int, max_gap_ns: int | None = None,
-                 buffer: int = 100):
+                 buffer: int = 100, jump_m: float = JUMP_M):
         self.extrapolation_ns = int(extrapolation_ns)
+        self.jump_m = float(jump_m)
         self.max_gap_ns = int(max_gap_ns if max_gap_ns is not None else 10 * extrapolation_ns)
         self.buffer = int(buffer)
         self.samples: OrderedDict[int, dict] = OrderedDict()   # stamp → {'x','v','a'}
@@ -142,9 +190,8 @@ class TargetStream:
         if hi is not None and hi - lo <= self.max_gap_ns:
             e1 = self.samples[hi]
             self._prune(lo)
-            x, v, a = hermite5(stamp * 1e-9, lo * 1e-9, e0['x'], e0['v'], e0['a'],
-                               hi * 1e-9, e1['x'], e1['v'], e1['a'])
-            return x, v, a, 'interpolated'
+            return between(stamp * 1e-9, lo * 1e-9, (e0['x'], e0['v'], e0['a']),
+                           hi * 1e-9, (e1['x'], e1['v'], e1['a']), self.jump_m)
         if stamp - lo <= self.extrapolation_ns:
             x, v, a = extrapolate(e0['x'], e0['v'], e0['a'], (stamp - lo) * 1e-9)
             return x, v, a, 'extrapolated'
@@ -158,7 +205,7 @@ class TargetStream:
 
 def targets_at(stamps: np.ndarray, sample_stamps: np.ndarray, X: np.ndarray,
                V: np.ndarray, A: np.ndarray, extrapolation_ns: int,
-               max_gap_ns: int | None = None):
+               max_gap_ns: int | None = None, jump_m: float = JUMP_M):
     """:meth:`TargetStream.at` for every state at once, from complete samples (bag analysis).
 
     ``stamps`` (N,) and ``sample_stamps`` (M,, increasing) ns; X, V, A (M, m). Returns
@@ -179,9 +226,12 @@ def targets_at(stamps: np.ndarray, sample_stamps: np.ndarray, X: np.ndarray,
     i1 = np.clip(i + 1, 0, ss.size - 1)
     dt = (stamps - ss[i0]) * 1e-9
     exact = has & (ss[i0] == stamps)
-    inter = has & ~exact & (i + 1 < ss.size) & (ss[i1] - ss[i0] <= max_gap)
-    extra = has & ~exact & ~inter & (stamps - ss[i0] <= extrapolation_ns)
-    stale = has & ~exact & ~inter & ~extra
+    bracket = has & ~exact & (i + 1 < ss.size) & (ss[i1] - ss[i0] <= max_gap)
+    smooth = continuous(((ss[i1] - ss[i0]) * 1e-9)[:, None], X[i0], V[i0], A[i0], X[i1],
+                        V[i1], A[i1], jump_m) if ss.size else np.zeros(N, bool)
+    inter, step = bracket & smooth, bracket & ~smooth
+    extra = has & ~exact & ~bracket & (stamps - ss[i0] <= extrapolation_ns)
+    stale = has & ~exact & ~bracket & ~extra
     xd[exact], vd[exact] = X[i0[exact]], V[i0[exact]]
     if inter.any():
         k0, k1 = i0[inter], i1[inter]
@@ -189,12 +239,13 @@ def targets_at(stamps: np.ndarray, sample_stamps: np.ndarray, X: np.ndarray,
         x, v, _ = hermite5(col(stamps[inter] * 1e-9), col(ss[k0] * 1e-9), X[k0], V[k0], A[k0],
                            col(ss[k1] * 1e-9), X[k1], V[k1], A[k1])
         xd[inter], vd[inter] = x, v
-    if extra.any():
-        k = i0[extra]
-        x, v, _ = extrapolate(X[k], V[k], A[k], dt[extra][:, None])
-        xd[extra], vd[extra] = x, v
+    for carried in (extra, step):
+        if carried.any():
+            k = i0[carried]
+            x, v, _ = extrapolate(X[k], V[k], A[k], dt[carried][:, None])
+            xd[carried], vd[carried] = x, v
     xd[stale], vd[stale] = X[i0[stale]], 0.0
     for name, mask in (('exact', exact), ('interpolated', inter), ('extrapolated', extra),
-                       ('stale', stale)):
+                       ('stale', stale), ('step', step)):
         how[mask] = HOW.index(name)
     return xd, vd, how

@@ -18,7 +18,7 @@ from scipy.interpolate import CubicSpline
 
 from soft_arm_sim.core.params import ConfigError, Param, resolve
 
-from soft_arm_control.core.target_sync import hermite5
+from soft_arm_control.core.target_sync import JUMP_M, between
 
 TRAJECTORY_PARAMS = [
     Param('trajectory.type', 'harmonic', 'trajectory kind',
@@ -96,17 +96,19 @@ class Trajectory:
             return t_ns
         return t0_ns + (t_ns - t0_ns) // self.period_ns * self.period_ns
 
-    def at_state(self, t_ns: int, t0_ns: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def at_state(self, t_ns: int, t0_ns: int = 0, jump_m: float = JUMP_M
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The target of the state at t (ns) as the ROS stack forms it from the samples
-        t_0 + jΔ: the quintic Hermite interpolation between the two that bracket t
-        (:func:`~soft_arm_control.core.target_sync.hermite5`, the controller's arithmetic,
-        so the offline runner and a lockstep stack agree to rounding)."""
+        t_0 + jΔ: :func:`~soft_arm_control.core.target_sync.between` the two that bracket t
+        (quintic Hermite interpolation, or a step: the controller's arithmetic, so the
+        offline runner and a lockstep stack agree to rounding); ``jump_m``:
+        ``target_jump_m``, m."""
         g = self.grid_point(t_ns, t0_ns)
         if g == t_ns:
             return self.sample((t_ns - t0_ns) * 1e-9)
         g1 = g + self.period_ns
-        return hermite5(t_ns * 1e-9, g * 1e-9, *self.sample((g - t0_ns) * 1e-9),
-                        g1 * 1e-9, *self.sample((g1 - t0_ns) * 1e-9))
+        return between(t_ns * 1e-9, g * 1e-9, self.sample((g - t0_ns) * 1e-9),
+                       g1 * 1e-9, self.sample((g1 - t0_ns) * 1e-9), jump_m)[:3]
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         """x_d at every time of ``t`` (len(t)×m), m."""

@@ -39,7 +39,7 @@ from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS, JointOrder, Plausibility, check_state, \
     check_vector
-from soft_arm_control.core.target_sync import HOW, TargetStream
+from soft_arm_control.core.target_sync import HOW, TARGET_PARAMS, TargetStream
 from soft_arm_control.ros.messages import sigma_msg, tick_msg, tick_row
 
 NODE_PARAMS = [
@@ -55,12 +55,10 @@ NODE_PARAMS = [
     Param('identify_late_s', 5e-4, 'real time: a state answered this much later than usual '
           '(wall, s) gets no identification work (it waits for a later state), so that the '
           'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
-    Param('target_extrapolation_s', 0.05, 'a state up to this far past the latest target '
-          'sample (s) gets the sample carried to it with its feed-forward; older: stale',
-          lo=0.0, hi=10.0, dynamic=True),
+    *TARGET_PARAMS,
 ]
 #: What ros2 param set may change while running: the law's gains and limits.
-LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_extrapolation_s')
+LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
          for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + ADAPTATION_PARAMS
@@ -82,7 +80,8 @@ class ControllerNode(SoftArmNode):
         self.next_params: dict | None = None                # mailbox: ros2 param set
         self.sync, self.buffer, self.tick_batch = (p[k] for k in ('sync_target', 'sync_buffer',
                                                                  'tick_batch'))
-        self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer)
+        self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer,
+                                    jump_m=p['target_jump_m'])
         self.lateness = None if self.sync or p['identify_late_s'] <= 0 else Lateness()
         self.late_s = p['identify_late_s']
         self.order = JointOrder(self.arm.joint_names)
@@ -123,6 +122,7 @@ class ControllerNode(SoftArmNode):
         SynergyController(self.arm, values)
         self.next_params = values
         self.targets.extrapolation_ns = int(values['target_extrapolation_s'] * 1e9)
+        self.targets.jump_m = values['target_jump_m']
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
 
     def on_state_raw(self, raw: bytes) -> None:
@@ -152,7 +152,8 @@ class ControllerNode(SoftArmNode):
             return
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.get_logger().warning('state stamps started again: following the new time line')
-            self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer)
+            self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer,
+                                        jump_m=self.targets.jump_m)
         self.last_stamp, self.last_state_wall = stamp, time.monotonic()
         if effort is not None and effort.size != q.size:
             effort = None                          # no τ: the previous σ is taken as held

@@ -29,6 +29,7 @@ from soft_arm_sim.core.synergies import Synergy, actuation_gain
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.runlog import RunLog
+from soft_arm_control.core.target_sync import TARGET_PARAMS
 from soft_arm_control.core.targets import Trajectory
 
 EXPERIMENT_PARAMS = [Param('experiment.duration_s', 60.0, 'run length, s', lo=0.0, hi=1e6),
@@ -71,6 +72,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     law = Adaptation(ArmModel(params), params)
     own_tip = any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
+    jump_m = resolve(TARGET_PARAMS, params)['target_jump_m']
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
     period = 1.0 / plant.publish_rate_hz
@@ -88,7 +90,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     effort = None                         # S σ held over the last period, as joint_states
     try:
         for i in range(N):
-            xd, vd, ad = traj.at_state(i * period_ns)
+            xd, vd, ad = traj.at_state(i * period_ns, jump_m=jump_m)
             if tick_s is None:
                 cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
             else:
