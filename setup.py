@@ -48,6 +48,7 @@ setup(
             'soft-arm-robustness = soft_arm_control.studies.robustness:main',
             'soft-arm-bench-robustness = soft_arm_control.studies.bench_robustness:main',
             'soft-arm-benchmark = soft_arm_control.studies.benchmark:main',
+            'soft-arm-scenarios = soft_arm_control.studies.scenarios:main',
         ],
     },
 )

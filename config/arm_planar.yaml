@@ -15,3 +15,7 @@
     synergy:                    # the controller computes sigma, the simulator applies tau = S sigma
       family: jacobian          # identity | jacobian | ramp | cosine | matrix
       q_bar: [0.07853981633974483]  # rad, pi/40 on every joint: S = J(q_bar)^T
+/**/controller:
+  ros__parameters:
+    limits:
+      sigma_max: 10.0           # |sigma_i| limit, N m (the circle: 0.65, the steps: 2.8)

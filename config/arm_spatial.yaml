@@ -16,3 +16,7 @@
     synergy:                    # the controller computes sigma, the simulator applies tau = S sigma
       family: jacobian          # S = J(q_bar)^T (n x 3), Sec. V
       q_bar: [0.07853981633974483, -0.008726646259971648]  # rad: pi/40 on the first joint of a segment, -pi/360 on the second
+/**/controller:
+  ros__parameters:
+    limits:
+      sigma_max: 200.0           # |sigma_i| limit, N (the circle, paper gains: 31)

@@ -28,8 +28,21 @@
     reach:
       clamp_ratio: 0.995        # R = 0.995 m: the target radius is saturated smoothly below R
       blend_m: 0.02             # m, width of the C2 saturation (identity below R - 0.02 m)
-    limits:
-      sigma_max: 0.0            # |sigma_i| limit (N m for the planar arm, N spatial); 0: none
+    limits:                     # applied to what goes out (soft_arm_control/core/limits.py); 0: none
+      sigma_max: 0.0            # |sigma_i| limit, by a common factor (N m planar, N spatial: see the arm files)
+      tau_max: 0.0              # N m, |tau_j| = |(S sigma)_j| limit per joint, by a common factor
+      tip_speed_max: 1.0        # m/s, the feedback asks the tip for no more (the circles: 0.25-0.3 m/s)
+      tip_accel_max: 10.0       # m/s^2, commanded tip acceleration (the circles: < 2.4 m/s^2)
+    supervisor:                 # watches the loop, degrades in steps (soft_arm_control/core/supervisor.py)
+      enabled: true
+      error_margin_m: 0.05      # m, |e - e_ideal(26)| above this ...
+      error_time_s: 0.25        # s, ... for this long: one level down (frozen, nominal, hold)
+      saturated_time_s: 0.5     # s, sigma at its limit this long: one level down
+      bounds_fraction: 0.8      # a joint beyond 0.8 of sim.max_abs_q / max_abs_v: hold at once
+      recover_s: 2.0            # s, hold: back to nominal after the tip was calm this long
+      calm_speed_m_s: 0.01      # m/s, hold: calm below this tip speed
+      max_recoveries: 3         # hold: returns to nominal at most this many times
+      hold_damping: 10.0        # hold: synergy-space damping, x the mean joint damping
     sampling:
       hold_s: -1.0              # s, sigma is held (zero-order hold) for this period, predicted; -1: the control period 1/sim.publish_rate_hz; 0: continuous law
       correct: true             # correct the prediction by the plant's own map at the first sigma (one more aba per tick)

@@ -35,7 +35,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     xd = np.array([0.6, 0.5])
     names = arm.joint_names
     pub_x.publish(target_msg([*xd, 0.0]))
-    assert harness.spin_until(lambda: ctrl.targets.manual is not None)
+    assert harness.spin_until(lambda: ctrl.loop.targets.manual is not None)
 
     def send_state(msg, expect_sigma: bool):
         before, before_ticks = len(sigmas), len(ticks)
@@ -144,7 +144,7 @@ def test_controller_interpolates_and_extrapolates_target_samples(harness):
             pubs[key].publish(msg)
         pubs[topics.TARGET].publish(target_msg([*xd, 0.0], t_ns=t_ns))
     assert harness.spin_until(lambda: all(
-        ctrl.targets.complete(ctrl.targets.samples.get(s, {})) for s in samples))
+        ctrl.loop.targets.complete(ctrl.loop.targets.samples.get(s, {})) for s in samples))
     q, v = np.full(ctrl.arm.n, 0.05), np.zeros(ctrl.arm.n)
     params = load('planar_circle')
     law = SynergyController(ArmModel(params), params)
@@ -157,7 +157,7 @@ def test_controller_interpolates_and_extrapolates_target_samples(harness):
         assert harness.spin_until(lambda: len(sigmas) > before)
         ref = law.command(q, v, *expected)
         np.testing.assert_allclose(sigmas[-1][1].data, ref.sigma, rtol=1e-12, atol=1e-15)
-    assert ctrl.count['targets_interpolated'] == 1 and ctrl.count['targets_extrapolated'] == 1
+    assert ctrl.loop.count['targets_interpolated'] == 1 and ctrl.loop.count['targets_extrapolated'] == 1
 
 
 def test_controller_drops_undecodable_state_bytes(harness):
@@ -186,3 +186,11 @@ def test_trajectory_timer_stamps_and_values(harness):
         vel = v_by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]
         assert (vel.x, vel.y) == pytest.approx(tuple(vd), abs=1e-12)
         assert m.header.frame_id == 'base'
+
+
+def test_controller_logs_the_loops_messages_at_every_severity(harness):
+    """The loop reports at info, warning and error through one method (rclpy refuses a
+    call site that changes severity: a crash found in a real-time run)."""
+    ctrl = harness.add(ControllerNode)
+    for severity in ('info', 'warning', 'error', 'info', 'warning'):
+        ctrl.log(severity, f'a {severity} message')

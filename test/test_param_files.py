@@ -118,8 +118,10 @@ def test_layered_files_give_every_node_what_it_had_before(name):
     for node, expected in before.items():
         got = load_param_files(files, node)
         assert got.pop('base_files') == [f.name for f in files[:-1]]
-        added = {k: v for k, v in got.items() if k.startswith('adaptation.')}
+        added = {k: v for k, v in got.items()       # added since: the identification,
+                 if k.startswith(('adaptation.', 'supervisor.', 'limits.'))}   # safety
         assert bool(added) is (node == 'controller') and added.get('adaptation.enabled', True)
+        expected = {k: v for k, v in expected.items() if not k.startswith('limits.')}
         assert got == {**expected, **rates, **since.get(node, {}), **added}, node
 
 

@@ -19,12 +19,13 @@ def test_live_gains_change_the_law_and_bad_values_are_refused(harness):  # noqa:
     ctrl = harness.add(ControllerNode)
     q, v = np.full(ctrl.arm.n, 0.05), np.zeros(ctrl.arm.n)
     xd = np.array([0.6, 0.5])
-    before = ctrl.ctrl.command(q, v, xd).sigma
+    law = (lambda: ctrl.loop.law.controller)
+    before = law().command(q, v, xd).sigma
     res = set_one(ctrl, 'gains.kp', [2.0])
     assert res.successful, res.reason
-    ctrl.on_values(ctrl.arm.joint_names, q, v, 1_000_000)      # the swap happens per state
-    np.testing.assert_allclose(ctrl.ctrl.Kp, 2.0 * np.eye(2))
-    assert not np.allclose(ctrl.ctrl.command(q, v, xd).sigma, before)
+    ctrl.loop.on_state(ctrl.arm.joint_names, q, v, 1_000_000, None, ctrl.emit)   # per state
+    np.testing.assert_allclose(law().Kp, 2.0 * np.eye(2))
+    assert not np.allclose(law().command(q, v, xd).sigma, before)
     for name, value, words in (('gains.kp', [-1.0], 'positive definite'),
                                ('gains.kp', [1.0, 2.0, 3.0], 'gains.kp'),
                                ('gains.kp', ['hello'], 'gains.kp'),
@@ -34,8 +35,8 @@ def test_live_gains_change_the_law_and_bad_values_are_refused(harness):  # noqa:
     np.testing.assert_allclose(ctrl.get_parameter('gains.kp').value, [2.0])   # kept
     res = set_one(ctrl, 'limits.sigma_max', 5.0)
     assert res.successful
-    ctrl.on_values(ctrl.arm.joint_names, q, v, 2_000_000)
-    assert ctrl.ctrl.sigma_max == 5.0
+    ctrl.loop.on_state(ctrl.arm.joint_names, q + 1e-9, v, 2_000_000, None, ctrl.emit)
+    assert law().limits.sigma_max == 5.0
 
 
 @pytest.mark.parametrize('name, value', [('arm.n_links', 5), ('arm.stiffness', [0.06]),

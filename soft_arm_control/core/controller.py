@@ -55,6 +55,7 @@ from soft_arm_sim.core.params import Param, check_spd, matrix_param, resolve
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
 
 from soft_arm_control.core.hold import HeldPeriod, check_hold
+from soft_arm_control.core.limits import LIMIT_PARAMS, Limits
 
 CONTROL_PARAMS = [
     Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values', lo=-1e6,
@@ -71,12 +72,12 @@ CONTROL_PARAMS = [
     Param('reach.min_radius_m', 0.1, 'targets closer to the base than this are pushed out '
           'radially to it, at rest (flagged): a folded arm is no pose to track, m', lo=0.0,
           hi=10.0),
-    Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N); 0: no limit', lo=0.0),
     Param('sampling.hold_s', -1.0, 'zero-order-hold period Δ of σ, s, predicted as in the '
           'module doc; -1: the control period 1/sim.publish_rate_hz; 0: the continuous law',
           lo=-1.0, hi=1.0),
     Param('sampling.correct', True, 'correct the frozen held-period prediction by the plant\'s '
           'own map at the first σ (one more aba and DLS solve per tick)'),
+    *LIMIT_PARAMS,
 ]
 
 # The plant timing the held-period prediction needs (the simulator's own specs).
@@ -98,6 +99,9 @@ class Command:
     cond: float              # s_max/s_min of J B⁻¹ S (inf when singular)
     damping: float           # λ used, units of J B⁻¹ S
     finite: bool
+    limited: bool = False    # the tip speed / acceleration limit shaped the command
+    xdot: np.ndarray | None = None   # tip velocity J q̇ at the state, m/s
+    v_target: np.ndarray | None = None   # the (possibly clamped) target velocity used, m/s
 
 
 def gain_matrix(value, m: int, key: str) -> np.ndarray:
@@ -124,7 +128,7 @@ class SynergyController:
         self.rho0 = p['singularity.ratio']
         self.lam_rel = p['singularity.damping']
         self.reach, self.blend = reach_limits(p, arm.length)
-        self.sigma_max = p['limits.sigma_max']
+        self.limits = Limits(p)
         sim = resolve(SIM_PARAMS, params)
         self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
         self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
@@ -188,34 +192,35 @@ class SynergyController:
             h = t.nle + arm.elastic(q, v)                # C q̇ + G + K q + D q̇
             Y = arm.solve_B(t.J.T)                       # B⁻¹ Jᵀ, n×m
             A = Y.T @ S                                  # J B⁻¹ S, eq. (12)
-            a_des = ad + self.Kd @ (vd - t.xdot) + self.Kp @ (xd - t.x)
+            a_des, limited = self.limits.acceleration(self.Kp, self.Kd, xd - t.x, vd, t.xdot, ad)
             b = a_des - t.Jdot_qdot + Y.T @ h
         else:                                            # the held period, see hold.py
-            A, b = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
+            A, b, limited = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
         sigma, cond, lam = self.solve(A, b)
         if self.held is not None and self.held.corrects and self._c is not None and \
                 math.isfinite(sigma.sum()):                     # else no factors to reuse
             da = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
             if da is not None:                           # same A: reuse its factors
                 sigma = self._dls(b - da)
-        saturated = False
-        if self.sigma_max > 0 and np.max(np.abs(sigma)) > self.sigma_max:
-            sigma = np.clip(sigma, -self.sigma_max, self.sigma_max)
-            saturated = True
         finite = math.isfinite(sigma.sum())
         if not finite:
             sigma = np.zeros(arm.m)
-        return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite)
+        sigma, saturated = self.limits.sigma(sigma, S)
+        return Command(sigma, S @ sigma, t.x, xd, clamped, saturated, cond, lam, finite,
+                       limited, t.xdot, vd)
 
     def _held_system(self, q, v, t, S, xd, vd, ad, jd):
-        """(J P/Δ, rhs) of :mod:`soft_arm_control.core.hold` at the tick's state."""
+        """(J P/Δ, rhs, limited) of :mod:`soft_arm_control.core.hold` at the tick's state,
+        the commanded acceleration under :class:`~soft_arm_control.core.limits.Limits`."""
         held, M = self.held, self.arm.data.M
         c = self._c = held.factor(M)
         if c is None:
             m = self.arm.m
-            return np.full((m, m), np.nan), np.full(m, np.nan)
+            return np.full((m, m), np.nan), np.full(m, np.nan), False
         G = held.system(c, M, t.J, q, v, t.xdot, t.nle, S)
-        return G[:, 1:], held.rhs(xd - t.x, vd - t.xdot, ad, jd, t.Jdot_qdot, G[:, 0])
+        a, limited = self.limits.acceleration(held.Kp_hold, held.Kd_hold, xd - t.x, vd,
+                                              t.xdot, ad)
+        return G[:, 1:], held.rhs(a, jd, t.Jdot_qdot, G[:, 0]), limited
 
     def projector(self, q: np.ndarray) -> np.ndarray:
         """P_{S,B}(q) = (J B⁻¹ S)⁻¹ J B⁻¹, eq. (19) (for tests and analysis; k×n)."""

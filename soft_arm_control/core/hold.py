@@ -202,13 +202,14 @@ class HeldPeriod:
         r = blas.dsymv(1.0, M_upper, a, beta=-1.0, y=f - n0, lower=0)     # B(a_s − a_frozen)
         return Y.T @ ((0.5 * h / self.hold) * r)                            # J h/2 W⁻¹ r / Δ
 
-    def rhs(self, e: np.ndarray, edot: np.ndarray, ad: np.ndarray, jd: np.ndarray | None,
-            jdot_qdot: np.ndarray, G0: np.ndarray) -> np.ndarray:
+    def rhs(self, a: np.ndarray, jd: np.ndarray | None, jdot_qdot: np.ndarray,
+            G0: np.ndarray) -> np.ndarray:
         """The right-hand side of (J P/Δ) σ = …, m/s²: the mean task acceleration of (26)
-        over the hold minus what the free motion brings, ẍ_d + ½Δx⃛_d + K̃_d ė + K̃_p e
-        − J̇q̇ − G₀ with the exact discrete gains K̃_p = −Φ₂₁/Δ, K̃_d = (I − Φ₂₂)/Δ (→ K_p,
-        K_d as Δ → 0)."""
-        b = ad + self.Kd_hold @ edot + self.Kp_hold @ e - jdot_qdot - G0
+        over the hold minus what the free motion brings, a + ½Δx⃛_d − J̇q̇ − G₀, with
+        a = ẍ_d + K̃_d ė + K̃_p e and the exact discrete gains K̃_p = −Φ₂₁/Δ,
+        K̃_d = (I − Φ₂₂)/Δ (→ K_p, K_d as Δ → 0), formed by the caller
+        (:meth:`~soft_arm_control.core.limits.Limits.acceleration`)."""
+        b = a - jdot_qdot - G0
         return b if jd is None else b + (0.5 * self.hold) * jd
 
 

@@ -1,21 +1,18 @@
-"""controller — σ for every state, eqs. (19), (20), (22), (28), via the core controller.
+"""controller — σ for every state, eqs. (19), (20), (22), (28), via the core loop.
 
-Each accepted ``joint_states`` state gets the target at its stamp
-(:class:`~soft_arm_control.core.target_sync.TargetStream`: exact, quintic Hermite between
-the samples that bracket it, or extrapolated — the rule of the offline runner and the
-analysis), then :meth:`~soft_arm_control.core.controller.SynergyController.command`;
-``sigma`` (labelled with the state's stamp) and ``controller/tick`` rows go out. Refused
-and counted (:mod:`~soft_arm_control.core.state_check`): other joints, wrong lengths,
-non-finite values, stamps that repeat or go back, implausible jumps; targets in a foreign
-frame or non-finite. ``sync_target: true`` (lockstep): a state waits until its target is
-settled, so σ does not depend on message timing. Live parameters: gains, singularity,
-reach, σ limit, ``target_extrapolation_s``; the model, synergy and rates are read-only.
+A shell around :class:`~soft_arm_control.core.control_loop.ControllerLoop` (validation,
+ordering, target sync, the law under the safety supervisor, the identification — the route
+the offline runner takes too): each ``joint_states`` message and each target vector is
+handed to it once; what it answers goes out as ``sigma`` (labelled with the state's stamp)
+and ``controller/tick`` rows; what it refuses is counted and warned about (throttled).
+``sync_target: true`` (lockstep): a state waits until its target is settled. Live
+parameters: gains, singularity, reach, limits and the target rule; the model, synergy,
+identification and rates are read-only.
 """
 from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -29,17 +26,16 @@ from soft_arm_sim.core.params import Param
 from soft_arm_sim.core.synergies import SYNERGY_PARAMS
 from soft_arm_sim.io import topics
 from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
-from soft_arm_sim.ros.diagnostics import OK, WARN, diagnostic_array
+from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array
 from soft_arm_sim.ros.node import Dropped, SoftArmNode, after_discovery, run_node
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 
-from soft_arm_control.core.adaptation import ADAPTATION_PARAMS, Adaptation
+from soft_arm_control.core.adaptation import ADAPTATION_PARAMS
+from soft_arm_control.core.control_loop import LOOP_PARAMS, ControllerLoop
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.lateness import Lateness
-from soft_arm_control.core.state_check import REASONS, JointOrder, Plausibility, check_state, \
-    check_vector
-from soft_arm_control.core.target_sync import HOW, TARGET_PARAMS, TargetStream
+from soft_arm_control.core.state_check import REASONS
 from soft_arm_control.ros.messages import sigma_msg, tick_msg, tick_row
 
 NODE_PARAMS = [
@@ -55,14 +51,13 @@ NODE_PARAMS = [
     Param('identify_late_s', 5e-4, 'real time: a state answered this much later than usual '
           '(wall, s) gets no identification work (it waits for a later state), so that the '
           'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
-    *TARGET_PARAMS,
 ]
-#: What ros2 param set may change while running: the law's gains and limits.
+#: What ros2 param set may change while running: the law's gains and limits, the target rule.
 LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
          for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + ADAPTATION_PARAMS
-         + Plausibility.PARAMS + NODE_PARAMS]
+         + LOOP_PARAMS + NODE_PARAMS]
 STALE_S = 1.0      # no state for this long (wall, s): the stream is stale
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
@@ -76,26 +71,17 @@ class ControllerNode(SoftArmNode):
         super().__init__(self.NODE_NAME, **kwargs)
         p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
-        self.law = Adaptation(self.arm, p)                  # the law, identifying the plant
-        self.next_params: dict | None = None                # mailbox: ros2 param set
-        self.sync, self.buffer, self.tick_batch = (p[k] for k in ('sync_target', 'sync_buffer',
-                                                                 'tick_batch'))
-        self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=self.buffer,
-                                    jump_m=p['target_jump_m'])
-        self.lateness = None if self.sync or p['identify_late_s'] <= 0 else Lateness()
+        self._said: dict[str, float] = {}                   # log text → when, s
+        self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
+                                   buffer=p['sync_buffer'], log=self.log)
+        self.tick_batch = p['tick_batch']
+        self.lateness = None if p['sync_target'] or p['identify_late_s'] <= 0 else Lateness()
         self.late_s = p['identify_late_s']
-        self.order = JointOrder(self.arm.joint_names)
-        self.plausible = Plausibility.from_params(p)
         self.decoder = JointStateDecoder()
         self.dropped = Dropped(self)
-        self.count = {'ticks': 0, 'nonfinite_sigma': 0, 'clamped': 0, 'states_overflow': 0,
-                      **{f'targets_{h}': 0 for h in HOW}}
-        self.compute_ms: deque = deque(maxlen=10000)
-        self.max_compute_ms, self.last_cond = 0.0, float('nan')
-        self.last_stamp = self.last_state_wall = None  # the latest state accepted: ns, steady s
-        self.hold: np.ndarray | None = None           # x_d before the first target
-        self.pending: deque = deque()                 # sync: (stamp, q, v) waiting
-        self._sigma: Float64MultiArray | None = None  # refilled for every σ
+        self.compute_ms = np.zeros(10000)                   # ring of the latest law times
+        self.max_compute_ms, self.last_cond, self.last_state_wall = 0.0, float('nan'), None
+        self._sigma: Float64MultiArray | None = None        # refilled for every σ
         self.tick_rows: list[list[float]] = []
 
         self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
@@ -109,117 +95,72 @@ class ControllerNode(SoftArmNode):
                                      STATE_QOS)
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
                           clock=steady_clock())
-        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy {self.ctrl.synergy.describe()}, sync_target = {self.sync}')  # noqa: E501
+        self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy '
+                               f'{self.loop.law.controller.synergy.describe()}, '
+                               f'sync_target = {p["sync_target"]}')
 
-    @property
-    def ctrl(self) -> SynergyController:
-        """The law in force (rebuilt on each identified model)."""
-        return self.law.controller
+    def log(self, severity: str, text: str) -> None:
+        """The loop's messages; one text at most every 2 s (wall)."""
+        now = time.monotonic()
+        if now - self._said.get(text, -1e9) < 2.0:
+            return
+        self._said[text] = now
+        logger = self.get_logger()          # rclpy: one severity per call site
+        if severity == 'error':
+            logger.error(text)
+        elif severity == 'warning':
+            logger.warning(text)
+        else:
+            logger.info(text)
 
     def on_params(self, values: dict, changed: set) -> None:
         """ros2 param set of a live parameter: checked by building a controller
         (ConfigError refuses it), applied at the next state on the current estimates."""
         SynergyController(self.arm, values)
-        self.next_params = values
-        self.targets.extrapolation_ns = int(values['target_extrapolation_s'] * 1e9)
-        self.targets.jump_m = values['target_jump_m']
-        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+        self.loop.set_params(values)
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k} = {values[k]}' for k in sorted(changed)))
 
     def on_state_raw(self, raw: bytes) -> None:
-        """A serialized JointState, decoded in place (:class:`JointStateDecoder`)."""
+        """A serialized JointState, decoded in place (:class:`JointStateDecoder`), handed
+        to the loop once."""
         try:
             names, q, v, stamp, effort = self.decoder.decode(raw)
         except ValueError as exc:
             self.dropped.drop('states_rejected_malformed', str(exc))
             return
-        self.on_values(names, q, v, stamp, effort)
-
-    def on_values(self, names: tuple, q: np.ndarray, v: np.ndarray, stamp: int,
-                  effort: np.ndarray | None = None) -> None:
-        """Validate one state, map it to the model's joint order and answer it (or queue
-        it for its target in sync mode)."""
-        bad = check_state(self.order, names, q, v, stamp, self.last_stamp)
+        bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.busy)
         if bad is not None:
             self.dropped.drop(*bad)
-            return
-        perm = self.order.permutation(names)
-        if perm is not None:
-            q, v = q[perm], v[perm]
-            effort = effort[perm] if effort is not None and effort.size == q.size else None
-        bad = self.plausible.check(stamp, q, v)
-        if bad is not None:
-            self.dropped.drop(*bad)
-            return
-        if self.last_stamp is not None and stamp < self.last_stamp:
-            self.get_logger().warning('state stamps started again: following the new time line')
-            self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer,
-                                        jump_m=self.targets.jump_m)
-        self.last_stamp, self.last_state_wall = stamp, time.monotonic()
-        if effort is not None and effort.size != q.size:
-            effort = None                          # no τ: the previous σ is taken as held
-        if not self.sync:
-            self.answer(stamp, q, v, effort)
-            return
-        self.pending.append((stamp, q, v, effort))
-        if len(self.pending) > self.buffer:
-            self.pending.popleft()
-            self.count['states_overflow'] += 1
-        self.answer_pending()
+        else:
+            self.last_state_wall = time.monotonic()
 
     def _target_cb(self, kind: str, topic: str, field: str):
         def callback(msg) -> None:
             p = getattr(msg, field)
-            vec = np.array([p.x, p.y, p.z])
-            bad = check_vector(msg.header.frame_id, vec, topic)
+            bad = self.loop.on_target(kind, msg.header.stamp.sec * 1_000_000_000 +
+                                      msg.header.stamp.nanosec, msg.header.frame_id,
+                                      np.array([p.x, p.y, p.z]), topic, self.emit, self.busy)
             if bad is not None:
                 self.dropped.drop(*bad)
-                return
-            self.targets.add(kind, msg.header.stamp.sec * 1_000_000_000 +
-                             msg.header.stamp.nanosec, vec[:self.arm.m])
-            if self.sync:
-                self.answer_pending()
         return callback
 
-    def answer_pending(self) -> None:
-        """Answer the queued states, in order, whose target is settled."""
-        while self.pending and self.targets.settled(self.pending[0][0]):
-            self.answer(*self.pending.popleft())
+    def busy(self, stamp: int) -> bool:
+        """Real time: this state is answered late, its identification work waits."""
+        return self.lateness is not None and \
+            self.lateness.late(stamp, time.monotonic_ns()) > self.late_s
 
-    def answer(self, stamp: int, q: np.ndarray, v: np.ndarray,
-               effort: np.ndarray | None = None) -> None:
-        if self.next_params is not None:
-            self.law.params.update(self.next_params)
-            self.law.apply(self.law.x, rebuild=True)
-            self.next_params = None
-        xd, vd, ad, how = self.targets.at(stamp)
-        self.count[f'targets_{how}'] += 1
-        if how == 'stale':
-            self.get_logger().warning('target stream stale: holding its last position',
-                                      throttle_duration_sec=2.0)
-        if xd is None:
-            if self.hold is None:
-                self.hold = self.arm.tip(q)
-                self.get_logger().info(f'no target yet: holding the tip at {self.hold} m')
-            xd = self.hold
-        t0 = time.perf_counter()
-        cmd = self.law.controller.command(q, v, xd, vd, ad)
-        compute = time.perf_counter() - t0
-        if not cmd.finite:
-            self.count['nonfinite_sigma'] += 1
-            self.get_logger().error('non-finite σ: publishing zeros', throttle_duration_sec=1.0)
-        self._sigma = sigma_msg(cmd.sigma, stamp, self._sigma)
+    def emit(self, answer) -> None:
+        """Publish the σ of one answered state; its tick row and statistics after it."""
+        cmd = answer.command
+        self._sigma = sigma_msg(cmd.sigma, answer.stamp, self._sigma)
         self.pub_sigma.publish(self._sigma)
-        busy = (self.lateness is not None and
-                self.lateness.late(stamp, time.monotonic_ns()) > self.late_s)
-        self.law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, busy)   # after σ is out
-        self.tick_rows.append(tick_row(stamp, cmd, xd, compute))
+        self.tick_rows.append(tick_row(answer.stamp, cmd, answer.xd, answer.compute_s))
         if len(self.tick_rows) >= self.tick_batch:
             self.flush_ticks()
-        self.count['ticks'] += 1
-        self.count['clamped'] += bool(cmd.clamped)
-        self.last_cond = cmd.cond
-        self.compute_ms.append(compute * 1e3)
-        self.max_compute_ms = max(self.max_compute_ms, compute * 1e3)
+        ms = answer.compute_s * 1e3
+        self.compute_ms[self.loop.count['ticks'] % self.compute_ms.size] = ms
+        self.max_compute_ms, self.last_cond = max(self.max_compute_ms, ms), cmd.cond
 
     def flush_ticks(self) -> None:
         """Publish the tick rows not sent yet (one controller/tick message)."""
@@ -232,28 +173,30 @@ class ControllerNode(SoftArmNode):
 
     def values(self) -> dict:
         """Cumulative counters and timing figures (what /diagnostics reports)."""
-        vals = {k: v for k, v in self.count.items() if k != 'clamped'}
+        vals = self.loop.values()
         vals.update({r: self.dropped[r] for r in REASONS})
-        ms = np.asarray(self.compute_ms)
+        n = min(self.loop.count['ticks'], self.compute_ms.size)
         vals['max_compute_ms'] = self.max_compute_ms
-        vals['median_compute_ms'] = float(np.median(ms)) if ms.size else float('nan')
+        vals['median_compute_ms'] = float(np.median(self.compute_ms[:n])) if n else float('nan')
         vals['cond'] = self.last_cond if np.isfinite(self.last_cond) else -1.0
-        vals.update({f'adaptation.{k}': v for k, v in self.law.estimates().items()})
-        vals['clamped_fraction'] = self.count['clamped'] / max(self.count['ticks'], 1)
         return vals
 
     def publish_diagnostics(self) -> None:
-        """Counters at 1 Hz; WARN when σ was non-finite, or the state stream stopped."""
+        """Counters at 1 Hz; ERROR while the supervisor degrades the law, WARN when σ was
+        non-finite or the state stream stopped."""
         self.flush_ticks()
         vals, level, message = self.values(), OK, 'running'
         quiet = time.monotonic() - self.last_state_wall if self.last_state_wall else 0.0
-        if quiet > STALE_S:
+        if vals['supervisor.level'] > 0:
+            level, message = ERROR, (f'supervisor: {vals["supervisor.state"]} '
+                                     f'({vals["supervisor.reason"]})')
+        elif quiet > STALE_S:
             level, message = WARN, f'no state for {quiet:.1f} s (simulator stopped?)'
             self.get_logger().warning(message, throttle_duration_sec=5.0)
         elif vals['nonfinite_sigma'] > 0:
             level, message = WARN, 'non-finite σ replaced by zeros'
         self.pub_diag.publish(diagnostic_array(self.NODE_NAME, level, message, vals,
-                                               self.last_stamp or 0))
+                                               self.loop.last_stamp or 0))
 
 
 def main(args=None) -> int:

@@ -24,12 +24,13 @@ import numpy as np
 
 from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.core.integrator import Divergence, Plant
+from soft_arm_sim.core.sim_loop import SimLoop
 from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
 from soft_arm_sim.core.synergies import Synergy, actuation_gain
 
 from soft_arm_control.core.adaptation import Adaptation
+from soft_arm_control.core.control_loop import ControllerLoop
 from soft_arm_control.core.runlog import RunLog
-from soft_arm_control.core.target_sync import TARGET_PARAMS
 from soft_arm_control.core.targets import Trajectory
 
 EXPERIMENT_PARAMS = [Param('experiment.duration_s', 60.0, 'run length, s', lo=0.0, hi=1e6),
@@ -63,62 +64,80 @@ def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
 def closed_loop(params: dict, duration: float | None = None, stop=None,
                 tick_s: list | None = None) -> tuple[RunLog, Adaptation]:
     """:func:`run`, also returning the control law (its estimates and their history);
-    ``tick_s``, if given, receives the wall time of every control-law call, s."""
+    ``tick_s``, if given, receives the wall time of every control-law call, s.
+
+    The stack's route without ROS: the simulator's :class:`SimLoop` (τ = S σ held over
+    each period, the effort it reports) and the controller's :class:`ControllerLoop`
+    (validation, target sync, the law under the supervisor, the identification), fed the
+    samples the trajectory node would publish (every ``trajectory.sample_period_s``, or
+    one per state)."""
     pp = plant_params(params)
     arm = ArmModel(pp)                                  # the plant's arm
-    plant = Plant(arm, pp)
     actuation = Synergy(arm, pp)                        # τ = S diag(g) σ as the plant applies it
     actuation.set_gain(actuation_gain(pp, arm.m))
-    law = Adaptation(ArmModel(params), params)
+    sim = SimLoop(Plant(arm, pp), actuation)
+    plant = sim.plant
+    loop = ControllerLoop(ArmModel(params), params)
     own_tip = any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
-    jump_m = resolve(TARGET_PARAMS, params)['target_jump_m']
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
-    period = 1.0 / plant.publish_rate_hz
-    substeps = int(round(period / plant.h))
-    if abs(substeps * plant.h - period) > 1e-9:
-        raise ConfigError(f'sim.publish_rate_hz: the control period {period} s must be a whole '
-                          f'number of plant steps sim.step_s = {plant.h} s')
-    N = int(round(duration / period))
-    period_ns = int(round(period * 1e9))       # state stamps k·period, as the simulator
+    N = int(round(duration / sim.period))
     n, m = arm.n, arm.m
     log = {k: np.zeros((N, d)) for k, d in (('q', n), ('v', n), ('x', m), ('xd', m), ('vd', m),
                                             ('sigma', m), ('tau', n))}
-    cond, clamped, t = np.zeros(N), np.zeros(N, dtype=bool), np.arange(N) * period
+    cond, clamped, t = np.zeros(N), np.zeros(N, dtype=bool), np.arange(N) * sim.period
     diverged, message, i = False, '', 0
-    effort = None                         # S σ held over the last period, as joint_states
+    names, fed = tuple(arm.joint_names), -1             # the newest target sample fed, ns
+    got: list = []
     try:
         for i in range(N):
-            xd, vd, ad = traj.at_state(i * period_ns, jump_m=jump_m)
-            if tick_s is None:
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
-            else:
-                t0 = time.perf_counter()
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
-                tick_s.append(time.perf_counter() - t0)
+            stamp = sim.stamp_ns(i)
+            fed = feed_targets(loop, traj, stamp, fed)
+            q, v = plant.q.copy(), plant.v.copy()
+            bad = loop.on_state(names, q, v, stamp, sim.tau_held, got.append)
+            if bad is not None:
+                raise Divergence(f'controller refused the state at t = {t[i]:.4f} s: {bad[1]}')
+            ans = got.pop()
+            cmd = ans.command
+            if tick_s is not None:
+                tick_s.append(ans.compute_s)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
-            x = arm.tip(plant.q) if own_tip else cmd.x
-            J = arm.jacobian(plant.q) if actuation.state_dependent else None
-            tau = actuation.matrix(J) @ cmd.sigma
-            effort = actuation.nominal(J) @ cmd.sigma
-            log['q'][i], log['v'][i], log['x'][i] = plant.q, plant.v, x
-            log['xd'][i], log['vd'][i], log['sigma'][i], log['tau'][i] = xd, vd, cmd.sigma, tau
+            x = arm.tip(q) if own_tip else cmd.x
+            sim.command(cmd.sigma)
+            log['q'][i], log['v'][i], log['x'][i] = q, v, x
+            log['xd'][i], log['sigma'][i], log['tau'][i] = ans.xd, cmd.sigma, sim.tau
+            log['vd'][i] = 0.0 if ans.vd is None else ans.vd
             cond[i], clamped[i] = cmd.cond, cmd.clamped
-            if stop is not None and stop(i, t[i], x, xd):
+            if stop is not None and stop(i, t[i], x, ans.xd):
                 i += 1
                 break
-            for _ in range(substeps):
-                plant.step(tau)
+            sim.next_state()
         else:
             i = N
     except Divergence as exc:
         diverged, message = True, str(exc)
     keep = slice(0, max(i, 1))
-    return RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
-                  diverged=diverged, message=message,
-                  **{k: v[keep] for k, v in log.items()}), law
+    run_log = RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
+                     diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
+    run_log.supervisor = loop.supervisor.values()
+    return run_log, loop.law
+
+
+def feed_targets(loop: ControllerLoop, traj: Trajectory, stamp: int, fed: int) -> int:
+    """Give ``loop`` the target samples the trajectory node has published by state
+    ``stamp`` (ns): the sample at the stamp itself, or every grid sample jΔ up to one
+    period past it (t_0 = 0, as the stack's trajectory). Returns the newest stamp fed."""
+    period = traj.period_ns
+    due = [stamp] if not period else range(0 if fed < 0 else fed + period,
+                                           traj.grid_point(stamp) + period + 1, period)
+    for s in due:
+        x, v, a = traj.sample(s * 1e-9)
+        for kind, vec in (('v', v), ('a', a), ('x', x)):
+            loop.on_target(kind, s, 'base', vec, 'target', None)
+        fed = s
+    return fed
 
 
 def run_and_report(name: str, out: Path, overrides: dict | None = None,
@@ -133,7 +152,8 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     metrics = log.metrics()
     metrics.update({'experiment': str(name), 'wall_time_s': wall,
                     'integrator': params.get('sim.integrator', 'ros2'),
-                    'plant_set': params.get(PLANT_KEY, {}), 'adaptation': law.estimates()})
+                    'plant_set': params.get(PLANT_KEY, {}), 'adaptation': law.estimates(),
+                    'supervisor': log.supervisor})
     out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     log.save(out / 'run.npz')

@@ -120,7 +120,8 @@ def run_case(shared, task) -> Result:
     """Run one (Case, law) of ``shared = (params, duration, steady_from)``."""
     params, duration, steady_from = shared
     case, law = task
-    p = {**params, 'adaptation.enabled': law == 'compensated', PLANT_KEY: case.plant}
+    p = {**params, 'adaptation.enabled': law == 'compensated', PLANT_KEY: case.plant,
+         'supervisor.enabled': law == 'compensated'}      # plain: the paper's law as published
     t0 = time.perf_counter()
     log, adapt = experiment.closed_loop(p, duration)
     med, mx = steady_error(log, steady_from)

@@ -1,0 +1,189 @@
+"""The scenario matrix: every shipped experiment off the rehearsed path, offline and in the
+lockstep stack. Safe before exact: no run may diverge.
+
+``soft-arm-scenarios --out DIR [--duration 60] [--modes offline,lockstep] [--ray ADDRESS]``
+
+Cases: each experiment of :data:`EXPERIMENTS` × each condition of :data:`CONDITIONS` —
+the exact model; the plant's K and link mass both +20 % and both −20 % (a model error);
+sensor noise on every joint (``sensing.noise_q`` 1e-4 rad, ``sensing.noise_v`` 1e-2 rad/s,
+white, seeded) — × each mode: ``offline`` (:func:`~soft_arm_control.studies.experiment.closed_loop`,
+on the sweep engine: local processes or Ray) and ``lockstep`` (the four ROS nodes,
+:func:`~soft_arm_control.stack.bringup.launch`, the bag analysed; one at a time). The
+controller is the shipped one (identification and supervisor on).
+
+Per run: diverged (and why), the steady median error (:meth:`RunLog.metrics`), for a
+``steps`` trajectory the error at the end of every hold (max over holds), the largest |σ|,
+and the supervisor's final level. The table goes to ``DIR/scenarios.md`` (printed) and
+``DIR/scenarios.csv``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from soft_arm_sim.core.params import ConfigError
+
+from soft_arm_control.studies import experiment, sweep
+
+EXPERIMENTS = ('planar_circle', 'planar_step', 'spatial_circle', 'spatial_circle_fast')
+#: condition: relative plant errors {plant key: factor} and plant-side sensing settings
+CONDITIONS = {
+    'exact': {},
+    'K+20% m+20%': {'arm.stiffness': 1.2, 'arm.link_mass': 1.2},
+    'K-20% m-20%': {'arm.stiffness': 0.8, 'arm.link_mass': 0.8},
+    'noise 1e-4 rad, 1e-2 rad/s': {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2,
+                                   'sensing.seed': 1},
+}
+MODES = ('offline', 'lockstep')
+
+
+@dataclass
+class Outcome:
+    """One run of the matrix (errors in m; None where not defined)."""
+    experiment: str
+    condition: str
+    mode: str
+    diverged: bool
+    message: str
+    steady_median_m: float | None
+    hold_end_max_m: float | None
+    final_error_m: float | None
+    max_abs_sigma: float | None
+    supervisor: str
+
+
+def plant_of(params: dict, condition: str) -> dict:
+    """The plant overrides of ``condition`` for an experiment's ``params`` (factors applied
+    to the model's own values; sensing values as they are)."""
+    out = {}
+    for key, value in CONDITIONS[condition].items():
+        if key.startswith('sensing.'):
+            out[key] = value
+        else:
+            out[key] = (np.asarray(params[key], dtype=float) * value).tolist() \
+                if isinstance(params[key], list) else float(params[key]) * value
+    return out
+
+
+def hold_end_errors(params: dict, t: np.ndarray, err: np.ndarray) -> list[float]:
+    """|x_d − x| (m) at the last state of every hold of a ``steps`` trajectory."""
+    if params.get('trajectory.type') != 'steps':
+        return []
+    ends = list(params['trajectory.times'][1:]) + [t[-1] + 1e-9]
+    out = []
+    for end in ends:
+        i = int(np.searchsorted(t, end - 1e-9)) - 1
+        if 0 <= i < len(t):
+            out.append(float(err[i]))
+    return out
+
+
+def summarise(name: str, condition: str, mode: str, params: dict, log, metrics: dict,
+              supervisor: str) -> Outcome:
+    err = np.linalg.norm(log.xd - log.x, axis=1)
+    holds = hold_end_errors(params, log.t, err)
+    return Outcome(name, condition, mode, bool(metrics.get('diverged')),
+                   str(metrics.get('message') or metrics.get('failure') or ''),
+                   metrics.get('steady_error_median_m'), max(holds) if holds else None,
+                   float(err[-1]) if len(err) else None, metrics.get('max_abs_sigma'),
+                   supervisor)
+
+
+def run_offline(duration: float, task) -> Outcome:
+    """One offline case (a module-level function: the sweep pickles it)."""
+    name, condition = task
+    params = experiment.load(name)
+    params = experiment.load(name, plant=plant_of(params, condition))
+    log, _ = experiment.closed_loop(params, duration)
+    sv = log.supervisor
+    return summarise(name, condition, 'offline', params, log, log.metrics(),
+                     f'{sv["supervisor.state"]} ({sv["supervisor.reason"]})')
+
+
+def run_lockstep(name: str, condition: str, duration: float, bag_dir: Path,
+                 domain_id: int | None = None) -> Outcome:
+    """One case through the lockstep stack (the bag analysed)."""
+    from soft_arm_control.analysis.analyze import analyze_bag
+    from soft_arm_control.stack.bringup import launch
+    params = experiment.load(name)
+    overrides = {f'simulator:{k}': v for k, v in plant_of(params, condition).items()}
+    run = f'{name}_{condition}'.replace(' ', '_').replace('%', 'pc').replace(',', '')
+    with open(os.devnull, 'w', encoding='utf-8') as quiet:
+        res = launch(name, duration, lockstep=True, bag_dir=str(bag_dir), run_name=run,
+                     overrides=overrides, domain_id=domain_id, analyze=False, out=quiet)
+    log, metrics = analyze_bag(res.bag)
+    ctrl = (metrics.get('loop') or {}).get('diagnostics', {}).get('controller', {})
+    sup = f'{ctrl.get("supervisor.state", "?")} ({ctrl.get("supervisor.reason", "?")})'
+    if res.code != 0:
+        metrics = {**metrics, 'diverged': True,
+                   'message': metrics.get('message') or f'stack exit {res.code}: {res.failed}'}
+    return summarise(name, condition, 'lockstep', log.params, log, metrics, sup)
+
+
+def table(rows: list[Outcome]) -> str:
+    """The matrix as a markdown table (mm)."""
+    mm = (lambda v: '—' if v is None else f'{1e3 * v:.3f}')
+    lines = ['| experiment | condition | mode | diverged | steady median mm | hold end max mm '
+             '| final mm | max abs σ | supervisor |', '|' + '---|' * 9]
+    for r in rows:
+        lines.append(f'| {r.experiment} | {r.condition} | {r.mode} | '
+                     f'{"**yes** " + r.message[:60] if r.diverged else "no"} | '
+                     f'{mm(r.steady_median_m)} | {mm(r.hold_end_max_m)} | {mm(r.final_error_m)} | '
+                     f'{"—" if r.max_abs_sigma is None else f"{r.max_abs_sigma:.3g}"} | '
+                     f'{r.supervisor} |')
+    return '\n'.join(lines)
+
+
+def run_matrix(duration: float, modes=MODES, experiments=EXPERIMENTS, conditions=None,
+               jobs: int = 2, engine: str | None = None, bag_dir: Path = Path('bags'),
+               domain_id: int | None = None) -> list[Outcome]:
+    """Every case of the matrix (offline on the sweep engine, lockstep one at a time)."""
+    cases = [(e, c) for e in experiments for c in (conditions or CONDITIONS)]
+    rows: list[Outcome] = []
+    if 'offline' in modes:
+        rows += sweep.run_tasks(run_offline, cases, duration, jobs, engine, label='offline ')
+    if 'lockstep' in modes:
+        for e, c in cases:
+            rows.append(run_lockstep(e, c, duration, bag_dir, domain_id))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='soft-arm-scenarios', description=__doc__.split('\n')[0])
+    ap.add_argument('--out', type=Path, required=True)
+    ap.add_argument('--duration', type=float, default=60.0, help='s per run')
+    ap.add_argument('--modes', default=','.join(MODES), help='offline,lockstep')
+    ap.add_argument('--experiments', default=','.join(EXPERIMENTS))
+    ap.add_argument('--jobs', type=int, default=2, help='offline: local processes')
+    ap.add_argument('--ray', default=None, metavar='ADDRESS', help="offline on Ray ('local', "
+                    "'auto', host:port)")
+    ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (lockstep)')
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    try:
+        rows = run_matrix(a.duration, a.modes.split(','), a.experiments.split(','),
+                          jobs=a.jobs, engine=a.ray, bag_dir=a.out / 'bags',
+                          domain_id=a.domain_id)
+    except ConfigError as exc:
+        print(f'soft-arm-scenarios: configuration error: {exc}', file=sys.stderr)
+        return 2
+    text = table(rows)
+    (a.out / 'scenarios.md').write_text(text + '\n')
+    with open(a.out / 'scenarios.csv', 'w', newline='', encoding='utf-8') as fh:
+        w = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
+        w.writeheader()
+        w.writerows(asdict(r) for r in rows)
+    print(text)
+    bad = [r for r in rows if r.diverged]
+    print(f'{len(bad)} of {len(rows)} runs diverged', file=sys.stderr)
+    return 1 if bad else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
