@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,6 +173,10 @@ class ParamFileLoader(yaml.SafeLoader):
 
 ParamFileLoader.add_constructor('tag:yaml.org,2002:python/tuple',
                                 lambda loader, node: loader.construct_sequence(node))
+# a float without a dot (1e-4) is a float, as rcl reads it (YAML 1.1 alone: the string '1e-4')
+ParamFileLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float', re.compile(r'^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$'),
+    list('-+0123456789'))
 
 
 #: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
@@ -233,6 +238,15 @@ def check_sections(paths: Sequence[str | os.PathLike],
                                   'stack (' + ', '.join(known) + ')')
 
 
+def per_item(value: Sequence[float], count: int, key: str, what: str) -> np.ndarray:
+    """(count,) from a parameter of 1 value (the same for all) or ``count`` values;
+    ConfigError naming ``key`` otherwise (``what``: the count's name, e.g. ``'n'``)."""
+    v = np.asarray(value, dtype=float).ravel()
+    if v.size not in (1, count):
+        raise ConfigError(f'{key} has {v.size} values: must have 1 or {what} = {count}')
+    return np.full(count, v[0]) if v.size == 1 else v
+
+
 def matrix_param(value: Sequence[float], n: int, key: str) -> np.ndarray:
     """An n×n matrix from a parameter: 1 value ⇒ value·I, n values ⇒ diagonal,
     n·n values ⇒ full row-major matrix."""
@@ -273,7 +287,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         key, sep, value = item.partition('=')
         if not sep or not key:
             raise ConfigError(f'--set {item!r}: expected key=value')
-        out[key.strip()] = _yaml(value, f'--set {key.strip()}')
+        out[key.strip()] = _yaml(value, f'--set {key.strip()}', ParamFileLoader)
     return out
 
 

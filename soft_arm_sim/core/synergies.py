@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import ConfigError, Param, resolve
+from soft_arm_sim.core.params import ConfigError, Param, per_item, resolve
 
 FAMILIES = ('identity', 'jacobian', 'ramp', 'cosine', 'matrix')
 
@@ -48,10 +48,7 @@ ACTUATION_PARAMS = [
 
 def actuation_gain(params: dict | None, k: int) -> np.ndarray:
     """g (k,) of ``actuation.gain``; ConfigError naming the key for a wrong length."""
-    g = np.asarray(resolve(ACTUATION_PARAMS, params)['actuation.gain'], dtype=float)
-    if g.size not in (1, k):
-        raise ConfigError(f'actuation.gain has {g.size} values: must have 1 or k = {k}')
-    return np.full(k, g[0]) if g.size == 1 else g
+    return per_item(resolve(ACTUATION_PARAMS, params)['actuation.gain'], k, 'actuation.gain', 'k')
 
 
 class Synergy:
