@@ -32,7 +32,7 @@ ARM_PARAMS = [
 #: ``params[PLANT_KEY]``: ``{key: value}`` the simulated arm (plant) gets on top of the shared
 #: parameters while the controller keeps its model — a model error made explicit.
 PLANT_KEY = 'plant'
-PLANT_NAMESPACES = ('arm', 'actuation', 'sim', 'synergy')
+PLANT_NAMESPACES = ('arm', 'actuation', 'sensing', 'sim', 'synergy')
 
 
 def plant_params(params: dict) -> dict:
