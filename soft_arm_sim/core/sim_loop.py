@@ -7,7 +7,9 @@ for the next state (:meth:`SimLoop.next_state`). Requests from other threads (a 
 the service) go through a one-slot mailbox that only the loop's own thread empties.
 
 Stamps are t_k = k·period from the integer k (never wall time); a reset puts the arm back
-to its initial pose at rest but k keeps counting, so stamps never go back.
+to its initial pose at rest but k keeps counting, so stamps never go back. State k goes out
+as the sensors measure it (:meth:`SimLoop.measured`, :mod:`soft_arm_sim.core.sensing`);
+the plant keeps the true one.
 """
 from __future__ import annotations
 
@@ -15,9 +17,21 @@ from collections import deque
 
 import numpy as np
 
-from soft_arm_sim.core.integrator import Divergence, Plant
-from soft_arm_sim.core.params import ConfigError
-from soft_arm_sim.core.synergies import Synergy
+from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.core.integrator import SIM_PARAMS, Divergence, Plant
+from soft_arm_sim.core.params import ConfigError, Param
+from soft_arm_sim.core.sensing import SENSING_PARAMS, Sensors
+from soft_arm_sim.core.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
+    actuation_gain
+
+LOOP_PARAMS = [
+    Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
+    Param('duration_s', 0.0, 'stop after this much simulated time, s (max_steps wins); 0: '
+          'forever', lo=0.0),
+]
+#: every parameter of :func:`plant_loop`: the simulated arm, its actuation and sensors, the run
+PLANT_LOOP_PARAMS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + ACTUATION_PARAMS + \
+    SENSING_PARAMS + LOOP_PARAMS
 
 
 def substeps_of(period_s: float, step_s: float) -> int:
@@ -44,11 +58,14 @@ class SimLoop:
         τ commanded over the period that ended at state k, S σ without the hidden g
         (published as ``effort``: it tells which σ was held, see
         :mod:`soft_arm_control.core.applied_sigma`).
+    sensors : Sensors
+        What measures state k (exact unless ``sensing.*`` says otherwise).
     """
 
     def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0,
-                 duration_s: float = 0.0):
+                 duration_s: float = 0.0, sensors: Sensors | None = None):
         self.plant, self.synergy, self.arm = plant, synergy, plant.arm
+        self.sensors = sensors or Sensors(self.arm.n)
         self.period = 1.0 / plant.publish_rate_hz
         self.substeps = substeps_of(self.period, plant.h)
         self.max_steps = max_steps or int(round(duration_s / self.period))   # 0: forever
@@ -64,6 +81,11 @@ class SimLoop:
     def stamp_ns(self, k: int | None = None) -> int:
         """Stamp of state k (default: the current one), ns, rounded from k·period."""
         return int(round((self.k if k is None else k) * self.period * 1e9))
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q̃, ṽ) of state k as the sensors read it, rad, rad/s: the same however often
+        asked (a republished state); the true state itself when sensing is exact."""
+        return self.sensors.measure(self.k, self.plant.q, self.plant.v)
 
     def command(self, sigma: np.ndarray) -> None:
         """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``)."""
@@ -109,4 +131,15 @@ class SimLoop:
         self.requests.append('reset')
 
 
-__all__ = ['Divergence', 'SimLoop', 'substeps_of']
+def plant_loop(params: dict) -> SimLoop:
+    """The simulated arm of ``params`` (:data:`PLANT_LOOP_PARAMS`): its model, τ = S diag(g) σ
+    with the actuation error g (eq. (20)), its sensors, the run length."""
+    arm = ArmModel(params)
+    synergy = Synergy(arm, params)
+    synergy.set_gain(actuation_gain(params, arm.m))
+    return SimLoop(Plant(arm, params), synergy, params.get('max_steps', 0),
+                   params.get('duration_s', 0.0), Sensors(arm.n, params))
+
+
+__all__ = ['Divergence', 'LOOP_PARAMS', 'PLANT_LOOP_PARAMS', 'SimLoop', 'plant_loop',
+           'substeps_of']

@@ -35,7 +35,8 @@ def sigma_stamp_ns(raw) -> int | None:
 
 
 #: how the recorder finds the stamp of each gridded topic
-STAMP_OF = {T.JOINT_STATES: header_stamp_ns, T.TIP: header_stamp_ns,
+STAMP_OF = {T.JOINT_STATES: header_stamp_ns, T.GROUND_TRUTH: header_stamp_ns,
+            T.TIP: header_stamp_ns,
             T.TARGET: header_stamp_ns, T.TARGET_VELOCITY: header_stamp_ns,
             T.TARGET_ACCELERATION: header_stamp_ns, T.SIGMA: sigma_stamp_ns}
 

@@ -8,7 +8,8 @@ t_k = k × control period, exactly (from integer step counts).
 
 | topic | type | rate | who |
 |---|---|---|---|
-| ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, recorder (the trajectory if it syncs to joint_states) |
+| ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s) as the sensors measure them (``sensing.*``; exact by default), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, recorder (the trajectory if it syncs to joint_states) |
+| ``joint_states/ground_truth`` | sensor_msgs/JointState: the true q, q̇ of the same state, same stamp and effort; published only when sensing is not exact | control rate | simulator → recorder (the analysis's tip error) |
 | ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
@@ -24,6 +25,7 @@ from __future__ import annotations
 BASE_FRAME = 'base'
 
 JOINT_STATES = 'joint_states'
+GROUND_TRUTH = 'joint_states/ground_truth'
 TIP = 'tip'
 TARGET = 'target'
 TARGET_VELOCITY = 'target/velocity'
@@ -43,6 +45,7 @@ TICK_FIELDS = ('stamp_s', 'error_m', 'cond', 'clamped', 'saturated', 'damping', 
 # Every topic of the contract with its message type (the name rosbag2 stores).
 TYPES = {
     JOINT_STATES: 'sensor_msgs/msg/JointState',
+    GROUND_TRUTH: 'sensor_msgs/msg/JointState',
     TIP: 'geometry_msgs/msg/PointStamped',
     TARGET: 'geometry_msgs/msg/PointStamped',
     TARGET_VELOCITY: 'geometry_msgs/msg/Vector3Stamped',
@@ -54,8 +57,9 @@ TYPES = {
 }
 
 # Topics the recorder writes by default: all but ``tip``, which is h(q) of the recorded
-# joint_states (the analysis computes it by forward kinematics) and would cost every
-# state one more DDS delivery in the simulator's loop. Record it with the recorder's
+# true state (joint_states/ground_truth, or joint_states when sensing is exact; the
+# analysis computes it by forward kinematics) and would cost every state one more DDS
+# delivery in the simulator's loop. Record it with the recorder's
 # ``topics`` parameter when a bag must carry it for other tools.
 RECORDED = tuple(t for t in TYPES if t != TIP)
 

@@ -1,7 +1,9 @@
 """Everything the simulator publishes, stamped in simulation time (rclpy).
 
-``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path);
-``tip`` only when someone listens; ``/clock`` every ``clock_every`` states; markers are
+``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path):
+the state as the sensors measure it; when they are not exact, the true state goes out on
+``joint_states/ground_truth`` too (same stamp and effort). ``tip`` (the true tip) only when
+someone listens; ``/clock`` every ``clock_every`` states; markers are
 drawn from a snapshot with their own Pinocchio data, so the loop never waits for them.
 """
 from __future__ import annotations
@@ -42,6 +44,8 @@ class SimOutputs:
         p, self.node, self.arm = node.p, node, node.arm
         self.state = node.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
         self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
+        self.truth = (None if node.loop.sensors.exact else
+                      node.create_publisher(JointState, topics.GROUND_TRUTH, STATE_QOS))
         self.tip = node.create_publisher(PointStamped, topics.TIP, STATE_QOS)
         self.clock = (node.create_publisher(Clock, topics.CLOCK, STATE_QOS)
                       if p['clock_rate_hz'] > 0 else None)
@@ -52,10 +56,16 @@ class SimOutputs:
             String(data=self.arm.urdf))
         self.marker_arm: ArmModel | None = None      # own Pinocchio data, made when first drawn
 
-    def publish_state(self, k: int, ns: int, q, v, tau_held) -> None:
-        """State k stamped ``ns``: joint_states (effort = τ held), tip, /clock."""
-        stamp = stamp_of(ns)
-        self.state.publish(self._js.encode(stamp.sec, stamp.nanosec, q, v, tau_held))
+    def publish_state(self, loop) -> None:
+        """State k of ``loop`` (a :class:`~soft_arm_sim.core.sim_loop.SimLoop`) stamped
+        k·period: joint_states measured (effort = τ held), the ground truth unless sensing is
+        exact, the true tip, /clock."""
+        k, stamp, q, tau_held = loop.k, stamp_of(loop.stamp_ns()), loop.plant.q, loop.tau_held
+        qm, vm = loop.measured()
+        self.state.publish(self._js.encode(stamp.sec, stamp.nanosec, qm, vm, tau_held))
+        if self.truth is not None:
+            self.truth.publish(self._js.encode(stamp.sec, stamp.nanosec, q, loop.plant.v,
+                                               tau_held))
         if self.tip.get_subscription_count():
             x = self.arm.tip(q)
             tip = PointStamped()

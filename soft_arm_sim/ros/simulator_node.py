@@ -20,14 +20,11 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS, Divergence, Plant
+from soft_arm_sim.core.integrator import Divergence
 from soft_arm_sim.core.loop_stats import LoopStats
 from soft_arm_sim.core.params import Param
 from soft_arm_sim.core.sigma_gate import SIGMA_REASONS, SigmaGate
-from soft_arm_sim.core.sim_loop import SimLoop
-from soft_arm_sim.core.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
-    actuation_gain
+from soft_arm_sim.core.sim_loop import PLANT_LOOP_PARAMS, plant_loop
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN
 from soft_arm_sim.ros.executors import OwnSubscription
@@ -49,12 +46,9 @@ NODE_PARAMS = [
           "no stray σ before the controller's first)", choices=('any', 'controller')),
     Param('sigma_limit', 1e4, 'each |σ_i| is clipped to this (N or N·m; counted): the '
           'plant stays integrable whatever is published; 0: no limit', lo=0.0, dynamic=True),
-    Param('max_steps', 0, 'stop (exit 0) after this many states; 0: run forever', lo=0),
-    Param('duration_s', 0.0, 'stop after this much simulated time, s (max_steps wins); 0: '
-          'forever', lo=0.0),
 ]
 
-SPECS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + ACTUATION_PARAMS + NODE_PARAMS   # every parameter it declares
+SPECS = PLANT_LOOP_PARAMS + NODE_PARAMS   # every parameter it declares
 
 
 class SimulatorNode(SoftArmNode):
@@ -63,10 +57,8 @@ class SimulatorNode(SoftArmNode):
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.p = declare_params(self, SPECS, on_change=self.on_params)
-        self.arm = ArmModel(p)
-        self.synergy = Synergy(self.arm, p)
-        self.synergy.set_gain(actuation_gain(p, self.arm.m))   # the plant's τ = S diag(g) σ
-        self.loop = SimLoop(Plant(self.arm, p), self.synergy, p['max_steps'], p['duration_s'])
+        self.loop = plant_loop(p)            # τ = S diag(g) σ; joint_states: measured
+        self.arm, self.synergy = self.loop.arm, self.loop.synergy
         self.period = self.loop.period
         self.lockstep = p['lockstep']
         self.started, self.diverged, self.diverge_message = False, False, ''
@@ -116,7 +108,7 @@ class SimulatorNode(SoftArmNode):
         if self.deadline_loop is not None and self.deadline_loop.deadline is not None:
             late = wall - self.deadline_loop.deadline
         self.stats.published(ns, wall, late)
-        self.out.publish_state(loop.k, ns, loop.plant.q, loop.plant.v, loop.tau_held)
+        self.out.publish_state(loop)
         self.count['states_published'] += 1
         if not republish:
             loop.mark_published()
