@@ -25,6 +25,7 @@ import numpy as np
 from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.core.integrator import Divergence, Plant
 from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
+from soft_arm_sim.core.sensing import Sensors
 from soft_arm_sim.core.synergies import Synergy, actuation_gain
 
 from soft_arm_control.core.adaptation import Adaptation
@@ -69,7 +70,8 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     actuation = Synergy(arm, pp)                        # τ = S diag(g) σ as the plant applies it
     actuation.set_gain(actuation_gain(pp, arm.m))
     law = Adaptation(ArmModel(params), params)
-    own_tip = any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
+    sensors = Sensors(arm.n, pp)                        # the law reads q, q̇ measured
+    own_tip = not sensors.exact or any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
@@ -89,11 +91,12 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     try:
         for i in range(N):
             xd, vd, ad = traj.at_state(i * period_ns)
+            qm, vm = sensors.measure(i, plant.q, plant.v)
             if tick_s is None:
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
+                cmd = law.command(t[i], qm, vm, xd, vd, ad, effort)
             else:
                 t0 = time.perf_counter()
-                cmd = law.command(t[i], plant.q, plant.v, xd, vd, ad, effort)
+                cmd = law.command(t[i], qm, vm, xd, vd, ad, effort)
                 tick_s.append(time.perf_counter() - t0)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
