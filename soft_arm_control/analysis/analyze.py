@@ -6,7 +6,10 @@ logs, and measured by the same code (:meth:`RunLog.metrics`, :mod:`.figures`):
 
 * t — ``joint_states`` header stamps (simulation time, s); q mapped by joint name; q̇ of
   the first state only (``RunLog.v`` is 1 × n: the metrics need ẋ(0) only);
-* x — ``tip`` with the state's stamp (forward kinematics of the state if absent);
+* x — ``tip`` with the state's stamp (forward kinematics of the state if absent); the
+  state is the true one: ``joint_states/ground_truth`` when the bag has it (sensors not
+  exact: ``joint_states`` is what the controller measured), the states without their
+  ground truth left out (``loop.ground_truth_missing``);
 * x_d, ẋ_d — the ``target`` whose stamp equals the state's (lockstep), else the latest
   target logged before the state (before any target: the tip at the first state, as the
   controller holds it); ``target/velocity`` with the target's stamp, else 0;
@@ -43,7 +46,8 @@ from soft_arm_sim.core.arm_model import PLANT_KEY, PLANT_NAMESPACES, ArmModel, p
 from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
-from soft_arm_control.analysis.bag_read import ANALYSED, read_bag, release_memory  # noqa: F401
+from soft_arm_control.analysis.bag_read import ANALYSED, read_bag, release_memory, \
+    with_ground_truth  # noqa: F401
 from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics
 from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
@@ -178,6 +182,10 @@ def bag_to_runlog(path, params: dict | None = None,
                          + (f' (skipped: {skipped})' if skipped else ''))
     stamps, state_log, q, eff = _states(data[T.JOINT_STATES])
     v = data[T.JOINT_STATES]['velocity0'][None, :]       # q̇ of the first state only
+    missing = None
+    if T.GROUND_TRUTH in data:                           # measured ≠ true: the true state
+        stamps, q, v, state_log, eff, missing = with_ground_truth(
+            data[T.GROUND_TRUTH], stamps, state_log, eff)
     if reader is None:
         eff = eff.copy()                                 # the caller's columns stay
     N, m = len(stamps), arm.m
@@ -191,7 +199,7 @@ def bag_to_runlog(path, params: dict | None = None,
     target_stamps = np.unique(tgt['stamp_ns']) if tgt else None
     own = reader is not None                     # columns read here: free them when used
     if own:
-        for t in (T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION):
+        for t in (T.GROUND_TRUTH, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION):
             data.pop(t, None)
         tgt = tvel = tacc = None
     tick = data.get(T.TICK)
@@ -224,6 +232,7 @@ def bag_to_runlog(path, params: dict | None = None,
     loop['states_lost'] = loop['lost']['states']
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
+    loop['ground_truth_missing'] = missing           # None: no ground truth (exact sensing)
     loop['recorder'] = bagio.read_recorder_status(path) if Path(path).exists() else {}
     log.identification = reader.identification if reader else []
     return log, loop

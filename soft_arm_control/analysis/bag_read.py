@@ -13,6 +13,10 @@ the same targets and σ, so the analysis sees the run the loop saw.
 
 Of the joint velocities only the first state's are kept (``velocity0``): the metrics and
 figures need ẋ(0) = J(q₀) q̇₀ only, and a 10-min bag of 20 joints holds 96 MB of them.
+
+``joint_states`` carries the state as the sensors measure it (``sensing.*``); when they are
+not exact the simulator publishes the true state on ``joint_states/ground_truth``, read the
+same way (no effort kept), and :func:`with_ground_truth` puts it in place of the measured one.
 """
 from __future__ import annotations
 
@@ -26,8 +30,9 @@ from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.cdr import decode_groups
 
 CHUNK = 8192        # messages per topic decoded at once
-ANALYSED = (T.JOINT_STATES, T.TIP, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION, T.SIGMA,
-            T.TICK, T.DIAGNOSTICS)
+STATE_TOPICS = (T.JOINT_STATES, T.GROUND_TRUTH)      # JointState: measured, true
+ANALYSED = (T.JOINT_STATES, T.GROUND_TRUTH, T.TIP, T.TARGET, T.TARGET_VELOCITY,
+            T.TARGET_ACCELERATION, T.SIGMA, T.TICK, T.DIAGNOSTICS)
 FRAMES = ('', T.BASE_FRAME)
 TICK_KEPT = ('stamp_s', 'cond', 'clamped')       # tick columns the analysis keeps (then σ)
 
@@ -82,6 +87,7 @@ class BagReader:
         n, m = self.n, self.m
         self.topics = {
             T.JOINT_STATES: Topic({'position': n, 'effort': n}, cap[T.JOINT_STATES]),
+            T.GROUND_TRUTH: Topic({'position': n}, cap[T.GROUND_TRUTH]),
             **{t: Topic({'xyz': 3}, cap[t]) for t in (T.TIP, T.TARGET, T.TARGET_VELOCITY,
                                                        T.TARGET_ACCELERATION)},
             T.SIGMA: Topic({'data': m}, cap[T.SIGMA]),
@@ -92,14 +98,14 @@ class BagReader:
         self.diagnostics: dict = {}
         self.identification: list = []     # (stamp ns, {adaptation.* key: text}) per report
         self.seen: Counter = Counter()
-        self.v0: tuple[int, np.ndarray] | None = None     # (stamp, q̇) of the first state
+        self.v0: dict[str, tuple[int, np.ndarray]] = {}   # topic: (stamp, q̇) of the first state
 
     # -- acceptance per structure (one decoded group)
     def _reason(self, topic: str, lay: dict | None) -> str | None:
         """Why messages of layout ``lay`` do not fit the run (None: they fit)."""
         if lay is None:
             return 'unparseable'
-        if topic == T.JOINT_STATES:
+        if topic in STATE_TOPICS:
             if sorted(lay['names']) != sorted(self.names):
                 return 'joint_names'
             if lay['position'][1] != self.n or lay['velocity'][1] != self.n or \
@@ -119,7 +125,7 @@ class BagReader:
 
     def _rows(self, topic: str, g: dict) -> dict:
         """The columns of one accepted group (JointState in the model's joint order)."""
-        if topic == T.JOINT_STATES:
+        if topic in STATE_TOPICS:
             perm = [g['layout']['names'].index(j) for j in self.names]
             eff = g['effort'] if g['effort'].shape[1] else np.zeros_like(g['position'])
             return {'stamp_ns': g['stamp_ns'], 'position': g['position'][:, perm],
@@ -154,13 +160,14 @@ class BagReader:
             if topic != T.TICK:
                 rows = {k: v[ok] for k, v in rows.items()}
                 order = g['idx'][ok]
-            if topic == T.JOINT_STATES and ok.any():          # q̇ of the earliest state only
-                v = rows.pop('velocity')[ok]
-                i = int(np.argmin(rows['stamp_ns'][ok]))
-                if self.v0 is None or rows['stamp_ns'][ok][i] < self.v0[0]:
-                    self.v0 = (int(rows['stamp_ns'][ok][i]), v[i].copy())
-            elif topic == T.JOINT_STATES:
-                rows.pop('velocity')
+            if topic in STATE_TOPICS:                         # q̇ of the earliest state only
+                v = rows.pop('velocity')                      # (rows: the finite ones)
+                if topic == T.GROUND_TRUTH:
+                    rows.pop('effort')
+                if len(v):
+                    i = int(np.argmin(rows['stamp_ns']))
+                    if topic not in self.v0 or rows['stamp_ns'][i] < self.v0[topic][0]:
+                        self.v0[topic] = (int(rows['stamp_ns'][i]), v[i].copy())
             parts.append((order, rows))
         if not parts:
             return
@@ -203,8 +210,9 @@ class BagReader:
             if raws:
                 self._decode(topic, msgtype, raws, logs)
         out = {t: d.result() for t, d in self.topics.items() if self.topics[t].cols['log_ns'].n}
-        if T.JOINT_STATES in out:
-            out[T.JOINT_STATES]['velocity0'] = self.v0[1]
+        for t in STATE_TOPICS:
+            if t in out:
+                out[t]['velocity0'] = self.v0[t][1]
         return out
 
     def skipped_counts(self) -> dict:
@@ -220,6 +228,20 @@ def release_memory() -> None:
         ctypes.CDLL('libc.so.6').malloc_trim(0)
     except (OSError, AttributeError):
         pass
+
+
+def with_ground_truth(truth: dict, stamps: np.ndarray, *per_state: np.ndarray) -> tuple:
+    """The true state in place of the measured one: (stamps, q, q̇₀, per_state…, missing)
+    for the states of ``stamps`` (unique, ascending) whose ``joint_states/ground_truth`` is
+    in the bag — q (len × n, rad) of the ground truth, q̇₀ (1 × n, rad/s) of its first state,
+    each array of ``per_state`` (rows per state) kept for those states — and the number of
+    states dropped for want of their ground truth (never measured in its place)."""
+    gt_stamps, first = np.unique(truth['stamp_ns'], return_index=True)
+    at = np.searchsorted(gt_stamps, stamps)
+    hit = (at < len(gt_stamps)) & (gt_stamps[np.minimum(at, len(gt_stamps) - 1)] == stamps)
+    q = truth['position'][first[at[hit]]]
+    kept = tuple(a[hit] if not hit.all() else a for a in per_state)
+    return (stamps[hit], q, truth['velocity0'][None, :], *kept, int((~hit).sum()))
 
 
 def read_bag(path, joint_names: list[str], m: int) -> tuple[dict, BagReader]:
