@@ -1,5 +1,6 @@
 """Lockstep: simulator + controller + trajectory on real DDS reproduce the offline runner
-(soft_arm_control.studies.experiment.run) to rounding, and two runs are identical."""
+(soft_arm_control.studies.experiment.run) to rounding, with exact and with noisy sensors,
+and two runs are identical."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,6 +11,8 @@ from std_msgs.msg import Float64MultiArray
 from soft_arm_control.ros.controller_node import ControllerNode
 from soft_arm_control.studies.experiment import load, run
 from soft_arm_control.ros.trajectory_node import TrajectoryNode
+from soft_arm_sim.core.arm_model import plant_params
+from soft_arm_sim.core.sensing import Sensors
 from soft_arm_sim.io import topics
 from soft_arm_control.stack.bringup import STACK_TARGETS
 from soft_arm_sim.ros.simulator_node import SimulatorNode
@@ -23,30 +26,39 @@ N_STATES = 300          # 0.3 s of simulation at 1 kHz
 CLOCK = {'sync_topic': topics.CLOCK, **STACK_TARGETS}
 
 
-def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(σ k×2, q k×n, stamps s) of a lockstep run of planar_circle, one executor; the
-    trajectory synced to joint_states unless ``trajectory`` (its parameters) says
-    otherwise."""
+def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
+                 simulator: dict | None = None, controller: dict | None = None
+                 ) -> tuple[np.ndarray, ...]:
+    """(σ k×2, q k×n of joint_states, stamps s, q k×n of the ground truth — 0×n when
+    none came) of a lockstep run of planar_circle, one executor; the trajectory synced to
+    joint_states unless ``trajectory`` (its parameters) says otherwise; ``simulator``:
+    parameters of the simulator only (its sensors), ``controller`` of the controller."""
     h = Harness()
     try:
         sigmas = h.collect(Float64MultiArray, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
-        h.add(ControllerNode, sync_target=True)
+        truth = h.collect(JointState, topics.GROUND_TRUTH)
+        h.add(ControllerNode, sync_target=True, **(controller or {}))
         h.add(TrajectoryNode, **{'sync_topic': topics.JOINT_STATES, **(trajectory or {})})
         on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
         sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states,
                     wait_for_subscribers=3 - on_clock,     # probe, controller (, trajectory)
                     wait_for_clock_subscribers=int(on_clock), marker_rate_hz=0.0,
-                    command_timeout_s=0.0)
-        assert h.spin_until(lambda: sim.exit_code is not None, 60.0)
+                    command_timeout_s=0.0, **(simulator or {}))
+        assert h.spin_until(lambda: sim.exit_code is not None, 60.0 + 0.2 * n_states)
         assert sim.exit_code == 0
-        assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states, 5.0)
+        exact = sim.loop.sensors.exact
+        assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states and
+                            (exact or len(truth) >= n_states), 5.0)
         sigma = np.array([m.data for _, m in sigmas])
         q = np.array([m.position for _, m in states])
         stamps = np.array([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
                            for _, m in states])
-        return sigma, q, stamps
+        true_q = np.array([m.position for _, m in truth]).reshape(-1, q.shape[1])
+        if not exact:
+            np.testing.assert_array_equal([m.header.stamp for _, m in truth],
+                                          [m.header.stamp for _, m in states])
+        return sigma, q, stamps, true_q
     finally:
         h.close()
 
@@ -57,7 +69,7 @@ def offline():
 
 
 def check_equal(lockstep, offline):
-    sigma, q, stamps = lockstep
+    sigma, q, stamps, _ = lockstep
     assert sigma.shape == offline.sigma.shape == (N_STATES, 2)
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
     scale = np.max(np.abs(offline.sigma))
@@ -89,3 +101,28 @@ def test_lockstep_is_deterministic(ros_domain):
     second = lockstep_run(150, CLOCK)
     for a, b in zip(first, second):
         np.testing.assert_array_equal(a, b)
+
+
+NOISY = {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2, 'sensing.seed': 11}
+N_NOISY = 2000          # 2 s
+
+
+def test_lockstep_with_noisy_sensors_equals_offline_runner(ros_domain):
+    """The simulator publishes the measured state on joint_states, the true one on
+    joint_states/ground_truth; the noise of state k depends on (seed, k) only, so the
+    stack's σ stream is the offline runner's to 1e-9 (2 s, sampled targets as in
+    soft-arm-launch; the paper's law: the identification is not made for this noise)."""
+    params = load('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS}, NOISY)
+    offline = run(params, N_NOISY * 1e-3)
+    sigma, q, stamps, true_q = lockstep_run(N_NOISY, CLOCK, NOISY, {'adaptation.enabled': False})
+    np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
+    scale = np.max(np.abs(offline.sigma))
+    np.testing.assert_allclose(sigma, offline.sigma, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(true_q, offline.q, rtol=0, atol=1e-9 * np.max(np.abs(offline.q)))
+    sensors = Sensors(offline.q.shape[1], plant_params(params))
+    measured = np.array([sensors.measure(k, offline.q[k], offline.v[k])[0]
+                         for k in range(N_NOISY)])
+    np.testing.assert_allclose(q, measured, rtol=0, atol=1e-9)
+    assert 0.5e-4 < np.std(q - true_q) < 2e-4                  # joint_states is the noisy one
+    exact = run({**params, 'plant': {}}, N_NOISY * 1e-3)
+    assert np.max(np.abs(exact.sigma - offline.sigma)) > 1e-6 * scale   # noise reached σ
