@@ -218,3 +218,25 @@ def test_the_command_line_takes_noise_in_e_notation(tmp_path):
                  '--set', 'adaptation.enabled=false']) == 0
     plant = json.loads((tmp_path / 'metrics.json').read_text())['plant_set']
     assert plant == {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2}
+
+
+def test_a_non_finite_state_is_skipped_in_either_topic(noisy_offline, tmp_path):
+    """A NaN in one joint_states and in another ground-truth message: both skipped and
+    counted, the rest analysed (q̇ of the first state taken from the finite rows)."""
+    log = noisy_offline
+    arm = ArmModel(plant_params(log.params))
+    truth = _ground_truth_messages(log, arm)
+    bad = dataclasses.replace(log, q=log.q.copy())
+    bad.q[50, 3] = np.nan
+    bag = analyze.runlog_to_bag(bad, tmp_path / 'nan', tip=False)
+    nan_truth = _ground_truth_messages(dataclasses.replace(log, q=np.where(
+        np.arange(len(log))[:, None] == 70, np.nan, log.q)), arm)
+    bag = _rewrite(bag, tmp_path / 'nan_truth', extra=truth[:70] + nan_truth[70:71] + truth[71:])
+    rebuilt, metrics = analyze.analyze_bag(bag, log.params)
+    skipped = metrics['loop']['skipped']
+    assert skipped[T.JOINT_STATES] == {'nonfinite': 1} and skipped[T.GROUND_TRUTH] == {'nonfinite': 1}
+    # state 50 has no joint_states (a state lost), state 70 no ground truth (left out)
+    assert len(rebuilt) == len(log) - 2 and metrics['loop']['ground_truth_missing'] == 1
+    keep = np.r_[0:50, 51:70, 71:len(log)]
+    np.testing.assert_allclose(rebuilt.x, log.x[keep], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rebuilt.v, log.v[:1])
