@@ -69,7 +69,8 @@ def offline():
 
 
 def check_equal(lockstep, offline):
-    sigma, q, stamps, _ = lockstep
+    sigma, q, stamps, true_q = lockstep
+    assert true_q.size == 0               # exact sensing: joint_states is the truth, no more
     assert sigma.shape == offline.sigma.shape == (N_STATES, 2)
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
     scale = np.max(np.abs(offline.sigma))

@@ -20,6 +20,7 @@ from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.cdr import JointStateEncoder
 
 from test_analyze_odd import _rewrite
+from test_nodes import harness  # noqa: F401  (fixture)
 
 N = 20
 NOISY = {'sensing.noise_q': 1e-3, 'sensing.noise_v': 1e-2, 'sensing.seed': 7}
@@ -240,3 +241,39 @@ def test_a_non_finite_state_is_skipped_in_either_topic(noisy_offline, tmp_path):
     keep = np.r_[0:50, 51:70, 71:len(log)]
     np.testing.assert_allclose(rebuilt.x, log.x[keep], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(rebuilt.v, log.v[:1])
+
+
+def test_the_simulator_publishes_the_measured_state_and_the_truth(harness):
+    """joint_states carries the measurement, joint_states/ground_truth the true state with
+    the same stamp; a state republished (no σ in time) is measured the same."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from soft_arm_sim.ros.simulator_node import SimulatorNode
+    from test_nodes import sigma_msg
+    params = {'sensing.noise_q': 1e-3, 'sensing.noise_v': 1e-2, 'sensing.seed': 4}
+    states = harness.collect(JointState, T.JOINT_STATES)
+    truth = harness.collect(JointState, T.GROUND_TRUTH)
+    sim = harness.add(SimulatorNode, lockstep=True, marker_rate_hz=0.0, command_timeout_s=0.05,
+                      wait_for_subscribers=1, **params)
+    pub = harness.publisher(Float64MultiArray, T.SIGMA)
+    harness.wait_matched(pub)
+    assert harness.spin_until(lambda: len(states) >= 3 and len(truth) >= 3, 30.0)
+    assert sim.count['states_republished'] >= 2
+    pub.publish(sigma_msg([0.02, -0.01]))
+    stamp = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec   # noqa: E731
+    assert harness.spin_until(lambda: any(stamp(m) == 1_000_000 for _, m in truth) and
+                              any(stamp(m) == 1_000_000 for _, m in states), 30.0)
+    sensors = Sensors(N, params)
+    for k in (0, 1):
+        got = [m for _, m in states if stamp(m) == k * 1_000_000]
+        true = [m for _, m in truth if stamp(m) == k * 1_000_000]
+        assert len(got) == len(true) and (k == 1 or len(got) >= 3)
+        q, v = np.array(true[0].position), np.array(true[0].velocity)
+        mq, mv = sensors.measure(k, q, v)
+        for m, t in zip(got, true):                       # every copy of state k the same
+            np.testing.assert_array_equal(m.position, mq)
+            np.testing.assert_array_equal(m.velocity, mv)
+            np.testing.assert_array_equal(m.effort, t.effort)
+            np.testing.assert_array_equal(t.position, q)
+    assert np.max(np.abs(np.array(got[0].position) - q)) > 1e-4     # the noise is on the wire
