@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
-from soft_arm_sim.core.integrator import Divergence, Plant
-from soft_arm_sim.core.sim_loop import SimLoop
+from soft_arm_sim.core.integrator import Divergence
+from soft_arm_sim.core.sim_loop import plant_loop
 from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
-from soft_arm_sim.core.synergies import Synergy, actuation_gain
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
@@ -72,13 +71,10 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     samples the trajectory node would publish (every ``trajectory.sample_period_s``, or
     one per state)."""
     pp = plant_params(params)
-    arm = ArmModel(pp)                                  # the plant's arm
-    actuation = Synergy(arm, pp)                        # τ = S diag(g) σ as the plant applies it
-    actuation.set_gain(actuation_gain(pp, arm.m))
-    sim = SimLoop(Plant(arm, pp), actuation)
-    plant = sim.plant
+    sim = plant_loop({k: v for k, v in pp.items() if k not in ('max_steps', 'duration_s')})
+    plant, arm = sim.plant, sim.arm                     # the plant's arm, τ = S diag(g) σ
     loop = ControllerLoop(ArmModel(params), params)
-    own_tip = any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
+    own_tip = not sim.sensors.exact or any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
@@ -94,8 +90,9 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
         for i in range(N):
             stamp = sim.stamp_ns(i)
             fed = feed_targets(loop, traj, stamp, fed)
-            q, v = plant.q.copy(), plant.v.copy()
-            bad = loop.on_state(names, q, v, stamp, sim.tau_held, got.append)
+            q, v = plant.q.copy(), plant.v.copy()                  # true, logged
+            qm, vm = sim.measured()                                # what the law reads
+            bad = loop.on_state(names, qm.copy(), vm.copy(), stamp, sim.tau_held, got.append)
             if bad is not None:
                 raise Divergence(f'controller refused the state at t = {t[i]:.4f} s: {bad[1]}')
             ans = got.pop()
