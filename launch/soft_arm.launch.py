@@ -11,11 +11,18 @@ parameter files from the package share folder (its ``base_files``, then
 writes under the node's own name (name and namespace are given), so that it beats every
 section of the files as ``-p node:key:=value`` does. Arguments as ``soft-arm-launch``:
 ``duration`` (s of simulation time; empty: the experiment's ``experiment.duration_s``;
-0: until Ctrl-C; the launch shuts down when the simulator exits), ``lockstep``,
+0: until Ctrl-C), ``lockstep``,
 ``record``, ``run_name``, ``bag_dir``, ``storage``, ``realtime`` (SCHED_FIFO and the PM
 QoS request), ``set`` (``;``-separated ``key=value`` for every node or
 ``node:key=value`` for one), and ``namespace`` of every node.
+
+The launch ends when the simulator exits: with 0 when it finished its run, with an error
+(``ros2 launch`` exits 1, launch logs ``Caught exception in launch ...: simulator failed
+(exit 3: the plant diverged)``) when any node exits non-zero — the simulator's divergence
+(3), a configuration error (2), a crash — by the rule of
+:func:`soft_arm_control.stack.exits.node_exit`.
 """
+import functools
 import os
 
 from ament_index_python.packages import get_package_share_directory
@@ -23,6 +30,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
 from soft_arm_control.stack.description import describe
+from soft_arm_control.stack.exits import node_exit
 from soft_arm_sim.core.params import parse_overrides
 
 PACKAGE = 'soft_arm'
@@ -44,6 +52,18 @@ def _truthy(text: str) -> bool:
     return text.strip().lower() in ('1', 'true', 'yes', 'on')
 
 
+class NodeFailed(RuntimeError):
+    """A node exited non-zero: raised from its on_exit, it makes launch return 1."""
+
+
+def _on_exit(name: str, event, context):
+    """A node's on_exit: :func:`node_exit` of its return code."""
+    verdict = node_exit(name, event.returncode)
+    if verdict.failed:
+        raise NodeFailed(verdict.message)
+    return [Shutdown(reason=verdict.message)] if verdict.shutdown else None
+
+
 def _stack(context, *args, **kwargs):
     arg = context.launch_configurations
     duration = arg['duration'].strip()
@@ -57,8 +77,7 @@ def _stack(context, *args, **kwargs):
     return [Node(package=PACKAGE, executable=spec.executable, name=spec.name,
                  namespace=arg['namespace'], output='screen',
                  parameters=[*spec.params_files, spec.params], additional_env=spec.env,
-                 **({'on_exit': [Shutdown(reason='simulator finished')]}
-                    if spec.name == 'simulator' else {}))
+                 on_exit=functools.partial(_on_exit, spec.name))
             for spec in specs]
 
 

@@ -167,3 +167,35 @@ def test_the_launch_files_executables_are_console_scripts():
     scripts = dict(re.findall(r"'(\w+) = ([\w.]+):main'", (ROOT / 'setup.py').read_text()))
     for executable, module in NODES.values():
         assert scripts[executable] == module
+
+
+@pytest.mark.parametrize('name, code, failed, shutdown, says', [
+    ('simulator', 0, False, True, 'simulator finished'),
+    ('simulator', 3, True, True, 'simulator failed (exit 3: the plant diverged)'),
+    ('controller', 2, True, True, 'controller failed (exit 2: configuration error)'),
+    ('recorder', 1, True, True, 'recorder failed (exit 1)'),
+    ('trajectory', -9, True, True, 'trajectory failed (killed by SIGKILL)'),
+    ('simulator', None, True, True, 'simulator failed (exit status unknown)'),
+    ('controller', 0, False, False, ''),          # stopping because the launch is
+])
+def test_node_exit_decides_error_or_clean_end(name, code, failed, shutdown, says):
+    from soft_arm_control.stack.exits import node_exit
+    assert node_exit(name, code) == (failed, shutdown, says)
+
+
+def test_the_launch_file_fails_on_a_non_zero_exit_of_any_node(monkeypatch):
+    """Each node's on_exit applies node_exit: it raises on a failure (launch then returns
+    1), ends the launch on the simulator's 0, and does nothing on another node's 0."""
+    launched = launch_file_nodes(monkeypatch)
+    assert set(launched) == set(NODES)
+    for name, kwargs in launched.items():
+        on_exit = kwargs['on_exit']
+        for code in (3, 2, 1, -15):
+            with pytest.raises(RuntimeError, match=rf'^{name} failed \((exit {code}|killed)'):
+                on_exit(types.SimpleNamespace(returncode=code), None)
+        done = on_exit(types.SimpleNamespace(returncode=0), None)
+        if name == 'simulator':
+            assert [type(a).__name__ for a in done] == ['Shutdown']
+            assert done[0].kwargs == {'reason': 'simulator finished'}
+        else:
+            assert done is None
