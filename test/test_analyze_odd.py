@@ -100,3 +100,73 @@ def test_truncated_first_segment_is_skipped(bag, tmp_path, fraction):
     assert any(first.name in str(w.message) for w in caught)
     assert 1400 <= len(log) <= 1600 and log.t[0] >= 0.45
     assert np.isfinite(met['rms_error_m'])
+
+
+def _sim_diagnostics(log_ns: int, stamp_ns: int, **values) -> tuple:
+    """A /diagnostics of the simulator alone with ``values``, as (topic, log_ns, raw)."""
+    ts = bagio.typestore().types
+    sec, nsec = divmod(stamp_ns, 10**9)
+    status = ts['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=0, name='simulator', message='running', hardware_id='soft_arm',
+        values=[ts['diagnostic_msgs/msg/KeyValue'](key=k, value=str(v)) for k, v in values.items()])
+    msg = ts[T.TYPES[T.DIAGNOSTICS]](header=ts['std_msgs/msg/Header'](
+        stamp=ts['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id=''),
+        status=[status])
+    return T.DIAGNOSTICS, log_ns, bagio.serialize(msg, T.TYPES[T.DIAGNOSTICS])
+
+
+def test_run_failure_reads_the_simulators_last_words():
+    from soft_arm_control.analysis.loop import run_failure
+    ms = 1_000_000
+    stamps = np.arange(1500) * ms
+    assert run_failure({'diverged': True, 'stop_reason': 'plant diverged at t = 1 s'},
+                       stamps, ms) == (True, 'plant diverged at t = 1 s')
+    diverged, why = run_failure({'states_planned': 2000, 'stop_reason': ''}, stamps, ms)
+    assert not diverged and why.startswith('stopped early: the states end at t = 1.499 s '
+                                           'of 1.999 s (state 1500 of 2000')
+    assert run_failure({'states_planned': 1500, 'stop_reason': ''}, stamps, ms) == (False, None)
+    done = {'states_planned': 2000, 'stop_reason': '2000 states published: done'}
+    assert run_failure(done, stamps, ms) == (False, None)          # its tail lost, not cut
+    assert run_failure({'states_planned': 0}, stamps, ms) == (False, None)     # until Ctrl-C
+    assert run_failure({}, stamps, ms) == (False, None)            # no diagnostics: unknown
+
+
+def test_a_diverged_run_is_reported_failed(tmp_path):
+    """The bag of a run whose plant diverged (the simulator's final /diagnostics say so):
+    metrics.json has diverged true and the reason, summary.md says FAILED first."""
+    import json
+    from soft_arm_control.analysis import report
+    from soft_arm_control.studies import experiment
+    log = experiment.run(experiment.load('planar_circle', {'sim.max_abs_q': 0.1}), 3.0)
+    assert log.diverged and len(log) < 3000
+    bag = analyze.runlog_to_bag(log, tmp_path / 'div')
+    report.report([bag], tmp_path / 'out', figures=False)
+    met = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
+    assert met['diverged'] is True
+    assert met['failure'] == f'diverged: {log.message}'
+    assert log.message.startswith('plant diverged at t = 2.05')
+    first = (tmp_path / 'out' / 'summary.md').read_text().splitlines()[0]
+    assert first.startswith('**FAILED** (1 of 1) div: diverged: plant diverged'), first
+
+
+def test_a_killed_run_stopped_early_and_a_finished_one_did_not(bag, tmp_path):
+    """The last 500 of 2000 states missing: with the simulator's final /diagnostics (it
+    finished) they are lost states, not a failure; with only a running one (killed), the
+    run stopped early; the 2-s bag as recorded is no failure."""
+    from soft_arm_control.analysis import report
+    from soft_arm_control.analysis.runlog_bag import LOG_EPOCH_NS
+    tail = lambda topic, i: topic == T.JOINT_STATES and i >= 1500   # noqa: E731
+    _, met = analyze.analyze_bag(_rewrite(bag, tmp_path / 'lost', drop=tail))
+    assert len(met['loop']['diagnostics']['simulator']) > 3 and met['failure'] is None
+    running = _sim_diagnostics(LOG_EPOCH_NS + 10**9, 10**9, states_published=1000,
+                               states_answered_in_time=1000,
+                               states_planned=2000, diverged=False, stop_reason='')
+    killed = _rewrite(bag, tmp_path / 'killed', extra=[running],
+                      drop=lambda topic, i: tail(topic, i) or topic == T.DIAGNOSTICS)
+    results = report.report([bag, killed], tmp_path / 'out', figures=False)
+    assert results['planar2']['failure'] is None and not results['planar2']['diverged']
+    assert not results['killed']['diverged']
+    assert results['killed']['failure'].startswith('stopped early: the states end at t = '
+                                                   '1.499 s of 1.999 s (state 1500 of 2000')
+    first = (tmp_path / 'out' / 'summary.md').read_text().splitlines()[0]
+    assert first.startswith('**FAILED** (1 of 2) killed: stopped early'), first

@@ -29,6 +29,9 @@ Messages that do not fit the run (another frame, other joint names or lengths, a
 another length, bytes that do not parse) are skipped and counted in ``loop.skipped``;
 states, σ and targets lost between the nodes and the bag are counted from the stamps in
 ``loop.lost`` (:mod:`.loop`), next to the recorder's own count (``loop.recorder``).
+A failed run says so: ``diverged`` (the simulator's /diagnostics) and ``failure`` (why:
+diverged, or stopped early — :func:`~.loop.run_failure`); summary.md then opens with
+``FAILED``.
 :func:`runlog_to_bag` writes a RunLog as such a bag.
 """
 from __future__ import annotations
@@ -44,7 +47,8 @@ from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
 from soft_arm_control.analysis.bag_read import ANALYSED, read_bag, release_memory  # noqa: F401
-from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics
+from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics, \
+    run_failure
 from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
 from soft_arm_control.core.runlog import RunLog
@@ -220,19 +224,21 @@ def bag_to_runlog(path, params: dict | None = None,
     done = answered_log_ns(answer, sigma_log)    # for the loop figure: latency per state
     log.loop_latency_ms = np.where(done >= 0, (done - state_log) * 1e-6, np.nan)
     loop = loop_metrics(state_log, answer, sigma_log, reader.diagnostics if reader else None)
-    loop['lost'] = _losses(params, stamps, answer, sigma_log, target_stamps)
+    rate = params.get('sim.publish_rate_hz')
+    period = int(round(1e9 / rate)) if rate else None          # of the state stamps, ns
+    loop['lost'] = _losses(params, period, stamps, answer, sigma_log, target_stamps)
     loop['states_lost'] = loop['lost']['states']
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
     loop['recorder'] = bagio.read_recorder_status(path) if Path(path).exists() else {}
     log.identification = reader.identification if reader else []
+    log.diverged, reason = run_failure(loop['diagnostics'].get('simulator', {}), stamps, period)
+    log.message, log.failure = (reason, '') if log.diverged else ('', reason or '')
     return log, loop
 
 
-def _losses(params: dict, stamps, answer, sigma_log, target_stamps) -> dict:
-    """What the bag misses, from the stamps (see :mod:`.loop`)."""
-    rate = params.get('sim.publish_rate_hz')
-    period = int(round(1e9 / rate)) if rate else None
+def _losses(params: dict, period: int | None, stamps, answer, sigma_log, target_stamps) -> dict:
+    """What the bag misses, from the stamps (see :mod:`.loop`); ``period``: of the states, ns."""
     states = grid_losses(stamps, period)
     out = {'states': states['lost'], 'state_gaps': states['gaps'],
            'longest_state_gap_s': states['longest_gap_s'],

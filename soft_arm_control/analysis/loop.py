@@ -6,6 +6,10 @@ missing from the bag is a hole in the grid of state stamps; a target of the traj
 sits on the grid of ``trajectory.sample_period_s``; a σ is missing when a state has no
 controller/tick row answering it (or the row's σ message is not in the bag). The
 recorder's own count of gaps (``soft_arm.recorder`` in the metadata) is reported beside.
+
+A failed run (:func:`run_failure`): the simulator's /diagnostics say it diverged, or the
+states end before the run's last state (the simulator's ``states_planned``: a crash, a
+kill, a launch stopped early).
 """
 from __future__ import annotations
 
@@ -85,3 +89,26 @@ def _number(s: str):
     except ValueError:
         return s
     return v if np.isfinite(v) else None
+
+
+def run_failure(sim: dict, stamps_ns: np.ndarray, period_ns: int | None) -> tuple[bool, str | None]:
+    """(diverged, reason or None) of a recorded run, from the simulator's last
+    /diagnostics ``sim`` (:func:`last_diagnostics`; empty: none recorded) and the state
+    stamps in the bag (ns, sorted).
+
+    Diverged: its ``diverged`` value (the reason: its ``stop_reason``). Stopped early: the
+    simulator did not say it finished (no ``stop_reason``: killed, crashed, interrupted)
+    and the last state in the bag is before the last of its ``states_planned`` (state k is
+    stamped k × ``period_ns``). A run the simulator finished is complete (states missing at
+    its end are losses, counted in ``loop``); one without a planned count (0: until Ctrl-C,
+    or no diagnostics recorded) never stopped early."""
+    if sim.get('diverged'):
+        return True, sim.get('stop_reason') or 'the simulator says so (no reason recorded)'
+    planned = sim.get('states_planned')
+    if planned and period_ns and len(stamps_ns) and not sim.get('stop_reason'):
+        last = int(round(stamps_ns[-1] / period_ns))
+        if last < planned - 1:
+            return False, (f'stopped early: the states end at t = {stamps_ns[-1] * 1e-9:.3f} s '
+                           f'of {(planned - 1) * period_ns * 1e-9:.3f} s (state {last + 1} of '
+                           f'{planned}; the simulator did not say it finished)')
+    return False, None

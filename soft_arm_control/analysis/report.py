@@ -40,8 +40,16 @@ LOOP_COLUMNS = (('latency_median_ms', 'σ latency median (ms)', '.3f'),
                 ('states_lost', 'states lost', 'd'), ('skipped_total', 'skipped', 'd'))
 
 
+def failure_line(results: dict[str, dict]) -> str:
+    """``**FAILED** name: why; …`` of the runs whose metrics have a ``failure`` (diverged,
+    stopped early), one line; '' if none failed."""
+    bad = [f'{name}: {met["failure"]}' for name, met in results.items() if met.get('failure')]
+    return f'**FAILED** ({len(bad)} of {len(results)}) ' + '; '.join(bad) + '\n\n' if bad else ''
+
+
 def summary_table(results: dict[str, dict]) -> str:
-    """Markdown table, one row per bag (name → metrics of :func:`analyze_bag`)."""
+    """Markdown table, one row per bag (name → metrics of :func:`analyze_bag`), after the
+    :func:`failure_line` if a run failed."""
     def cell(v, fmt):
         if v is None:
             return '–'
@@ -52,7 +60,7 @@ def summary_table(results: dict[str, dict]) -> str:
         vals = [cell(met.get(k), f) for k, _, f in SUMMARY_COLUMNS]
         vals += [cell(met['loop'].get(k), f) for k, _, f in LOOP_COLUMNS]
         rows.append(f'| {name} | ' + ' | '.join(vals) + ' |')
-    return '\n'.join(rows) + '\n'
+    return failure_line(results) + '\n'.join(rows) + '\n'
 
 
 def report(bags: list, out: Path, figures: bool = True,

@@ -159,7 +159,9 @@ def _diagnostics(log_ns: int, N: int, log: RunLog) -> bytes:
     vals = {'simulator': {'states_published': N, 'sigma_received': N, 'watchdog_events': 0,
                           'states_answered_in_time': N, 'sigma_dropped_wrong_length': 0,
                           'sigma_dropped_nonfinite': 0, 'latency_median_ms': 0.21,
-                          'latency_p99_ms': 0.21, 'diverged': log.diverged},
+                          'latency_p99_ms': 0.21, 'diverged': log.diverged,
+                          'states_planned': N,       # the simulator's final words on its run
+                          'stop_reason': log.message or f'{N} states published: done'},
             'controller': {'ticks': N, 'targets_rejected_nonfinite': 0,
                            'targets_rejected_frame': 0, 'states_rejected_names': 0,
                            'states_rejected_length': 0, 'states_rejected_nonfinite': 0}}

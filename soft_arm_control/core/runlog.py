@@ -23,7 +23,9 @@ ARRAYS = ('t', 'q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')
 class RunLog:
     """Samples at the control instants. t (s); q (rad), v (rad/s): len×n; x tip, xd
     target (unclamped), vd target velocity: len×m (m, m/s); sigma: len×k; tau: len×n
-    (N·m); cond of J B⁻¹ S; clamped flag. ``params``: the merged parameters of the run."""
+    (N·m); cond of J B⁻¹ S; clamped flag. ``params``: the merged parameters of the run;
+    ``diverged`` with its ``message``; ``failure``: why else the run failed (a recorded
+    run that stopped early), '' if it did not."""
 
     t: np.ndarray
     q: np.ndarray
@@ -38,6 +40,7 @@ class RunLog:
     params: dict = field(default_factory=dict)
     diverged: bool = False
     message: str = ''
+    failure: str = ''
 
     def __len__(self) -> int:
         return len(self.t)
@@ -72,6 +75,7 @@ class RunLog:
         out.update({
             'control_rate_hz': float(1.0 / np.median(dt)) if len(dt) else None,
             'diverged': bool(self.diverged),
+            'failure': f'diverged: {self.message}' if self.diverged else self.failure or None,
             'synergy': self.params.get('synergy.family', 'jacobian'),
             'max_abs_sigma': float(np.max(np.abs(self.sigma))),
             'max_abs_tau_Nm': float(max(self.tau.max(), -self.tau.min())),   # no |τ| copy

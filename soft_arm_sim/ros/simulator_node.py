@@ -232,9 +232,11 @@ class SimulatorNode(SoftArmNode):
             self.out.publish_markers(self.loop.stamp_ns(k), q, tau)
 
     def values(self) -> dict:
-        """Cumulative counters and latency figures (what /diagnostics reports)."""
+        """Cumulative counters and latency figures (what /diagnostics reports); the run's
+        ``states_planned`` (0: forever) and, once it has ended, its ``stop_reason``."""
         return {**self.count, **self.stats.figures(), **{r: self.dropped[r] for r in SIGMA_REASONS},
-                'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period}
+                'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period,
+                'states_planned': self.loop.max_steps, 'stop_reason': self.diverge_message}
 
     def publish_diagnostics(self) -> None:
         level, message = ((ERROR, f'diverged: {self.diverge_message}') if self.diverged else
