@@ -130,6 +130,8 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     np.testing.assert_array_equal(states, np.arange(len(states)) * 10**6)
     log, metrics = analyze.analyze_bag(bag)
     assert metrics['loop']['states_answered'] == metrics['loop']['states']
+    assert metrics['diverged'] is False and metrics['failure'] is None     # a run that worked
+    assert metrics['loop']['diagnostics']['simulator']['states_planned'] == len(states)
     # the lockstep stack is the offline closed loop (experiment.run), state for state
     from soft_arm_control.studies import experiment
     offline = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS}, duration)
@@ -184,9 +186,32 @@ def test_set_with_an_unknown_node_is_a_configuration_error(capsys):
 def test_metrics_line_shows_the_keys_a_run_has():
     from soft_arm_control.stack.bringup import metrics_line
     line = metrics_line({'rms_error_m': 0.0123456789, 'diverged': False, 'final_error_m': None,
-                         'loop': {'states': 1000, 'latency_p99_ms': 0.8}})
-    assert line == 'RMS tip error, m 0.0123457, diverged False, states 1000, p99, ms 0.8'
+                         'failure': None, 'loop': {'states': 1000, 'latency_p99_ms': 0.8}})
+    assert line == 'diverged False, RMS tip error, m 0.0123457, states 1000, p99, ms 0.8'
     assert metrics_line({}) == ''
+    failed = metrics_line({'rms_error_m': 0.5, 'diverged': True, 'failure': 'diverged: at t = 2 s'})
+    assert failed == 'FAILED: diverged: at t = 2 s, diverged True, RMS tip error, m 0.5'
+
+
+def test_a_diverging_lockstep_run_fails_and_its_bag_says_why(tmp_path, ros_domain):
+    """The plant leaves max_abs_q = 0.1 rad (at t ≈ 2.05 s): the simulator exits 3, the
+    launch fails naming it, the metrics say diverged with the simulator's reason first."""
+    import io
+    from soft_arm_control.stack.bringup import launch as run
+    out = io.StringIO()
+    result = run('planar_circle', duration=3.0, lockstep=True, bag_dir=str(tmp_path),
+                 run_name='div', overrides={'simulator:sim.max_abs_q': 0.1}, realtime=False,
+                 out=out)
+    text = out.getvalue()
+    assert result.code == 1 and result.returncodes['simulator'] == 3, text[-3000:]
+    assert result.failed == ['simulator']
+    assert '[launch] FAILED: simulator (exit 3: the plant diverged)' in text
+    assert result.metrics['diverged'] is True
+    assert result.metrics['failure'].startswith('diverged: plant diverged at t = 2.0'), \
+        result.metrics['failure']
+    line = next(x for x in text.splitlines() if x.startswith('[launch] metrics: '))
+    assert line.startswith('[launch] metrics: FAILED: diverged: plant diverged at t = ')
+    assert 2.0 < result.metrics['duration_s'] < 2.1          # the states stop at divergence
 
 
 def test_a_failed_recorder_fails_the_launch_with_one_line(tmp_path, ros_domain):

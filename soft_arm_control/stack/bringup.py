@@ -35,10 +35,11 @@ writes ``BAG_DIR/RUN`` (provenance: the files, the overrides, the experiment nam
 Logs of the nodes are streamed with a ``[node]`` prefix. The nodes are stopped with
 SIGINT, then SIGTERM, then SIGKILL (``STOP_TIMEOUTS_S``). Exit status: 0; 1 if a node
 failed (a non-zero exit not caused by our SIGINT, or it had to be killed; the recorder
-too) or the analysis of the bag failed, with one line saying which; 2 for a
-configuration error (found here, or a node exited with 2). At the end the bag path and,
-if :mod:`soft_arm_control.analysis.analyze` is available, the run's tracking metrics
-are printed.
+too; :func:`~soft_arm_control.stack.exits.exit_meaning` words it), the analysis of the
+bag failed or says the run failed (diverged, stopped early; not after a Ctrl-C), with one
+line saying which; 2 for a configuration error (found here, or a node exited with 2). At
+the end the bag path and, if :mod:`soft_arm_control.analysis.analyze` is available, the
+run's tracking metrics are printed (a failed run's reason first).
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ import yaml
 
 from soft_arm_sim.core.params import ConfigError, parse_overrides
 from soft_arm_control.stack.description import NodeSpec, STACK_TARGETS, describe  # noqa: F401 (re-export)
+from soft_arm_control.stack.exits import exit_meaning
 from soft_arm_control.stack.processes import CLEAN_EXIT, Stack, children_cpu
 
 STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for start-up
@@ -167,7 +169,7 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
     failed = sorted(n for n, c in codes.items()
                     if n in stack.escalated or (c not in CLEAN_EXIT if n not in early
                                                 else c != 0))
-    why = [f'{n} ({"killed" if n in stack.escalated else f"exit {codes[n]}"})' for n in failed]
+    why = [f'{n} ({"killed" if n in stack.escalated else exit_meaning(codes[n])})' for n in failed]
     if duration and not interrupted and 'simulator' not in early and not failed:
         failed, why = ['simulator'], ['simulator (did not finish its run'
                                       + (f' in {limit:.0f} s)' if late else ')')]
@@ -183,20 +185,23 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
         out.write(f'[launch] bag: {bag}\n')
         result.metrics = check_bag(bag, analyze, why, out) if not interrupted or \
             (bag / 'metadata.yaml').exists() else None
+        if (result.metrics or {}).get('failure') and not why and not interrupted:
+            why.append(f'the bag: {result.metrics["failure"]}')   # the nodes did not say so
     if why:
         result.code = result.code or 1
         out.write('[launch] FAILED: ' + '; '.join(why) + '\n')
     return result
 
 
-# what soft-arm-launch prints of the metrics (keys absent from a run are skipped): (key of
-# the metrics dict, or loop.<key> of its 'loop' dict; label)
+# what soft-arm-launch prints of the metrics (keys absent from a run are skipped), a failed
+# run's reason first: (key of the metrics dict, or loop.<key> of its 'loop' dict; label)
 SHOWN_METRICS = (
+    ('failure', 'FAILED:'), ('diverged', 'diverged'),
     ('rms_error_m', 'RMS tip error, m'), ('ideal_rms_error_m', 'ideal (26) RMS, m'),
     ('steady_error_median_m', 'steady error median, m'), ('steady_error_p95_m', 'p95, m'),
     ('steady_error_max_m', 'max, m'), ('convergence_time_s', 'below 1 cm after, s'),
     ('final_error_m', 'final error, m'), ('control_rate_hz', 'control rate, Hz'),
-    ('clamped_fraction', 'clamped fraction'), ('diverged', 'diverged'),
+    ('clamped_fraction', 'clamped fraction'),
     ('loop.states', 'states'), ('loop.missed_cycles', 'missed cycles'),
     ('loop.latency_median_ms', 'state→σ latency median, ms'),
     ('loop.latency_p99_ms', 'p99, ms'), ('loop.sim_in_time_fraction', 'in time (simulator)'),
