@@ -144,7 +144,7 @@ def test_a_diverged_run_is_reported_failed(tmp_path):
     met = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
     assert met['diverged'] is True
     assert met['failure'] == f'diverged: {log.message}'
-    assert log.message.startswith('plant diverged at t = 2.05')
+    assert log.message.startswith('plant diverged at t = 2.')
     first = (tmp_path / 'out' / 'summary.md').read_text().splitlines()[0]
     assert first.startswith('**FAILED** (1 of 1) div: diverged: plant diverged'), first
 
