@@ -11,9 +11,8 @@ parameter files from the package share folder (its ``base_files``, then
 writes under the node's own name (name and namespace are given), so that it beats every
 section of the files as ``-p node:key:=value`` does. Arguments as ``soft-arm-launch``:
 ``duration`` (s of simulation time; empty: the experiment's ``experiment.duration_s``;
-0: until Ctrl-C), ``lockstep``,
-``record``, ``run_name``, ``bag_dir``, ``storage``, ``realtime`` (SCHED_FIFO and the PM
-QoS request), ``set`` (``;``-separated ``key=value`` for every node or
+0: until Ctrl-C), ``lockstep``, ``record``, ``trajectory`` (false: targets by hand),
+``run_name``, ``bag_dir``, ``storage``, ``realtime`` (SCHED_FIFO and the PM QoS request), ``set`` (``;``-separated ``key=value`` for every node or
 ``node:key=value`` for one), and ``namespace`` of every node.
 
 The launch ends when the simulator exits: with 0 when it finished its run, with an error
@@ -39,6 +38,7 @@ ARGUMENTS = (   # name, default, description
     ('duration', '', "s of simulation time; '': the experiment's; 0: until Ctrl-C"),
     ('lockstep', 'false', 'one σ per state instead of real time'),
     ('record', 'true', 'start the recorder'),
+    ('trajectory', 'true', 'start the trajectory node (false: targets by hand)'),
     ('run_name', '', 'bag folder name (default <experiment>_<date>_<time>)'),
     ('bag_dir', 'bags', 'folder of the recorded bags'),
     ('storage', 'mcap', 'mcap | sqlite3'),
@@ -72,7 +72,7 @@ def _stack(context, *args, **kwargs):
         duration=float(duration) if duration else None, record=_truthy(arg['record']),
         realtime=_truthy(arg['realtime']), run_name=arg['run_name'],
         overrides=parse_overrides([s for s in arg['set'].split(';') if s.strip()]),
-        bag_dir=arg['bag_dir'], storage=arg['storage'],
+        bag_dir=arg['bag_dir'], storage=arg['storage'], trajectory=_truthy(arg['trajectory']),
         config=os.path.join(get_package_share_directory(PACKAGE), 'config'))
     return [Node(package=PACKAGE, executable=spec.executable, name=spec.name,
                  namespace=arg['namespace'], output='screen',

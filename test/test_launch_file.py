@@ -94,6 +94,7 @@ CASES = [
     dict(lockstep=False, realtime=True, record=True),
     dict(lockstep=True, realtime=True, record=True),
     dict(lockstep=True, realtime=False, record=False, duration=5.0),
+    dict(lockstep=False, realtime=True, record=True, trajectory=False),
     dict(lockstep=False, realtime=False, record=True,
          overrides={'gains.kp': [2.0], 'simulator:arm.stiffness': [0.06],
                     'trajectory.sample_period_s': 0.02}),
@@ -101,7 +102,8 @@ CASES = [
 
 
 def as_launch_arguments(case: dict) -> dict:
-    args = {k: str(case[k]).lower() for k in ('lockstep', 'realtime', 'record') if k in case}
+    args = {k: str(case[k]).lower() for k in ('lockstep', 'realtime', 'record', 'trajectory')
+            if k in case}
     if 'duration' in case:
         args['duration'] = str(case['duration'])
     if 'overrides' in case:
@@ -125,8 +127,11 @@ def test_launch_file_and_soft_arm_launch_give_the_same_node_parameters(monkeypat
         assert launched[name]['executable'] == NODES[name][0]
     sim = bringup_params(cmds['simulator'])[1]
     ctrl = bringup_params(cmds['controller'])[1]
-    traj = bringup_params(cmds['trajectory'])[1]
     lockstep = case.get('lockstep', False)
+    if case.get('trajectory', True) is False:             # targets by hand
+        assert 'trajectory' not in cmds and sim['wait_for_clock_subscribers'] == 0
+        return
+    traj = bringup_params(cmds['trajectory'])[1]
     assert sim['lockstep'] is lockstep and ctrl['sync_target'] is lockstep
     assert sim['sched_priority'] == (20 if case.get('realtime', True) else 0)
     # the stack's target grid wins over the experiment file's trajectory section (0.0) ...

@@ -113,20 +113,21 @@ def environment(specs: list[NodeSpec], domain_id: int | None = None) -> dict[str
 def node_commands(name: str, duration: float | None = None, lockstep: bool = False,
                   record: bool = True, bag_dir: str = 'bags', run_name: str = '',
                   storage: str = 'mcap', overrides: dict | None = None,
-                  realtime: bool = True) -> dict[str, list[str]]:
+                  realtime: bool = True, trajectory: bool = True) -> dict[str, list[str]]:
     """``{node: argv}`` of the stack of experiment ``name`` in start order (ConfigError if
     it is broken): :func:`command` of each node of
     :func:`~soft_arm_control.stack.description.describe`."""
     return {spec.name: command(spec) for spec in describe(
         name, lockstep=lockstep, duration=duration, record=record, realtime=realtime,
-        run_name=run_name, overrides=overrides, bag_dir=bag_dir, storage=storage)}
+        run_name=run_name, overrides=overrides, bag_dir=bag_dir, storage=storage,
+        trajectory=trajectory)}
 
 
 def launch(name: str, duration: float | None = None, lockstep: bool = False,
            record: bool = True, bag_dir: str = 'bags', run_name: str = '',
            storage: str = 'mcap', overrides: dict | None = None,
            domain_id: int | None = None, analyze: bool = True, out=None,
-           realtime: bool = True) -> LaunchResult:
+           realtime: bool = True, trajectory: bool = True) -> LaunchResult:
     """Run experiment ``name`` as a process stack (see the module docstring).
 
     ``duration`` (s of simulation time; None: the experiment's ``experiment.duration_s``;
@@ -134,7 +135,7 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
     out = out or sys.stdout
     specs = describe(name, lockstep=lockstep, duration=duration, record=record,
                      realtime=realtime, run_name=run_name, overrides=overrides,
-                     bag_dir=bag_dir, storage=storage)
+                     bag_dir=bag_dir, storage=storage, trajectory=trajectory)
     sim = next(s for s in specs if s.name == 'simulator')
     duration = sim.params['duration_s']
     rec = next((s for s in specs if s.name == 'recorder'), None)
@@ -252,6 +253,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--bag-dir', default='bags', help='where the bag folder goes')
     ap.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    ap.add_argument('--no-trajectory', action='store_true', help='no trajectory node: the '
+                    'controller holds the tip until a target comes by hand (ros2 topic pub)')
     ap.add_argument('--set', action='append', default=[], metavar='[NODE:]KEY=VALUE',
                     help='parameter override (YAML value) for every node, or NODE:KEY=VALUE '
                     'for one (simulator, controller, trajectory); repeatable')
@@ -267,7 +270,7 @@ def main(argv=None) -> int:
     try:
         result = launch(a.name, a.duration, a.lockstep, not a.no_record, a.bag_dir,
                         a.run_name, a.storage, parse_overrides(a.set), a.domain_id,
-                        realtime=not a.no_realtime)
+                        realtime=not a.no_realtime, trajectory=not a.no_trajectory)
     except ConfigError as exc:
         print(f'soft-arm-launch: configuration error: {exc}', file=sys.stderr)
         return 2

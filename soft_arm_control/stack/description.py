@@ -70,15 +70,16 @@ class NodeSpec:
 
 
 def stack_params(duration: float, lockstep: bool, record: bool,
-                 realtime: bool = True) -> dict[str, dict]:
+                 realtime: bool = True, trajectory: bool = True) -> dict[str, dict]:
     """The parameters the stack sets on simulator, controller and trajectory (on top of
     the experiment's files). ``realtime``: the SCHED_FIFO priorities of
-    :data:`SCHED_PRIORITY` and the PM QoS request of :data:`CPU_LATENCY_US`."""
+    :data:`SCHED_PRIORITY` and the PM QoS request of :data:`CPU_LATENCY_US`;
+    ``trajectory`` False: no trajectory node (targets by hand), none to wait for."""
     subscribers = 1 + int(record)                      # controller, recorder
     params = {
         'simulator': {'use_sim_time': lockstep, 'lockstep': lockstep, 'duration_s': duration,
                       'wait_for_subscribers': subscribers,
-                      'wait_for_clock_subscribers': 1,             # the trajectory
+                      'wait_for_clock_subscribers': int(trajectory),   # the trajectory
                       'wait_for_sigma_publishers': 1,              # the controller
                       'sigma_source': 'controller'},
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
@@ -118,7 +119,8 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
              duration: float | None = None, record: bool = True, realtime: bool = True,
              run_name: str = '', overrides: Mapping[str, Any] | None = None,
              bag_dir: str = 'bags', storage: str = 'mcap', config: str | os.PathLike | None = None,
-             environ: Mapping[str, str] | None = None) -> list[NodeSpec]:
+             environ: Mapping[str, str] | None = None, trajectory: bool = True
+             ) -> list[NodeSpec]:
     """The nodes of the stack of ``experiment`` (a name in ``config`` or a path), in start
     order; ConfigError if the experiment or an override is broken.
 
@@ -126,7 +128,8 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     0: until stopped). ``run_name``: the bag folder in ``bag_dir`` (default
     ``<experiment>_<date>_<time>``). ``config``: the folder of the parameter files and
     the DDS profile (default :func:`~soft_arm_sim.core.params.config_dir`). ``environ``:
-    the environment the stack starts from (default ``os.environ``).
+    the environment the stack starts from (default ``os.environ``). ``trajectory`` False:
+    no trajectory node — the controller holds the tip until a target comes by hand.
     """
     folder = Path(config) if config is not None else config_dir()
     files = tuple(str(f) for f in experiment_files(experiment, folder))
@@ -138,7 +141,7 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     stem = Path(str(experiment)).stem
     run_name = run_name or datetime.now().strftime(f'{stem}_%Y%m%d_%H%M%S')
     env = dds_env(folder, os.environ if environ is None else environ)
-    own = stack_params(duration, lockstep, record, realtime)
+    own = stack_params(duration, lockstep, record, realtime, trajectory)
     specs = []
     if record:
         specs.append(NodeSpec('recorder', *NODES['recorder'], env=env, params={
@@ -147,7 +150,7 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
                                SCHED_PRIORITY['recorder']) if realtime else 0,
             'experiment': stem, 'config_files': list(files),
             'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
-    for name in CONFIGURED:
+    for name in CONFIGURED if trajectory else ('controller', 'simulator'):
         mine = node_overrides(overrides, name)
         params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
         specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env))
