@@ -78,7 +78,8 @@ class ControllerNode(SoftArmNode):
         self.lateness = None if p['sync_target'] or p['identify_late_s'] <= 0 else Lateness()
         self.late_s = p['identify_late_s']
         self.decoder = JointStateDecoder()
-        self.dropped = Dropped(self)
+        # lockstep: the simulator republishes a state it had no σ for (protocol, not fault)
+        self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync_target'] else ())
         self.compute_ms = np.zeros(10000)                   # ring of the latest law times
         self.max_compute_ms, self.last_cond, self.last_state_wall = 0.0, float('nan'), None
         self._sigma: Float64MultiArray | None = None        # refilled for every σ

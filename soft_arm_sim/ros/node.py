@@ -36,16 +36,22 @@ from soft_arm_sim.ros.realtime import SCHED_PARAMS, freeze_startup_objects, hold
 
 class Dropped:
     """Per-reason counts of rejected messages, warning at most once per ``period_s``
-    (wall time) per reason: ``drop('wrong_length', 'σ has 3 values, expected 2')``."""
+    (wall time) per reason: ``drop('wrong_length', 'σ has 3 values, expected 2')``.
+    Reasons in ``expected`` are part of the protocol (e.g. a lockstep simulator republishing
+    a state): counted, logged at debug level only."""
 
-    def __init__(self, node: Node, period_s: float = 1.0):
+    def __init__(self, node: Node, period_s: float = 1.0, expected: tuple = ()):
         self.node = node
         self.period_s = period_s
+        self.expected = frozenset(expected)
         self.counts: Counter[str] = Counter()
         self._last: dict[str, float] = {}
 
     def drop(self, reason: str, detail: str) -> None:
         self.counts[reason] += 1
+        if reason in self.expected:
+            self.node.get_logger().debug(f'{reason}: {detail}')
+            return
         now = time.monotonic()
         if now - self._last.get(reason, -1e300) >= self.period_s:
             self._last[reason] = now

@@ -6,10 +6,9 @@ decides which σ is applied; :class:`~soft_arm_sim.ros.sim_outputs.SimOutputs` p
 (every stamp is simulation time k·period). Real time (``lockstep: false``): a
 :class:`~soft_arm_sim.ros.pacing.DeadlineLoop` thread paces the loop on the steady clock,
 takes σ itself and integrates the period as soon as the σ answering the latest state is in
-(``pacing: timer``: an executor timer). Lockstep: state k+1 once state k's σ is in; no σ
-within ``command_timeout_s`` ⇒ the state is published again. Only the loop's thread touches
-the plant (``~/reset`` posts a request). Divergence: ERROR on /diagnostics, exit code 3;
-``max_steps``/``duration_s``: exit code 0 after that many states.
+(``pacing: timer``: an executor timer). Lockstep: state k+1 once state k's σ is in, else
+republished after ``command_timeout_s``. Only the loop's thread touches the plant (``~/reset``
+posts a request). Divergence: ERROR on /diagnostics, exit 3; ``max_steps`` done: exit 0.
 """
 from __future__ import annotations
 
@@ -41,11 +40,10 @@ NODE_PARAMS = [
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
     *SimOutputs.PARAMS,
-    Param('sigma_source', 'any', "any: σ labelled by a controller, or unlabelled (by hand) "
-          "while no controller publishes; controller: labelled σ only (the stack's setting: "
-          "no stray σ before the controller's first)", choices=('any', 'controller')),
-    Param('sigma_limit', 1e4, 'each |σ_i| is clipped to this (N or N·m; counted): the '
-          'plant stays integrable whatever is published; 0: no limit', lo=0.0, dynamic=True),
+    Param('sigma_source', 'any', "any: labelled σ, or unlabelled (by hand) while no controller "
+          "publishes; controller: labelled σ only (the stack's)", choices=('any', 'controller')),
+    Param('sigma_limit', 1e4, '|σ_i| clipped to this, N or N·m (counted); 0: none', lo=0.0,
+          dynamic=True),
 ]
 
 SPECS = PLANT_LOOP_PARAMS + NODE_PARAMS   # every parameter it declares
@@ -195,8 +193,9 @@ class SimulatorNode(SoftArmNode):
         if self.gate.timeout > 0 and not self.stats.answered and \
                 time.monotonic() - self.stats.pub_wall > self.gate.timeout:
             self.count['states_republished'] += 1
-            self.get_logger().warning(f'no σ for state {self.loop.k} within {self.gate.timeout} '
-                                      's: publishing it again', throttle_duration_sec=1.0)
+            if self.count['sigma_received']:         # quiet at start-up (controller warm-up)
+                self.get_logger().warning(f'no σ for state {self.loop.k} in time: published '
+                                          'again', throttle_duration_sec=1.0)
             self.publish_state(republish=True)
 
     def realtime_tick(self) -> bool:
@@ -224,8 +223,7 @@ class SimulatorNode(SoftArmNode):
             self.out.publish_markers(self.loop.stamp_ns(k), q, tau)
 
     def values(self) -> dict:
-        """Cumulative counters and latency figures (what /diagnostics reports); the run's
-        ``states_planned`` (0: forever) and, once it has ended, its ``stop_reason``."""
+        """/diagnostics: counters, latencies, ``states_planned`` (0: forever), ``stop_reason``."""
         return {**self.count, **self.stats.figures(), **{r: self.dropped[r] for r in SIGMA_REASONS},
                 'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period,
                 'states_planned': self.loop.max_steps, 'stop_reason': self.diverge_message}
