@@ -6,6 +6,8 @@ one line for the throttled warning. The controller node drops and counts what fa
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from soft_arm_sim.core.params import Param
@@ -48,7 +50,7 @@ def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | No
     if len(q) != n or len(v) != n:
         return ('states_rejected_length', f'{len(q)} positions, {len(v)} velocities: '
                 f'expected {n}')
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+    if not math.isfinite(q.sum() + v.sum()):          # NaN or ±inf anywhere
         return ('states_rejected_nonfinite', 'non-finite position or velocity')
     if last_stamp is not None and stamp == last_stamp:
         return ('states_duplicate', f'stamp {stamp} ns repeated (received already)')
@@ -59,7 +61,7 @@ def check_vector(frame: str, vec: np.ndarray, what: str):
     """None, or why a target / feed-forward vector is rejected (frame, finiteness)."""
     if frame not in FRAMES:
         return ('targets_rejected_frame', f'{what} in frame {frame!r}: must be "" or "base"')
-    if not np.all(np.isfinite(vec)):
+    if not math.isfinite(vec.sum()):                 # NaN or ±inf anywhere
         return ('targets_rejected_nonfinite', f'{what} {vec} is not finite')
     return None
 
@@ -101,11 +103,11 @@ class Plausibility:
         if gap < 1.0 - 1e-9:
             return False
         dt = (stamp - s0) * 1e-9
-        return float(np.max(np.abs(q - q0 - 0.5 * dt * (v0 + v)))) <= self.jump * gap
+        return float(np.abs(q - q0 - 0.5 * dt * (v0 + v)).max()) <= self.jump * gap
 
     def check(self, stamp: int, q: np.ndarray, v: np.ndarray):
         """None (and the state becomes the last accepted), or (reason, detail)."""
-        if np.max(np.abs(q)) > self.max_q or np.max(np.abs(v)) > self.max_v:
+        if np.abs(q).max() > self.max_q or np.abs(v).max() > self.max_v:
             return ('states_rejected_bounds', f'|q| ≤ {self.max_q:g} rad, |q̇| ≤ '
                     f'{self.max_v:g} rad/s violated (the simulator would have stopped)')
         state = (stamp, q, v)

@@ -114,7 +114,10 @@ class Supervisor:
         self._hold = (sigma_s, self.hold_damping * d * np.linalg.pinv(S))
 
     def hold_sigma(self, v: np.ndarray) -> np.ndarray:
-        """Level 3: σ = σ_s − c d̄ S⁺ q̇ for the joint velocities ``v`` (rad/s)."""
+        """Level 3: σ = σ_s − c d̄ S⁺ q̇ for the joint velocities ``v`` (rad/s) (σ = 0, the
+        arm's own passive rest, if :meth:`hold` was not prepared)."""
+        if self._hold is None:
+            return np.zeros(len(self.hold_x)) if self.hold_x is not None else np.zeros(0)
         sigma_s, damp = self._hold
         return sigma_s - damp @ v
 
@@ -126,16 +129,16 @@ class Supervisor:
         if not self.enabled:
             return None
         e = cmd.x_target - cmd.x
-        edot = cmd.v_target - cmd.xdot
         if self._z is None or cmd.limited or cmd.damping > 0.0:   # (26) not promised there
-            self._z = np.concatenate([e, edot])
+            self._z = np.concatenate([e, cmd.v_target - cmd.xdot])
             dev = 0.0
         else:
             self._z = self._Phi @ self._z
             d = e - self._z[:len(e)]
             dev = math.sqrt(float(d @ d))
-            self.max_deviation = max(self.max_deviation, dev)
-        if not cmd.finite or np.max(np.abs(q)) > self.max_q or np.max(np.abs(v)) > self.max_v:
+            if dev > self.max_deviation:
+                self.max_deviation = dev
+        if not cmd.finite or np.abs(q).max() > self.max_q or np.abs(v).max() > self.max_v:
             return self._go(3, 'bounds', cmd.x, q) if self.level < 3 else None
         found = self._timed('tracking', dev > self.margin, t, self.err_time) or \
             self._timed('saturation', cmd.saturated, t, self.sat_time) or \

@@ -67,6 +67,8 @@ def continuous(h, x0, v0, a0, x1, v1, a1, jump_m: float = JUMP_M):
     """
     rx = x1 - x0 - 0.5 * h * (v0 + v1) + (h * h / 12.0) * (a1 - a0)
     rv = h * (v1 - v0 - 0.5 * h * (a0 + a1))
+    if rx.ndim == 1:                                 # one pair: the controller's per state
+        return bool(np.abs(rx).max() <= jump_m and np.abs(rv).max() <= jump_m)
     return np.max(np.maximum(np.abs(rx), np.abs(rv)), axis=-1) <= jump_m
 
 
