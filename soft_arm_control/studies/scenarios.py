@@ -37,8 +37,7 @@ CONDITIONS = {
     'exact': {},
     'K+20% m+20%': {'arm.stiffness': 1.2, 'arm.link_mass': 1.2},
     'K-20% m-20%': {'arm.stiffness': 0.8, 'arm.link_mass': 0.8},
-    'noise 1e-4 rad, 1e-2 rad/s': {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2,
-                                   'sensing.seed': 1},
+    'noise': {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2, 'sensing.seed': 1},
 }
 MODES = ('offline', 'lockstep')
 
@@ -144,6 +143,9 @@ def run_matrix(duration: float, modes=MODES, experiments=EXPERIMENTS, conditions
                jobs: int = 2, engine: str | None = None, bag_dir: Path = Path('bags'),
                domain_id: int | None = None) -> list[Outcome]:
     """Every case of the matrix (offline on the sweep engine, lockstep one at a time)."""
+    bad = [c for c in conditions or () if c not in CONDITIONS]
+    if bad:
+        raise ConfigError(f'--conditions: unknown {bad}; allowed: {", ".join(CONDITIONS)}')
     cases = [(e, c) for e in experiments for c in (conditions or CONDITIONS)]
     rows: list[Outcome] = []
     if 'offline' in modes:
@@ -160,6 +162,7 @@ def main(argv=None) -> int:
     ap.add_argument('--duration', type=float, default=60.0, help='s per run')
     ap.add_argument('--modes', default=','.join(MODES), help='offline,lockstep')
     ap.add_argument('--experiments', default=','.join(EXPERIMENTS))
+    ap.add_argument('--conditions', default=','.join(CONDITIONS))
     ap.add_argument('--jobs', type=int, default=2, help='offline: local processes')
     ap.add_argument('--ray', default=None, metavar='ADDRESS', help="offline on Ray ('local', "
                     "'auto', host:port)")
@@ -168,7 +171,7 @@ def main(argv=None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     try:
         rows = run_matrix(a.duration, a.modes.split(','), a.experiments.split(','),
-                          jobs=a.jobs, engine=a.ray, bag_dir=a.out / 'bags',
+                          a.conditions.split(','), jobs=a.jobs, engine=a.ray, bag_dir=a.out / 'bags',
                           domain_id=a.domain_id)
     except ConfigError as exc:
         print(f'soft-arm-scenarios: configuration error: {exc}', file=sys.stderr)
