@@ -108,7 +108,7 @@ def test_spatial_closed_loop_follows_ideal_26(step_s, integrator):
                                    'synergy.q_bar': [np.pi / 40, -np.pi / 360],
                                    'singularity.ratio': 0.0, 'gains.kp': [4.0],
                                    'gains.kd': [4.0]})
-    assert ctrl.hold == 0.001                                   # auto: 1/sim.publish_rate_hz
+    assert ctrl.hold_s == 0.001                                   # auto: 1/sim.publish_rate_hz
     plant = Plant(arm, {'sim.initial_q': [0.05], **sim})
     target = np.array([0.6, 0.2, 0.3])
     e = []
@@ -123,7 +123,7 @@ def test_spatial_closed_loop_follows_ideal_26(step_s, integrator):
 
 
 def test_hold_is_derived_from_the_control_period_and_checked(arm):
-    assert SynergyController(arm, {'sim.publish_rate_hz': 500.0}).hold == 0.002
+    assert SynergyController(arm, {'sim.publish_rate_hz': 500.0}).hold_s == 0.002
     assert SynergyController(arm, {'sampling.hold_s': 0.0}).held is None   # the paper's law
     for bad in ({'sampling.hold_s': -0.5}, {'sampling.hold_s': 0.0015},
                 {'sampling.hold_s': -1.0, 'sim.publish_rate_hz': 300.0}):
@@ -148,7 +148,7 @@ def test_held_period_prediction_is_the_plant_step(rng):
         S = ctrl.synergy.matrix(t.J)
         G = ctrl.held.system(c, arm.data.M, t.J, q, v, t.xdot, t.nle, S)
         da = ctrl.held.correction(arm.data.M, t.J, cmd.tau, t.nle, cmd.sigma)
-        pred = t.xdot + ctrl.hold * (G[:, 0] + G[:, 1:] @ cmd.sigma + (0 if da is None else da))
+        pred = t.xdot + ctrl.hold_s * (G[:, 0] + G[:, 1:] @ cmd.sigma + (0 if da is None else da))
         true = t.J @ plant.v
         assert np.abs(pred - true).max() < rtol * np.abs(true - t.xdot).max()
 

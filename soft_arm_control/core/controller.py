@@ -115,6 +115,18 @@ def reach_limits(p: dict, length_m: float) -> tuple[float, float]:
     return R, min(p['reach.blend_m'], 0.5 * R)
 
 
+class DampedSolve:
+    """σ = V diag(w) Uᵀ rhs: the damped least-squares solve of one factorised A."""
+
+    __slots__ = ('V', 'w', 'Ut')
+
+    def __init__(self, V: np.ndarray, w: np.ndarray, Ut: np.ndarray):
+        self.V, self.w, self.Ut = V, w, Ut
+
+    def __call__(self, rhs: np.ndarray) -> np.ndarray:
+        return self.V @ (self.w * (self.Ut @ rhs))
+
+
 class SynergyController:
     """σ from (q, q̇) and (x_d, ẋ_d, ẍ_d), eqs. (19), (20), (22), (28)."""
 
@@ -130,10 +142,10 @@ class SynergyController:
         self.reach, self.blend = reach_limits(p, arm.length)
         self.limits = Limits(p)
         sim = resolve(SIM_PARAMS, params)
-        self.hold = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
-        self.held = (HeldPeriod(arm, self.hold, sim['sim.step_s'], sim['sim.integrator'],
+        self.hold_s = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
+        self.held = (HeldPeriod(arm, self.hold_s, sim['sim.step_s'], sim['sim.integrator'],
                                 self.Kp, self.Kd, p['sampling.correct'])
-                     if self.hold > 0 else None)
+                     if self.hold_s > 0 else None)
         self._c = None                                                 # W·B factor of the tick
         self.min_radius = p['reach.min_radius_m']
         self._zero = np.zeros(m)
@@ -158,10 +170,11 @@ class SynergyController:
         return saturate_radius(xd, vd, ad, self.reach, self.blend)
 
     # -- the law -------------------------------------------------------------------
-    def solve(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float]:
-        """Damped least-squares solution of A σ = b; returns (σ, cond, λ)."""
+    def solve(self, A: np.ndarray, b: np.ndarray):
+        """Damped least-squares solution of A σ = b; returns (σ, cond, λ, dls), ``dls`` the
+        same solve for another right-hand side (the factors of A reused), or None."""
         if not math.isfinite(A.sum() + b.sum()):               # NaN/inf anywhere
-            return np.full(len(b), np.nan), math.inf, 0.0
+            return np.full(len(b), np.nan), math.inf, 0.0, None
         U, s, Vt, info = lapack.dgesvd(A)                     # m×m: LAPACK, no wrapper cost
         sl = s.tolist()
         smax, smin = sl[0], sl[-1]
@@ -170,12 +183,10 @@ class SynergyController:
         if rho < self.rho0:
             lam2 = (self.lam_rel * smax) ** 2 * (1.0 - (rho / self.rho0) ** 2)
         if info != 0 or (lam2 == 0.0 and smin == 0.0):        # exactly singular, undamped
-            return np.full(len(b), np.nan), math.inf, 0.0
-        V, w, Ut = Vt.T, (s / (s * s + lam2) if lam2 else 1.0 / s), U.T
-        self._dls = lambda rhs: V @ (w * (Ut @ rhs))           # the same solve, another b
-        sigma = self._dls(b)
+            return np.full(len(b), np.nan), math.inf, 0.0, None
+        dls = DampedSolve(Vt.T, s / (s * s + lam2) if lam2 else 1.0 / s, U.T)
         cond = smax / smin if smin > 0 else math.inf
-        return sigma, cond, math.sqrt(lam2)
+        return dls(b), cond, math.sqrt(lam2), dls
 
     def command(self, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
                 vd: np.ndarray | None = None, ad: np.ndarray | None = None,
@@ -196,12 +207,12 @@ class SynergyController:
             b = a_des - t.Jdot_qdot + Y.T @ h
         else:                                            # the held period, see hold.py
             A, b, limited = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
-        sigma, cond, lam = self.solve(A, b)
+        sigma, cond, lam, dls = self.solve(A, b)
         if self.held is not None and self.held.corrects and self._c is not None and \
-                math.isfinite(sigma.sum()):                     # else no factors to reuse
+                dls is not None:                                # else no factors to reuse
             da = self.held.correction(arm.data.M, t.J, S @ sigma, t.nle, sigma)
             if da is not None:                           # same A: reuse its factors
-                sigma = self._dls(b - da)
+                sigma = dls(b - da)
         finite = math.isfinite(sigma.sum())
         if not finite:
             sigma = np.zeros(arm.m)

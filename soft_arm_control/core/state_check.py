@@ -28,15 +28,21 @@ class JointOrder:
         self.names = tuple(names)
         self._perm: dict[tuple, np.ndarray | None] = {self.names: None}
 
-    def permutation(self, names) -> np.ndarray | None | bool:
-        """None: the model's order; an index array; False: not the model's joint set."""
+    def matches(self, names) -> bool:
+        """Whether ``names`` are the model's joints, in any order."""
         key = tuple(names)
-        if key not in self._perm:
-            if len(key) != len(self.names) or set(key) != set(self.names):
-                return False
-            pos = {name: i for i, name in enumerate(key)}
-            self._perm[key] = np.array([pos[name] for name in self.names])
-        return self._perm[key]
+        if key in self._perm:
+            return True
+        if len(key) != len(self.names) or set(key) != set(self.names):
+            return False
+        pos = {name: i for i, name in enumerate(key)}
+        self._perm[key] = np.array([pos[name] for name in self.names])
+        return True
+
+    def permutation(self, names) -> np.ndarray | None:
+        """The index array from the message's order to the model's (None: the model's order);
+        ``names`` must :meth:`match <matches>`."""
+        return self._perm[tuple(names)]
 
 
 def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | None):
@@ -44,7 +50,7 @@ def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | No
     other joints, wrong lengths, non-finite values, the stamp of the last one again (a
     republished state; going back is :class:`Plausibility`'s)."""
     n = len(order.names)
-    if order.permutation(names) is False:
+    if not order.matches(names):
         return ('states_rejected_names',
                 f'joint names {list(names)[:3]}… are not the model\'s {n} joints')
     if len(q) != n or len(v) != n:
