@@ -125,6 +125,66 @@ def run_lockstep(name: str, condition: str, duration: float, bag_dir: Path,
     return summarise(name, condition, 'lockstep', log.params, log, metrics, sup)
 
 
+def busy_loops(count: int) -> list:
+    """``count`` CPU-bound processes at normal priority (stop them with ``.terminate()``)."""
+    import multiprocessing as mp
+    procs = [mp.get_context('spawn').Process(target=_spin, daemon=True) for _ in range(count)]
+    for proc in procs:
+        proc.start()
+    return procs
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def hand_target(duration: float, target=(0.5, 0.6), bag_dir: Path = Path('bags'),
+                run_name: str = 'hand_target', domain_id: int | None = None, busy: int = 0,
+                out=None):
+    """The real-time stack without a trajectory node, one target by hand as
+    ``ros2 topic pub --once -w 2 /target`` sends it (once the controller and the recorder
+    listen), ``busy`` busy loops beside it. Returns (LaunchResult, RunLog, metrics, error
+    of the tip to the target over time, m)."""
+    import io
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+
+    from soft_arm_control.analysis.analyze import analyze_bag
+    from soft_arm_control.stack.bringup import launch
+    from soft_arm_sim.io import topics
+    from soft_arm_sim.ros.qos import STATE_QOS
+    result: dict = {}
+    out = out or io.StringIO()
+    hogs = busy_loops(busy)
+    run = threading.Thread(target=lambda: result.update(res=launch(
+        'planar_circle', duration, bag_dir=str(bag_dir), run_name=run_name,
+        domain_id=domain_id, analyze=False, out=out, trajectory=False)))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('hand_target', context=ctx)
+    pub = node.create_publisher(PointStamped, topics.TARGET, STATE_QOS)
+    try:
+        run.start()
+        while run.is_alive() and pub.get_subscription_count() < 2:
+            run.join(0.05)
+        msg = PointStamped()
+        msg.header.frame_id = topics.BASE_FRAME
+        msg.point.x, msg.point.y = (float(c) for c in target)
+        pub.publish(msg)
+        run.join()
+    finally:
+        for hog in hogs:
+            hog.terminate()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    res = result['res']
+    log, metrics = analyze_bag(res.bag)
+    return res, log, metrics, np.linalg.norm(log.x - np.asarray(target), axis=1)
+
+
 def table(rows: list[Outcome]) -> str:
     """The matrix as a markdown table (mm)."""
     mm = (lambda v: '—' if v is None else f'{1e3 * v:.3f}')
@@ -167,8 +227,20 @@ def main(argv=None) -> int:
     ap.add_argument('--ray', default=None, metavar='ADDRESS', help="offline on Ray ('local', "
                     "'auto', host:port)")
     ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (lockstep)')
+    ap.add_argument('--hand-target', type=float, default=0.0, metavar='S', help='instead: '
+                    'a hand target held S s in real time beside two busy loops')
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.hand_target:
+        res, log, metrics, err = hand_target(a.hand_target, bag_dir=a.out / 'bags',
+                                             domain_id=a.domain_id, busy=2)
+        ctrl = metrics['loop']['diagnostics'].get('controller', {})
+        print(f'hand target {a.hand_target:g} s, two busy loops: exit {res.code}, diverged '
+              f'{metrics["diverged"]}, final error {1e3 * err[-1]:.3f} mm, max over the last '
+              f'10 s {1e3 * err[log.t > log.t[-1] - 10].max():.3f} mm, in time '
+              f'{metrics["loop"].get("sim_in_time_fraction")}, supervisor '
+              f'{ctrl.get("supervisor.state")} ({ctrl.get("supervisor.reason")})')
+        return 0 if res.code == 0 and not metrics['diverged'] and err[-1] <= 1e-3 else 1
     try:
         rows = run_matrix(a.duration, a.modes.split(','), a.experiments.split(','),
                           a.conditions.split(','), jobs=a.jobs, engine=a.ray, bag_dir=a.out / 'bags',
