@@ -58,9 +58,10 @@ from soft_arm_control.core.hold import HeldPeriod, check_hold
 from soft_arm_control.core.limits import LIMIT_PARAMS, Limits
 
 CONTROL_PARAMS = [
-    Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values', lo=-1e6,
-          hi=1e6),
-    Param('gains.kd', [math.sqrt(2.0)], 'K_d, 1/s: 1, m or m·m values', lo=-1e6, hi=1e6),
+    Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values; must be '
+          'symmetric positive definite (else refused)', lo=-1e6, hi=1e6),
+    Param('gains.kd', [math.sqrt(2.0)], 'K_d, 1/s: 1, m or m·m values; must be symmetric '
+          'positive definite (else refused)', lo=-1e6, hi=1e6),
     Param('singularity.ratio', 0.002, 'ρ_0: damping starts below s_min/s_max = ρ_0 of J B⁻¹ S',
           lo=0.0, hi=1.0),
     Param('singularity.damping', 0.01, 'λ_max / s_max: damping at the exact singularity',
