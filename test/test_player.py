@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
@@ -15,19 +16,28 @@ from std_msgs.msg import String
 
 from soft_arm_sim.io import bagio
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
-from soft_arm_sim.io.topics import CLOCK, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
+from soft_arm_sim.io.topics import CLOCK, DIAGNOSTICS, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
 
 TICKS = 200
 SPACING_NS = 5_000_000     # 5 ms of log time between ticks: a 1 s bag
 RATE = 2.0
 WAIT_S = 30.0
+STAMPS = [k * 10**6 for k in range(TICKS)]     # the states' stamps, ns of sim time
+PLAYED = {JOINT_STATES: JointState, TIP: PointStamped, ROBOT_DESCRIPTION: String,
+          DIAGNOSTICS: DiagnosticArray}
+
+
+WALL_S = 1_797_585_180     # the recorder stamps its /diagnostics in wall time (s since the epoch)
+REPEATS = 3                # a lockstep simulator repeats state 0 while it waits for the loop
 
 
 def make_bag(path):
-    """JointState + tip per tick (stamp k ms of sim time), the URDF once; the messages."""
+    """JointState + tip per tick (stamp k ms of sim time; state 0 REPEATS times, as in
+    lockstep), a /diagnostics stamped in wall time every 50 ticks (as the recorder's), the
+    URDF once; the messages written."""
     ts = bagio.typestore()
     T = ts.types
-    types = {t: TYPES[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION)}
+    types = {t: TYPES[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION, DIAGNOSTICS)}
     written = []
     with bagio.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
         def put(topic, t_ns, msg):
@@ -35,29 +45,32 @@ def make_bag(path):
             w.write(topic, t_ns, raw)
             written.append((topic, raw))
         put(ROBOT_DESCRIPTION, 10**18, T['std_msgs/msg/String'](data='<robot name="a"/>'))
-        for k in range(TICKS):
+        for i, k in enumerate([0] * (REPEATS - 1) + list(range(TICKS))):
             header = T['std_msgs/msg/Header'](
                 stamp=T['builtin_interfaces/msg/Time'](sec=k // 1000, nanosec=k % 1000 * 10**6),
                 frame_id='base')
             q = np.array([0.001 * k, -0.002 * k])
-            t_ns = 10**18 + (k + 1) * SPACING_NS
+            t_ns = 10**18 + (i + 1) * SPACING_NS
             put(JOINT_STATES, t_ns, T['sensor_msgs/msg/JointState'](
                 header=header, name=['j0', 'j1'], position=q, velocity=q, effort=q))
             put(TIP, t_ns + 1000, T['geometry_msgs/msg/PointStamped'](
                 header=header, point=T['geometry_msgs/msg/Point'](x=1.0 - 1e-4 * k, y=0.0, z=0.0)))
+            if k % 50 == 25:
+                wall = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+                    sec=WALL_S + k // 50, nanosec=0), frame_id='')
+                put(DIAGNOSTICS, t_ns + 2000, T[TYPES[DIAGNOSTICS]](header=wall, status=[]))
     return written
 
 
-def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
-    bag = tmp_path / 'played'
-    written = make_bag(bag)
+def play(bag, expect: dict, *params):
+    """Run a player process on ``bag`` (its ``-p`` ``params`` added) until it exits and
+    ``expect`` ({topic: count}) came; (messages received per topic, /clock values received
+    (ns), arrival times)."""
     ctx = rclpy.Context()
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('test_listener', context=ctx)
-    got, clocks = {JOINT_STATES: [], TIP: [], ROBOT_DESCRIPTION: []}, []
-    arrival = []
-    for topic, cls in ((JOINT_STATES, JointState), (TIP, PointStamped),
-                       (ROBOT_DESCRIPTION, String)):
+    got, clocks, arrival = {t: [] for t in PLAYED}, [], []
+    for topic, cls in PLAYED.items():
         node.create_subscription(
             cls, topic, lambda raw, t=topic: (got[t].append(raw), arrival.append(time.monotonic())),
             LATCHED_QOS if topic == ROBOT_DESCRIPTION else STATE_QOS, raw=True)
@@ -74,13 +87,14 @@ def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
     spinner = threading.Thread(target=spin)
     spinner.start()
     try:
-        proc = subprocess.run(
-            [sys.executable, '-m', 'soft_arm_sim.ros.player_node', '--ros-args',
-             '-p', f'bag:={bag}', '-p', f'rate:={RATE}', '-p', 'wait_for_subscribers:=1',
-             '-p', 'start_delay_s:=0.5'],
-            capture_output=True, text=True, timeout=WAIT_S)
-        deadline = time.monotonic() + 5.0
-        while sum(map(len, got.values())) < len(written) and time.monotonic() < deadline:
+        cmd = [sys.executable, '-m', 'soft_arm_sim.ros.player_node', '--ros-args',
+               '-p', f'bag:={bag}', '-p', 'wait_for_subscribers:=1', '-p', 'start_delay_s:=0.5']
+        for p in params:
+            cmd += ['-p', p]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=WAIT_S)
+        deadline = time.monotonic() + 5.0       # DDS may still be delivering the last ones
+        while time.monotonic() < deadline and not (
+                clocks and clocks[-1] == STAMPS[-1] and all(len(got[t]) >= n for t, n in expect.items())):
             time.sleep(0.02)
     finally:
         spinning.clear()
@@ -88,11 +102,30 @@ def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
         node.destroy_node()
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, proc.stderr
+    return got, clocks, arrival
+
+
+def test_player_republishes_every_message_in_order(tmp_path, ros_domain):
+    bag = tmp_path / 'played'
+    written = make_bag(bag)
+    got, clocks, arrival = play(bag, {t: sum(w == t for w, _ in written) for t in PLAYED},
+                                f'rate:={RATE}')
     for topic in got:            # every message, in order, same content (DDS may pad the CDR)
         assert [bagio.serialize(bagio.deserialize(raw, TYPES[topic]), TYPES[topic])
                 for raw in got[topic]] == [raw for t, raw in written if t == topic], topic
-    stamps = [k * 10**6 for k in range(TICKS)]
-    assert clocks == stamps                             # /clock follows the header stamps
+    # /clock is the simulation time of the played states, never the wall-clock stamps of
+    # /diagnostics; the repeated state 0 gives one clock
+    assert clocks == STAMPS
     # timing kept (a lower bound only: a loaded machine can be slower, never faster)
     span = arrival[-1] - arrival[1]
     assert span >= 0.9 * (TICKS - 1) * SPACING_NS * 1e-9 / RATE, span
+
+
+def test_clock_follows_the_states_that_are_not_played(tmp_path, ros_domain):
+    """Only tip and /diagnostics played: /clock is still the joint_states stamps."""
+    bag = tmp_path / 'tip_only'
+    make_bag(bag)
+    got, clocks, _ = play(bag, {TIP: TICKS + REPEATS - 1}, 'rate:=4.0',
+                          f"topics:=['{TIP}', '{DIAGNOSTICS}']")
+    assert not got[JOINT_STATES] and len(got[TIP]) == TICKS + REPEATS - 1
+    assert clocks == STAMPS

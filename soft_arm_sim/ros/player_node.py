@@ -6,11 +6,17 @@ Every message of the selected topics is published as the raw CDR bytes stored in
 names resolve in the player's namespace); ``robot_description`` is latched
 (``LATCHED_QOS``), everything else uses ``STATE_QOS``.
 
-With ``publish_clock`` the player drives ``/clock`` for nodes with ``use_sim_time``: from
-the header stamp of every stamped message (``clock_source: stamp``; the simulation time
-of the recorded run) or from the log times, relative to the first (``clock_source: log``).
-The clock never steps back within one pass (a loop restarts it). A bag that contains
-``/clock`` itself is replayed as is and no clock is generated.
+With ``publish_clock`` the player drives ``/clock`` for nodes with ``use_sim_time``
+(``clock_source: stamp``, the default) with the recorded simulation time: the bag's own
+``/clock`` replayed as recorded if it has one, else one Clock per message of the first
+of :data:`CLOCK_TOPICS` in the bag (``joint_states``), equal to its header stamp and
+published just before it, so a consumer sees ``/clock`` = the stamp of the last played
+state. No other stamp drives it: ``/diagnostics`` (the recorder stamps its own in wall
+time) and foreign topics may carry any clock. The source topic is read even when
+``topics`` does not play it. The clock never steps back within one pass (a repeated
+stamp, e.g. the state a lockstep simulator repeats while it waits, is not republished;
+a loop restarts it). ``clock_source: log``: the log times of the played messages,
+relative to the first (a bag without simulation stamps).
 
 Plays in a worker thread while the main thread spins; exits 0 at the end of the bag
 (after every reliable message is acknowledged, at most 1 s) unless ``loop``.
@@ -18,7 +24,6 @@ Parameters: see :data:`PLAYER_PARAMS`.
 """
 from __future__ import annotations
 
-import struct
 import sys
 import threading
 import time
@@ -28,13 +33,14 @@ import rclpy.executors
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
-from soft_arm_sim.io.bagio import bag_info, iter_raw, typestore
+from soft_arm_sim.io.bagio import bag_info, iter_raw
+from soft_arm_sim.io.gaps import header_stamp_ns
 from soft_arm_sim.core.params import ConfigError, Param
 from soft_arm_sim.ros.recorder_node import LATCHED_TOPICS, message_class
 from soft_arm_sim.ros.node import SoftArmNode, run_node
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
-from soft_arm_sim.io.topics import CLOCK
+from soft_arm_sim.io.topics import CLOCK, GROUND_TRUTH, JOINT_STATES, TARGET, TIP
 
 PLAYER_PARAMS = [
     Param('bag', '', 'bag to play: run folder, or a single .mcap/.db3 file'),
@@ -42,7 +48,8 @@ PLAYER_PARAMS = [
     Param('loop', False, 'start again at the end of the bag'),
     Param('topics', [''], "topics to play (as recorded); [''] = every topic in the bag"),
     Param('publish_clock', True, 'publish /clock (rosgraph_msgs/Clock) while playing'),
-    Param('clock_source', 'stamp', 'stamp: header stamps; log: log times from 0',
+    Param('clock_source', 'stamp', 'stamp: the recorded simulation time (the bag\'s /clock, '
+          'else the joint_states stamps); log: log times from 0',
           choices=('stamp', 'log')),
     Param('wait_for_subscribers', 0, 'before playing, wait until every played topic (and '
           '/clock) has this many subscriptions (0: start at once)', lo=0, hi=1000),
@@ -51,13 +58,14 @@ PLAYER_PARAMS = [
           'late-discovered subscribers finish matching', lo=0.0, hi=3600.0),
 ]
 
-_STAMP = struct.Struct('<iI')
+#: topics whose header stamps are the simulation time, the first in the bag drives /clock
+CLOCK_TOPICS = (JOINT_STATES, GROUND_TRUTH, TIP, TARGET)
 
 
-def has_header(msgtype: str) -> bool:
-    """True if the first field of ``msgtype`` is a std_msgs/Header (stamp at CDR byte 4)."""
-    fields = typestore().fielddefs[msgtype][1]
-    return bool(fields) and fields[0][0] == 'header'
+def _clock_msg(ns: int) -> Clock:
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+    return msg
 
 
 class Player(SoftArmNode):
@@ -78,14 +86,21 @@ class Player(SoftArmNode):
         if missing := [t for t in wanted if t not in recorded]:
             raise ConfigError(f'topics: {", ".join(missing)} not in the bag (it has '
                               + ', '.join(recorded) + ')')
-        self.types = {t: recorded[t] for t in (wanted or recorded)}
+        use_stamp = p['clock_source'] == 'stamp'
+        self.types = {t: recorded[t] for t in (wanted or recorded)
+                      if not (p['publish_clock'] and t == CLOCK)}   # /clock: see below
         self.pubs = {t: self.create_publisher(message_class(ty), t,
                                               LATCHED_QOS if t in LATCHED_TOPICS else STATE_QOS)
                      for t, ty in self.types.items()}
-        self.stamped = {t for t, ty in self.types.items() if has_header(ty)}
-        self.clock_pub = None
-        if p['publish_clock'] and CLOCK not in recorded:
+        self.clock_pub = self.clock_topic = None
+        if p['publish_clock']:
             self.clock_pub = self.create_publisher(Clock, CLOCK, STATE_QOS)
+            self.clock_topic = next((t for t in (CLOCK, *CLOCK_TOPICS) if t in recorded),
+                                    None) if use_stamp else None
+            if use_stamp and self.clock_topic is None:
+                self.get_logger().warning('no simulation time in the bag (no /clock, '
+                                          + ', '.join(CLOCK_TOPICS) + '): no /clock')
+                self.clock_pub = None
         self.published = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._play_all, name='player', daemon=True)
@@ -127,11 +142,11 @@ class Player(SoftArmNode):
                 self.finish(1)
 
     def _play_once(self) -> None:
-        rate, pubs, stamped = self.p['rate'], self.pubs, self.stamped
-        use_stamp = self.p['clock_source'] == 'stamp'
+        rate, pubs, clock_topic = self.p['rate'], self.pubs, self.clock_topic
         clock_pub, clock_ns = self.clock_pub, -1
+        from_log = clock_pub is not None and clock_topic is None
         t0 = log0 = None
-        for topic, _, log_ns, raw in iter_raw(self.bag, list(pubs)):
+        for topic, _, log_ns, raw in iter_raw(self.bag, {*pubs, clock_topic} - {None}):
             if self._stop.is_set():
                 return
             if t0 is None:
@@ -139,21 +154,23 @@ class Player(SoftArmNode):
             delay = t0 + (log_ns - log0) * 1e-9 / rate - time.monotonic()
             if delay > 5e-5:
                 time.sleep(delay)
-            if clock_pub is not None:
-                if not use_stamp:
-                    now_ns = log_ns - log0
-                elif topic in stamped:
-                    sec, nsec = _STAMP.unpack_from(raw, 4)
-                    now_ns = sec * 1_000_000_000 + nsec
-                else:
-                    now_ns = -1
-                if now_ns > clock_ns:
-                    clock_ns = now_ns
-                    msg = Clock()
-                    msg.clock.sec, msg.clock.nanosec = divmod(now_ns, 1_000_000_000)
-                    clock_pub.publish(msg)
-            pubs[topic].publish(raw)
-            self.published += 1
+            if topic == clock_topic:
+                clock_ns = self._tick_clock(raw, clock_ns)
+            elif from_log and topic in pubs and log_ns - log0 > clock_ns:
+                clock_ns = log_ns - log0
+                clock_pub.publish(_clock_msg(clock_ns))
+            if topic in pubs:
+                pubs[topic].publish(raw)
+                self.published += 1
+
+    def _tick_clock(self, raw, clock_ns: int) -> int:
+        """Publish /clock for a message of the clock source (the recorded /clock as it is,
+        else a Clock at the header stamp) if it is later than ``clock_ns``; the clock."""
+        now_ns = header_stamp_ns(raw)       # a Clock's time sits where a Header's stamp does
+        if now_ns is None or now_ns <= clock_ns:
+            return clock_ns
+        self.clock_pub.publish(raw if self.clock_topic == CLOCK else _clock_msg(now_ns))
+        return now_ns
 
     def destroy_node(self) -> None:
         self._stop.set()
