@@ -44,6 +44,7 @@ setup(
             'soft-arm-soak = soft_arm_control.stack.soak:main',
             'soft-arm-experiment = soft_arm_control.studies.experiment:main',
             'soft-arm-analyze = soft_arm_control.analysis.analyze:main',
+            'soft-arm-bag-info = soft_arm_control.analysis.bag_info:main',
             'soft-arm-reach = soft_arm_control.studies.reach:main',
             'soft-arm-robustness = soft_arm_control.studies.robustness:main',
             'soft-arm-bench-robustness = soft_arm_control.studies.bench_robustness:main',

@@ -31,13 +31,15 @@ WALL_S = 1_797_585_180     # the recorder stamps its /diagnostics in wall time (
 REPEATS = 3                # a lockstep simulator repeats state 0 while it waits for the loop
 
 
-def make_bag(path):
+def make_bag(path, clock_every: int = 0):
     """JointState + tip per tick (stamp k ms of sim time; state 0 REPEATS times, as in
     lockstep), a /diagnostics stamped in wall time every 50 ticks (as the recorder's), the
-    URDF once; the messages written."""
+    URDF once, a /clock every ``clock_every`` ticks (0: none); the messages written."""
     ts = bagio.typestore()
     T = ts.types
     types = {t: TYPES[t] for t in (JOINT_STATES, TIP, ROBOT_DESCRIPTION, DIAGNOSTICS)}
+    if clock_every:
+        types[CLOCK] = 'rosgraph_msgs/msg/Clock'
     written = []
     with bagio.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
         def put(topic, t_ns, msg):
@@ -55,6 +57,8 @@ def make_bag(path):
                 header=header, name=['j0', 'j1'], position=q, velocity=q, effort=q))
             put(TIP, t_ns + 1000, T['geometry_msgs/msg/PointStamped'](
                 header=header, point=T['geometry_msgs/msg/Point'](x=1.0 - 1e-4 * k, y=0.0, z=0.0)))
+            if clock_every and k % clock_every == 0 and i >= REPEATS - 1:
+                put(CLOCK, t_ns - 1000, T[types[CLOCK]](clock=header.stamp))
             if k % 50 == 25:
                 wall = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
                     sec=WALL_S + k // 50, nanosec=0), frame_id='')
@@ -62,7 +66,7 @@ def make_bag(path):
     return written
 
 
-def play(bag, expect: dict, *params):
+def play(bag, expect: dict, *params, last_clock: int = STAMPS[-1]):
     """Run a player process on ``bag`` (its ``-p`` ``params`` added) until it exits and
     ``expect`` ({topic: count}) came; (messages received per topic, /clock values received
     (ns), arrival times)."""
@@ -93,8 +97,8 @@ def play(bag, expect: dict, *params):
             cmd += ['-p', p]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=WAIT_S)
         deadline = time.monotonic() + 5.0       # DDS may still be delivering the last ones
-        while time.monotonic() < deadline and not (
-                clocks and clocks[-1] == STAMPS[-1] and all(len(got[t]) >= n for t, n in expect.items())):
+        while time.monotonic() < deadline and not (clocks and clocks[-1] == last_clock and all(
+                len(got[t]) >= n for t, n in expect.items())):
             time.sleep(0.02)
     finally:
         spinning.clear()
@@ -129,3 +133,13 @@ def test_clock_follows_the_states_that_are_not_played(tmp_path, ros_domain):
                           f"topics:=['{TIP}', '{DIAGNOSTICS}']")
     assert not got[JOINT_STATES] and len(got[TIP]) == TICKS + REPEATS - 1
     assert clocks == STAMPS
+
+
+def test_a_recorded_clock_is_replayed_as_it_is(tmp_path, ros_domain):
+    """A bag with the simulator's /clock (every 10 states): /clock is that, not the states'."""
+    bag = tmp_path / 'with_clock'
+    make_bag(bag, clock_every=10)
+    got, clocks, _ = play(bag, {JOINT_STATES: TICKS + REPEATS - 1}, 'rate:=4.0',
+                          last_clock=STAMPS[-10])
+    assert len(got[JOINT_STATES]) == TICKS + REPEATS - 1
+    assert clocks == STAMPS[::10]
