@@ -161,3 +161,21 @@ def test_cli_text_json_and_a_missing_bag(bag, tmp_path, capsys):
         warnings.simplefilter('ignore')
         (tmp_path / 'empty').mkdir()
         assert bag_info.main([str(tmp_path / 'empty')]) == 1
+
+
+def test_an_index_that_does_not_fit_falls_back_without_counting_twice(bag, monkeypatch):
+    """The index path failing half-way through a segment (after two of its topics)
+    leaves nothing behind: that segment is read message by message."""
+    good = bag_info.summary(bag)
+    real, calls = bag_scan._add_channel, [0]
+
+    def third_fails(*args):
+        calls[0] += 1
+        if calls[0] == 3:
+            raise ValueError('message past the end of its chunk')
+        return real(*args)
+    monkeypatch.setattr(bag_scan, '_add_channel', third_fails)
+    s = bag_info.summary(bag)
+    assert calls[0] > 3
+    for key in ('topics', 'states', 'duration_s', 'messages', 'simulator'):
+        assert s[key] == good[key], key

@@ -69,10 +69,19 @@ class TopicScan:
 
     def add(self, logs: np.ndarray, first_stamp, last_stamp) -> None:
         """Merge the log times of one segment's messages and its first/last stamps."""
-        if not len(logs):
-            return
-        self.count += len(logs)
-        lo, hi = int(logs.min()), int(logs.max())
+        if len(logs):
+            self._span(len(logs), int(logs.min()), first_stamp, int(logs.max()), last_stamp)
+
+    def merge(self, other: 'TopicScan') -> None:
+        """Merge what ``other`` found (another segment) into this one."""
+        if other.count:
+            self._span(other.count, other.first_log_ns, other.first_stamp_ns,
+                       other.last_log_ns, other.last_stamp_ns)
+        self.parts += other.parts
+        self.raws += other.raws
+
+    def _span(self, n: int, lo: int, first_stamp, hi: int, last_stamp) -> None:
+        self.count += n
         if self.first_log_ns is None or lo < self.first_log_ns:
             self.first_log_ns, self.first_stamp_ns = lo, first_stamp
         if self.last_log_ns is None or hi >= self.last_log_ns:
@@ -106,8 +115,11 @@ def scan(path: str | os.PathLike, all_stamps: Iterable[str] = (), keep: Iterable
             topics.setdefault(name, TopicScan(msgtype))
         indexed = isinstance(reader, McapReader) and bool(reader.chunks)
         try:
-            if indexed:
-                _scan_mcap(seg, reader, names, topics, all_stamps, keep)
+            if indexed:                # into a scratch dict: a failure half-way adds nothing
+                got = {name: TopicScan(ty) for name, ty in names.values()}
+                _scan_mcap(seg, reader, names, got, all_stamps, keep)
+                for name, entry in got.items():
+                    topics[name].merge(entry)
         except (ValueError, IndexError, struct.error, OSError):
             indexed = False           # an index that does not fit its file: message by message
         finally:
@@ -159,6 +171,10 @@ def _scan_mcap(seg: Path, reader: McapReader, names: dict, topics: dict, all_sta
             pairs = np.frombuffer(blob, '<u8', 2 * n, at + 15).reshape(n, 2).astype(np.int64)
             if n:
                 per[cid].append((pairs[:, 0], pairs[:, 1], records))
+    stats = reader.statistics
+    if stats is not None and sum(len(c[0]) for cs in per.values() for c in cs) != \
+            stats.message_count:
+        raise ValueError('the message indexes do not hold every message')
     for cid, chunks in per.items():
         if chunks:
             _add_channel(topics[names[cid][0]], *names[cid], chunks, all_stamps, keep)
