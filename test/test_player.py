@@ -9,6 +9,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -23,6 +24,10 @@ SPACING_NS = 5_000_000     # 5 ms of log time between ticks: a 1 s bag
 RATE = 2.0
 WAIT_S = 30.0
 STAMPS = [k * 10**6 for k in range(TICKS)]     # the states' stamps, ns of sim time
+# the listener keeps every message even when this process falls behind (a loaded machine):
+# its queue holds the whole bag, so DDS acknowledges each one at once
+DEEP_QOS = QoSProfile(history=STATE_QOS.history, depth=2000, reliability=STATE_QOS.reliability,
+                      durability=STATE_QOS.durability)
 PLAYED = {JOINT_STATES: JointState, TIP: PointStamped, ROBOT_DESCRIPTION: String,
           DIAGNOSTICS: DiagnosticArray}
 
@@ -77,9 +82,9 @@ def play(bag, expect: dict, *params, last_clock: int = STAMPS[-1]):
     for topic, cls in PLAYED.items():
         node.create_subscription(
             cls, topic, lambda raw, t=topic: (got[t].append(raw), arrival.append(time.monotonic())),
-            LATCHED_QOS if topic == ROBOT_DESCRIPTION else STATE_QOS, raw=True)
+            LATCHED_QOS if topic == ROBOT_DESCRIPTION else DEEP_QOS, raw=True)
     node.create_subscription(Clock, CLOCK, lambda m: clocks.append(
-        m.clock.sec * 10**9 + m.clock.nanosec), STATE_QOS)
+        m.clock.sec * 10**9 + m.clock.nanosec), DEEP_QOS)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     spinning = threading.Event()
@@ -129,7 +134,7 @@ def test_clock_follows_the_states_that_are_not_played(tmp_path, ros_domain):
     """Only tip and /diagnostics played: /clock is still the joint_states stamps."""
     bag = tmp_path / 'tip_only'
     make_bag(bag)
-    got, clocks, _ = play(bag, {TIP: TICKS + REPEATS - 1}, 'rate:=4.0',
+    got, clocks, _ = play(bag, {TIP: TICKS + REPEATS - 1}, f'rate:={RATE}',
                           f"topics:=['{TIP}', '{DIAGNOSTICS}']")
     assert not got[JOINT_STATES] and len(got[TIP]) == TICKS + REPEATS - 1
     assert clocks == STAMPS
@@ -139,7 +144,7 @@ def test_a_recorded_clock_is_replayed_as_it_is(tmp_path, ros_domain):
     """A bag with the simulator's /clock (every 10 states): /clock is that, not the states'."""
     bag = tmp_path / 'with_clock'
     make_bag(bag, clock_every=10)
-    got, clocks, _ = play(bag, {JOINT_STATES: TICKS + REPEATS - 1}, 'rate:=4.0',
+    got, clocks, _ = play(bag, {JOINT_STATES: TICKS + REPEATS - 1}, f'rate:={RATE}',
                           last_clock=STAMPS[-10])
     assert len(got[JOINT_STATES]) == TICKS + REPEATS - 1
     assert clocks == STAMPS[::10]
