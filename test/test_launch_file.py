@@ -145,7 +145,8 @@ def test_the_launch_files_nodes_have_the_same_environment(monkeypatch):
     profile = str(ROOT / 'config' / 'fastdds_discovery.xml')
     env = environment([])
     for kwargs in launched.values():
-        assert kwargs['additional_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile}
+        assert kwargs['additional_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
+                                            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
     from soft_arm_control.stack.description import describe
     assert environment(describe('planar_circle'))['FASTRTPS_DEFAULT_PROFILES_FILE'] == profile
     assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env

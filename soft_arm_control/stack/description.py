@@ -54,6 +54,10 @@ LOCKSTEP_RECORDER_PRIORITY = 25
 CPU_LATENCY_US = {'simulator': 0}
 DDS_PROFILE = 'fastdds_discovery.xml'   # config/: Fast DDS discovery in ≈ 1.5 s, not up to 5
 DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'   # set to it unless set already
+# ... and with it: the profile alone decides where DDS listens (127.0.0.1 only). For the
+# LOCALHOST range rmw_fastrtps appends transports without an allowlist (0.0.0.0 and the
+# host's address); ROS_LOCALHOST_ONLY=1 is that range too (docs/reliability.md).
+DDS_RANGE_ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
 
 
 @dataclass(frozen=True)
@@ -108,10 +112,17 @@ def check_overrides(overrides: Mapping[str, Any] | None) -> None:
 
 
 def dds_env(folder: Path, environ: Mapping[str, str]) -> dict[str, str]:
-    """The Fast DDS discovery profile of ``folder`` unless the environment names one."""
+    """The Fast DDS profile of ``folder`` unless the environment names one, and with it
+    :data:`DDS_RANGE_ENV` (``ROS_LOCALHOST_ONLY`` 0 if ``environ`` has it 1): the profile
+    keeps discovery and data on 127.0.0.1 by itself, and the LOCALHOST range would add
+    sockets on every interface to it. ``{}`` if ``folder`` has no profile."""
     xml = Path(folder) / DDS_PROFILE
-    return {DDS_PROFILE_ENV: str(xml)} if xml.is_file() and DDS_PROFILE_ENV not in environ \
-        else {}
+    if not xml.is_file() or DDS_PROFILE_ENV in environ:
+        return {}
+    env = {DDS_PROFILE_ENV: str(xml), **DDS_RANGE_ENV}
+    if environ.get('ROS_LOCALHOST_ONLY') == '1':
+        env['ROS_LOCALHOST_ONLY'] = '0'
+    return env
 
 
 def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
