@@ -57,7 +57,8 @@ def exposed(bound) -> list[tuple[str, int]]:
 
 
 def stack_nodes(root: int) -> dict[int, str]:
-    """``{pid: node}`` of the descendants of ``root`` that run a node module of NODES."""
+    """``{pid: node}`` of the descendants of ``root`` that run a node of NODES: its module
+    (``python -m``, soft-arm-launch) or its executable (``ros2 launch``)."""
     parent, cmdline = {}, {}
     for proc in Path('/proc').iterdir():
         if proc.name.isdigit():
@@ -66,14 +67,15 @@ def stack_nodes(root: int) -> dict[int, str]:
                 cmdline[int(proc.name)] = (proc / 'cmdline').read_bytes().split(b'\0')
             except (FileNotFoundError, ProcessLookupError, IndexError):
                 continue
-    modules = {module.encode(): name for name, (_, module) in NODES.items()}
+    modules = {key.encode(): name for name, (script, module) in NODES.items()
+               for key in (module, script)}
 
     def below(pid):
         while pid in parent and pid != root:
             pid = parent[pid]
         return pid == root
-    return {pid: modules[arg] for pid, args in cmdline.items() if pid != root and below(pid)
-            for arg in args if arg in modules}
+    return {pid: modules[key] for pid, args in cmdline.items() if pid != root and below(pid)
+            for key in (arg.rsplit(b'/', 1)[-1] for arg in args) if key in modules}
 
 
 def test_the_check_sees_a_socket_on_every_interface():
