@@ -184,8 +184,9 @@ def launch(name: str, duration: float | None = None, lockstep: bool = False,
                   + ', '.join(f'{n} {c:.1f}' for n, c in stack.cpu.items()) + '\n')
     if bag is not None:
         out.write(f'[launch] bag: {bag}\n')
-        result.metrics = check_bag(bag, analyze, why, out) if not interrupted or \
-            (bag / 'metadata.yaml').exists() else None
+        readable = not interrupted or (bag / 'metadata.yaml').exists()
+        result.metrics = check_bag(bag, analyze, why, out, codes.get('simulator')) \
+            if readable else None
         if (result.metrics or {}).get('failure') and not why and not interrupted:
             why.append(f'the bag: {result.metrics["failure"]}')   # the nodes did not say so
     if why:
@@ -221,10 +222,13 @@ def metrics_line(metrics: dict) -> str:
     return ', '.join(shown)
 
 
-def check_bag(bag: Path, analyze: bool, why: list[str], out) -> dict | None:
+def check_bag(bag: Path, analyze: bool, why: list[str], out,
+              sim_code: int | None = None) -> dict | None:
     """The run's metrics (None without analysis: not asked, or
     :mod:`soft_arm_control.analysis.analyze` not installed), printed; appends to ``why``
-    what is wrong (no metadata.yaml, the analysis raised)."""
+    what is wrong (no metadata.yaml, the analysis raised). ``sim_code``: the simulator's
+    exit status — 3 (diverged) makes the metrics say so even if its last /diagnostics did
+    not reach the bag."""
     if not (bag / 'metadata.yaml').exists():
         why.append(f'the bag {bag} has no metadata.yaml')
         return None
@@ -239,6 +243,9 @@ def check_bag(bag: Path, analyze: bool, why: list[str], out) -> dict | None:
     except Exception as exc:  # noqa: BLE001 - the run happened: say why there are no metrics
         why.append(f'analysis of {bag}: {type(exc).__name__}: {exc}')
         return None
+    if sim_code == 3 and not metrics.get('diverged'):
+        metrics.update(diverged=True, failure=metrics.get('failure') or 'diverged: the '
+                       'simulator exited 3 (its final /diagnostics are not in the bag)')
     out.write('[launch] metrics: ' + metrics_line(metrics) + '\n')
     return metrics
 

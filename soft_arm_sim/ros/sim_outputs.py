@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
+from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -81,8 +82,14 @@ class SimOutputs:
         self.markers.publish(arm_markers(self.marker_arm, q, tau, stamp_of(ns),
                                          topics.BASE_FRAME, self.arm.params['arm.link_radius']))
 
-    def publish_diagnostics(self, level: int, message: str, values: dict, ns: int) -> None:
+    def publish_diagnostics(self, level: int, message: str, values: dict, ns: int,
+                            last: bool = False) -> None:
+        """One /diagnostics; ``last`` (the run's end): wait up to 1 s until every reliable
+        subscriber (the recorder) has acknowledged it, so the bag knows how the run ended
+        even though the process exits right after."""
         self.diag.publish(diagnostic_array(self.node.NODE_NAME, level, message, values, ns))
+        if last:
+            self.diag.wait_for_all_acked(Duration(seconds=1.0))
 
     def ready(self) -> bool:
         """The first state may go out: joint_states, /clock and sigma have matched the

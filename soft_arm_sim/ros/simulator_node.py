@@ -129,7 +129,7 @@ class SimulatorNode(SoftArmNode):
         self.diverged, self.diverge_message = code == 3, message
         (self.get_logger().error if code else self.get_logger().info)(
             f'stopping: {message}' if code else message)
-        self.publish_diagnostics()
+        self.publish_diagnostics(last=True)
         if self.deadline_loop is not None:
             self.deadline_loop.stop()
         self.finish(code)
@@ -228,11 +228,11 @@ class SimulatorNode(SoftArmNode):
                 'diverged': self.diverged, 'sim_time_s': self.loop.k * self.period,
                 'states_planned': self.loop.max_steps, 'stop_reason': self.diverge_message}
 
-    def publish_diagnostics(self) -> None:
+    def publish_diagnostics(self, last: bool = False) -> None:
         level, message = ((ERROR, f'diverged: {self.diverge_message}') if self.diverged else
                           (WARN, 'watchdog: no σ, σ = 0') if self.gate.watchdog_active else
                           (OK, 'running'))
-        self.out.publish_diagnostics(level, message, self.values(), self.loop.stamp_ns())
+        self.out.publish_diagnostics(level, message, self.values(), self.loop.stamp_ns(), last)
 
     def destroy_node(self):
         if self.deadline_loop is not None:
