@@ -26,7 +26,8 @@ def ros_domain(monkeypatch):
 
 def arm_params(kind: str, **extra) -> dict:
     """The arm parameters of config/arm_<kind>.yaml, with ``extra`` on top."""
-    from soft_arm_sim.core.params import find_config, load_param_files
+    from soft_arm_sim.core.params import find_config
+    from soft_arm_sim.core.param_files import load_param_files
     params = load_param_files([find_config(f'arm_{kind}.yaml')], 'simulator')
     params.update(extra)
     return params

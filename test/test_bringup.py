@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from soft_arm_sim.core.params import experiment_files
+from soft_arm_sim.core.param_files import experiment_files
 from soft_arm_sim.io import bagio
 from soft_arm_control.stack.bringup import STACK_TARGETS, node_commands
 from soft_arm_sim.io.topics import JOINT_STATES, SIGMA, TIP

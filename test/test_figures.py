@@ -9,7 +9,8 @@ from soft_arm_control.analysis.figures import (all_figures, comparison_figure, i
 from soft_arm_control.core.metrics import rms
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import find_config, load_param_files
+from soft_arm_sim.core.params import find_config
+from soft_arm_sim.core.param_files import load_param_files
 
 
 @pytest.fixture(scope='module')

@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
 
 from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import experiment_params
+from soft_arm_sim.core.param_files import experiment_params
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.qos import STATE_QOS
 from soft_arm_control.analysis import analyze

@@ -19,7 +19,7 @@ import yaml
 
 from soft_arm_control.stack.bringup import environment, node_commands
 from soft_arm_control.stack.description import NODES
-from soft_arm_sim.core.params import load_param_files
+from soft_arm_sim.core.param_files import load_param_files
 
 ROOT = Path(__file__).resolve().parent.parent
 

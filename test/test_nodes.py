@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from soft_arm_sim.io import topics
-from soft_arm_sim.core.params import experiment_files
+from soft_arm_sim.core.param_files import experiment_files
 from soft_arm_sim.ros.node import after_discovery
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.ros.simulator_node import SimulatorNode, main as simulator_main

@@ -25,8 +25,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Mapping
 
-from soft_arm_sim.core.params import ConfigError, config_dir, experiment_files, \
-    load_param_files, node_overrides
+from soft_arm_sim.core.params import ConfigError, config_dir
+from soft_arm_sim.core.param_files import experiment_files, load_param_files, node_overrides
 
 NODES = {   # name → (console script of setup.py, module run with ``python -m``), start order
     'recorder': ('recorder', 'soft_arm_sim.ros.recorder_node'),

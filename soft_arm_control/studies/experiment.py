@@ -25,7 +25,8 @@ import numpy as np
 from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.core.integrator import Divergence
 from soft_arm_sim.core.sim_loop import plant_loop
-from soft_arm_sim.core.params import ConfigError, Param, experiment_params, parse_overrides, resolve
+from soft_arm_sim.core.param_files import experiment_params
+from soft_arm_sim.core.params import ConfigError, Param, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop

@@ -143,3 +143,12 @@ def no_own_section(files: Sequence, node_fqn: str) -> str | None:
     return (f'no section for {node_fqn} in {", ".join(map(str, files))}: it runs on the '
             f'files\' /** values and its built-in defaults (a section /**/{name} applies '
             'in any namespace)')
+
+
+def experiment_params(name: str | os.PathLike, node: str,
+                      overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What ``node`` receives from experiment ``name`` (its files, :func:`experiment_files`),
+    with ``overrides`` (:func:`node_overrides`) on top."""
+    params = load_param_files(experiment_files(name), node)
+    params.update(node_overrides(overrides, node))
+    return params

@@ -6,9 +6,9 @@ unit, allowed range). The same specs are used
 
 * by the ROS nodes, which declare every spec as a ROS parameter, and
 * by the offline tools, which read the same ``config/*.yaml`` ROS parameter files
-  with :func:`load_param_files`: the sections that match the node's fully-qualified
+  with :func:`~soft_arm_sim.core.param_files.load_param_files`: the sections that match the node's fully-qualified
   name (``/**``, ``/**/controller``, ``/ns/controller``, ``controller``; ``*`` one name
-  token, ``**`` any number), merged as rcl does (:func:`load_param_files`).
+  token, ``**`` any number), merged as rcl does (:func:`~soft_arm_sim.core.param_files.load_param_files`).
 
 :func:`resolve` checks every value against its spec and raises :class:`ConfigError`
 naming the bad key and the allowed range.
@@ -289,19 +289,3 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             raise ConfigError(f'--set {item!r}: expected key=value')
         out[key.strip()] = _yaml(value, f'--set {key.strip()}', ParamFileLoader)
     return out
-
-
-def experiment_params(name: str | os.PathLike, node: str,
-                      overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What ``node`` receives from experiment ``name`` (its files, :func:`experiment_files`),
-    with ``overrides`` (:func:`node_overrides`) on top."""
-    params = load_param_files(experiment_files(name), node)
-    params.update(node_overrides(overrides, node))
-    return params
-
-
-# the layering of parameter files (rcl's section matching), in their own module; here
-# for the callers that import them from params
-from soft_arm_sim.core.param_files import addressed_nodes, experiment_files, has_own_section, \
-    load_param_files, no_own_section, node_overrides, params_files_in, section_matches, \
-    sections_for  # noqa: E402,F401

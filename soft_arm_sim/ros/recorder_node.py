@@ -46,8 +46,8 @@ from rclpy.qos import QoSProfile
 from soft_arm_sim.io.bagio import RECORDER_KEY, STORAGES, SegmentedBagWriter, provenance, \
     transient_local_qos
 from soft_arm_sim.io.gaps import STAMP_OF, GapCounter
-from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, check_sections, \
-    load_param_files, node_overrides, parse_overrides
+from soft_arm_sim.core.params import ConfigError, Param, check_sections, parse_overrides
+from soft_arm_sim.core.param_files import addressed_nodes, load_param_files, node_overrides
 from soft_arm_sim.ros.executors import PollingExecutor, take_all
 from soft_arm_sim.ros.node import SoftArmNode, run_node
 from soft_arm_sim.ros.parameters import declare_params
