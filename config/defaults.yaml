@@ -37,13 +37,22 @@
       enabled: true             # false: the paper's law on the nominal model
       estimate: [stiffness, damping, links, gain]  # parameter groups identified
       links: per_link           # per_link: one density scale per link | uniform: one for the arm
-      startup_s: 0.003          # s, start-up: a regression sample every control period ...
+      startup_s: 0.005          # s, start-up: a node (sample) every control period ...
       startup_refit_s: 0.002    # s, ... and the first refit at 2 ms (the inertia, from the start's accelerations)
-      sample_every: 10          # then a sample every 10 control periods ...
+      startup_memory_s: 1.0     # s, forgetting of the start-up's short-window samples (their velocity noise is amplified by 1/T)
+      sample_every: 10          # then a node (window boundary, sample) every 10 control periods ...
+      window_s: 0.5             # s, ... each sample eq. (1) integrated over the last 0.5 s (momentum form, no q-double-dot)
       refit_s: 0.05             # s, ... and a refit every 50 ms
       memory_s: 60.0            # s, forgetting time constant of the data
       prior_Nm: 0.0002          # N m, weight of the nominal model: a 100 % change costs as much as this residual (one joint, one sample)
+      prior_rel: 0.1            # the prior also weighs the data's own noise (mean squared residual) / 0.1^2
       bounds: [0.2, 5.0]        # estimates stay within [0.2, 5] x nominal
+      max_step: 0.1             # largest change of any estimate per applied refit (relative to nominal)
+      validation_window_s: 0.01 # s, held-out windows (data after the candidate's fit), disjoint
+      validation_z: 3.0         # applied only if better than the model in force by 3 standard errors ...
+      validation_ratio: 1.0     # ... and its held-out residual at most 1.0 x the model in force's
+      validation_s: 2.0         # s, a candidate not significantly better within this long is refused
+      min_excitation: 1.0       # the new data must weigh the change at least 1 x as much as the prior
 /**/trajectory:
   ros__parameters:
     trajectory:

@@ -2,68 +2,50 @@
 
 The law (22)/(28) cancels B, C q̇, G, K q and D q̇ with the controller's model; a plant
 that differs by 10 % in K diverges (README, "Robust exactness"). Eq. (1) with the applied
-torque of eq. (20) and an actuation error τ = S diag(g) σ is *linear* in the unknowns:
+torque of eq. (20) and an actuation error τ = S diag(g) σ is *linear* in the unknowns —
+per-joint stiffness and damping k, d, one density scale ρ_l per link (its nominal dynamic
+parameters π_l scaled) and the synergy column gains g. Unknowns relative to the nominal
+model: x = (k/k₀, d/d₀, ρ, e), g = 1 + N e (only the gains' ratios are identifiable:
+one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j = k).
 
-    Σ_l ρ_l Y_l(q, q̇, q̈) π_l + diag(q) k + diag(q̇) d = S diag(g) σ,
+Rows: eq. (1) integrated over windows of held periods, the momentum form
+(:mod:`~soft_arm_control.core.momentum`): no acceleration, no measured signal
+differentiated, a one-period-shifted instrument against the velocity noise. A node (window
+boundary, one sample) every period for the first ``startup_s``, then every
+``sample_every`` periods; windows up to ``window_s``.
 
-Y_l π_l the torques of link l with its nominal dynamic parameters π_l (Pinocchio's
-joint-torque regressor), ρ_l its density scale, k, d the per-joint stiffness and damping,
-g the synergy column gains. A sample every ``adaptation.sample_every`` periods: σ is held
-over a period, so eq. (1) averaged over it (midpoint rule for the slow terms, the exact
-means q̈ → (q̇₁−q̇₀)/Δ, q̇ → (q₁−q₀)/Δ for the inertial and damping terms: the internal modes
-relax within a period) gives n equations. Unknowns relative to the nominal model:
-x = (k/k₀, d/d₀, ρ, e), g = 1 + N e. Gauge: one factor on every force leaves the motion
-under a given σ unchanged, so only the gains' ratios are identifiable: Σ_j g_j = k.
-
-Estimator: :class:`~soft_arm_control.core.regression.ForgettingLeastSquares` (the nominal
+Estimator: :class:`~soft_arm_control.core.regression.ForgettingRegression` (the nominal
 model as prior, weight ``prior_Nm``; forgetting ``memory_s``), solved every ``refit_s``
-(``startup_refit_s`` and a sample every period for the first ``startup_s``), clipped to
-``bounds`` and applied only if it explains the data at least as well as the nominal model;
-the σ held over each period is found from the state's effort
-(:mod:`~soft_arm_control.core.applied_sigma`). Design and figures: docs/robustness.md.
+(``startup_refit_s`` during the start-up), clipped to ``bounds``. A solved estimate is
+applied at the next refit only if :class:`~soft_arm_control.core.gate.EstimateGate`
+passes it: excited, better than the model in force on the samples after its fit, its step
+bounded. The σ held over each period is found from the state's effort
+(:mod:`~soft_arm_control.core.applied_sigma`). Supervisor: :meth:`Adaptation.freeze`,
+:meth:`~Adaptation.unfreeze`, :meth:`~Adaptation.revert`, :meth:`~Adaptation.health`.
+Design and figures: docs/robustness.md.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import pinocchio as pin
 
 from soft_arm_sim.core.arm_model import ArmModel
 from soft_arm_sim.core.integrator import SIM_PARAMS
-from soft_arm_sim.core.params import ConfigError, Param, resolve
+from soft_arm_sim.core.params import ConfigError, resolve
 
+from soft_arm_control.core.adaptation_params import ADAPTATION_PARAMS
 from soft_arm_control.core.applied_sigma import AppliedSigma
 from soft_arm_control.core.controller import Command, SynergyController
-from soft_arm_control.core.identified_params import GROUPS, ParameterLayout, zero_sum_basis
-from soft_arm_control.core.regression import ForgettingLeastSquares
+from soft_arm_control.core.gate import WAIT, EstimateGate, HeldOut
+from soft_arm_control.core.identified_params import (GROUPS, Columns, ParameterLayout,
+                                                     zero_sum_basis)
+from soft_arm_control.core.momentum import MomentumRows
+from soft_arm_control.core.regression import ForgettingRegression
 
 __all__ = ['ADAPTATION_PARAMS', 'Adaptation', 'zero_sum_basis']
 PUT_OFF_MAX = 10          # busy states in a row whose work waits; the next one works anyway
 UNCHANGED = 1e-9          # an estimate closer than this (relative) to the current one is not applied
-
-ADAPTATION_PARAMS = [
-    Param('adaptation.enabled', True, 'identify K, D, link inertia and synergy gains online '
-          'and feed them to the law; false: the paper\'s law on the nominal model'),
-    Param('adaptation.estimate', list(GROUPS), 'parameter groups identified: any of '
-          + ', '.join(GROUPS)),
-    Param('adaptation.links', 'per_link', 'link inertia: one density scale per link or one '
-          'for the whole arm', choices=('per_link', 'uniform')),
-    Param('adaptation.startup_s', 0.003, 'start-up: for this long a regression sample every '
-          'control period and a refit every startup_refit_s, s', lo=0.0),
-    Param('adaptation.startup_refit_s', 0.002, 'refit period during the start-up (and the '
-          'first refit), s', lo=1e-4),
-    Param('adaptation.sample_every', 10, 'after the start-up: one regression sample every '
-          'this many control periods', lo=1, hi=10000),
-    Param('adaptation.refit_s', 0.05, 'after the start-up: refit (and controller update) '
-          'period, s', lo=1e-3),
-    Param('adaptation.memory_s', 60.0, 'forgetting time constant of the data, s', lo=0.1),
-    Param('adaptation.prior_Nm', 2e-4, 'weight of the prior (the nominal model): moving one '
-          'parameter by 100 % costs as much as this torque residual in one joint of one '
-          'sample, N·m', lo=0.0, hi=1e3),
-    Param('adaptation.bounds', [0.2, 5.0], 'allowed range of every estimate relative to '
-          'nominal [low, high]', length=2, lo=1e-3, hi=1e3),
-]
 
 
 class Adaptation:
@@ -92,34 +74,38 @@ class Adaptation:
         self.every = p['adaptation.sample_every']
         self.refit_s = p['adaptation.refit_s']
         self.startup, self.startup_refit = p['adaptation.startup_s'], p['adaptation.startup_refit_s']
-        self.memory = p['adaptation.memory_s']
         self.gamma = p['adaptation.prior_Nm'] ** 2
         self.lo, self.hi = p['adaptation.bounds']
         self.period = 1.0 / resolve(SIM_PARAMS, params)['sim.publish_rate_hz']
         if not self.lo < 1.0 < self.hi:
             raise ConfigError(f'adaptation.bounds = {[self.lo, self.hi]}: must be [low < 1, '
                               'high > 1]')
-        self.uniform = p['adaptation.links'] == 'uniform'
+        uniform = p['adaptation.links'] == 'uniform'
         if self.enabled and (np.count_nonzero(arm.K - np.diag(np.diag(arm.K))) or
                              np.count_nonzero(arm.D - np.diag(np.diag(arm.D)))):
             raise ConfigError('adaptation.enabled: identification needs a diagonal '
                               'arm.stiffness and arm.damping (n values)')
-        self.layout = lay = ParameterLayout(arm, self.groups, self.uniform, (self.lo, self.hi))
+        bounds = (self.lo, self.hi)
+        self.layout = lay = ParameterLayout(arm, self.groups, uniform, bounds)
+        full = ParameterLayout(arm, GROUPS, uniform, bounds)        # rows for every group
         self.k0, self.D_nom, self.d0, self._N = lay.k0, lay.D_nom, lay.d0, lay.N
-        self.slices, self.P, self.x0, i = lay.slices, lay.P, lay.x0, lay.P
-        self._S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
+        self.slices, self.P, self.x0 = lay.slices, lay.P, lay.x0
+        self._select = Columns(full, self.groups)
+        S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
             if not self.controller.synergy.state_dependent else None
-        n, L = arm.n, arm.n_links
-        self._Pi = np.zeros((10 * (arm.model.njoints - 1), L))   # block l: π_l (regressor → link)
-        for l, j in enumerate(arm.link_joints):
-            self._Pi[10 * (j - 1):10 * j, l] = arm.link_params[l]
-        if self.uniform:
-            self._Pi = self._Pi.sum(axis=1, keepdims=True)
-        self._diag = np.arange(n)
+        self.rows = MomentumRows(arm, full, full.regressor_columns(arm),
+                                 p['adaptation.window_s'], S0, self.period)
         self.x = self.x0.copy()
-        self.ls = ForgettingLeastSquares(i, self.memory, self.gamma, self.x0)
-        self._A = np.zeros((n, i))             # one sample's rows, reused
-        self.refits = self.rejected = 0
+        self.ls = ForgettingRegression(self.P, p['adaptation.memory_s'], self.gamma, self.x0,
+                                       p['adaptation.prior_rel'])
+        self.ls_start = ForgettingRegression(self.P, p['adaptation.startup_memory_s'],
+                                             self.gamma, self.x0)     # the start-up's samples
+        self.window = p['adaptation.window_s']
+        self.held = HeldOut(p['adaptation.validation_window_s'])
+        self.gate = EstimateGate(self.x0, self.gamma, p['adaptation.max_step'],
+                                 p['adaptation.validation_ratio'], p['adaptation.validation_z'],
+                                 p['adaptation.min_excitation'], p['adaptation.validation_s'])
+        self.refits = 0
         self.history: list[tuple[float, bool, np.ndarray]] = []
         self._prev = None                      # (t, q, v) of the previous state
         self._count = 0
@@ -129,6 +115,7 @@ class Adaptation:
         self._pending = None                   # an estimate, applied at the next state
         self.yielded = 0                       # states whose work was put off (busy)
         self._put_off = 0                      # ... in a row
+        self._open = False                     # a ring of nodes is open (no gap since)
 
     # -- per state -----------------------------------------------------------------
     def command(self, t: float, q: np.ndarray, v: np.ndarray, xd: np.ndarray,
@@ -163,25 +150,36 @@ class Adaptation:
     def update(self, t: float, q: np.ndarray, v: np.ndarray, sigma: np.ndarray | None,
                busy: bool = False) -> bool:
         """Feed one state and the σ held since the previous one (None: not known, no
-        sample); True when the controller's model was just updated. Besides its sample, a
-        state does at most one of: an estimate (:meth:`estimate`), applying the estimate of
-        the state before (:meth:`take`) — no state carries all of a refit's work."""
+        sample); True when the controller's model was just updated. Every state integrates
+        its period (cheap); a node state closes a window (:class:`MomentumRows`, the
+        sample); besides that a state does at most one of: a refit (decide on the last
+        candidate, solve the next), applying the estimate of the state before (:meth:`take`)
+        — no state carries all of a refit's work. A busy state puts the node and refit
+        work off."""
         if not self.enabled:
             return False
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
         early = t < self.startup
         self._count += 1
+        if prev is None or sigma is None or abs(t - prev[0] - self.period) > 1e-3 * self.period:
+            if prev is not None:
+                self.gaps += 1                 # σ over the period unknown: no window spans it
+            self.rows.reset()
+            self._open, self.held.acc = False, None
+        else:
+            self.rows.period(prev, q, sigma)
         if busy and self._put_off < PUT_OFF_MAX:
             self._put_off += 1
             self.yielded += 1
             return False
         self._put_off = 0
-        if prev is not None and sigma is not None and (early or self._count >= self.every):
-            if abs(t - prev[0] - self.period) <= 1e-3 * self.period:
-                self._count = 0
-                self._add_sample(prev, t, q, v, sigma)
-            else:
-                self.gaps += 1                 # a state missed: σ over the gap unknown
+        if not self._open or early or self._count >= self.every:
+            self._count = 0
+            before = prev if self._open else None
+            self._open = True
+            sample, short = self.rows.node(t, q, v, before)
+            if sample is not None:
+                self._add_sample(sample, short, t, early)
         if self._pending is not None:
             x, self._pending = self._pending, None
             return self.take(x)
@@ -190,42 +188,34 @@ class Adaptation:
             self._pending = self.estimate(t)
         return False
 
-    def _row_block(self, prev, t, q, v, sigma):
-        """(A n×P, b n) of the sample over the period [t₀, t] (see the module doc)."""
-        t0, q0, v0 = prev
-        arm, dt, sl, A = self.arm, t - t0, self.slices, self._A
-        qm, vm, a = 0.5 * (q0 + q), 0.5 * (v0 + v), (v - v0) / dt
-        vmean = (q - q0) / dt                  # ∫q̇ dt / Δ: exact, unlike (q̇₀ + q̇₁)/2
-        S = self._S0 if self._S0 is not None else arm.jacobian(q0).T     # nominal S(q₀)
-        b = S @ sigma
-        if 'stiffness' in sl:
-            A[self._diag, self._diag + sl['stiffness'].start] = self.k0 * qm
-        else:
-            b = b - self.k0 * qm
-        if 'damping' in sl:
-            A[self._diag, self._diag + sl['damping'].start] = self.d0 * vmean
-        else:
-            b = b - self.D_nom * vmean
-        if 'links' in sl:
-            Y = pin.computeJointTorqueRegressor(arm.model, arm.data, qm, vm, a)
-            A[:, sl['links']] = Y @ self._Pi               # Y_l π_l (uniform: Σ_l)
-        else:
-            b = b - pin.rnea(arm.model, arm.data, qm, vm, a)
-        if 'gain' in sl:
-            A[:, sl['gain']] = -(S * sigma) @ self._N
-        return A, b
-
-    def _add_sample(self, prev, t, q, v, sigma) -> None:
-        self.ls.add(*self._row_block(prev, t, q, v, sigma), t)
+    def _add_sample(self, sample, short, t, early) -> None:
+        """A window's sample: a start-up one as it is (averaged over its T: short windows,
+        the inertia from the start's accelerations) into :attr:`ls_start`, whose
+        ``startup_memory_s`` forgets it soon (its velocity noise is amplified by 1/T); a
+        later one weighted as a full window (the integral over ``window_s``: every sample
+        with the same velocity noise) into :attr:`ls`. The sub-windows since the last node
+        (``short``: data no fit has seen), joined into disjoint held-out windows of
+        ``validation_window_s`` (each node's during the start-up), score the candidate
+        (:class:`EstimateGate`)."""
+        A, Z, b, T = self._select(sample)
+        if not early and T < self.window:
+            w = T / self.window
+            A, Z, b = w * A, w * Z, w * b
+        ZA = (self.ls_start if early else self.ls).add(A, Z, b, t)
+        self.gate.gained(ZA)
+        held = self.held.add(self._select(short), close=early)
+        if held is not None:
+            self.gate.observe(*held, self.x)
 
     @property
     def samples(self) -> int:
-        return self.ls.samples
+        return self.ls.samples + self.ls_start.samples
 
     # -- refit ---------------------------------------------------------------------
     def solve(self) -> np.ndarray:
         """The MAP estimate from the data so far, clipped to ``adaptation.bounds``."""
-        return self.layout.clip(self.ls.solve())
+        return self.layout.clip(self.ls.solve(self.ls.samples and self.ls._t or 0.0,
+                                              self.ls_start))
 
     def refit(self, t: float = math.nan) -> bool:
         """:meth:`estimate` and :meth:`take` at once; True if the model changed."""
@@ -233,22 +223,26 @@ class Adaptation:
         return x is not None and self.take(x)
 
     def estimate(self, t: float = math.nan) -> np.ndarray | None:
-        """Solve; the estimate to apply, or None if it explains the data worse than the
-        nominal model (possible only where ``adaptation.bounds`` clipped it) or it is
-        unchanged. The result is appended to :attr:`history` as (t, to apply, x)."""
+        """Decide on the candidate in validation (:meth:`EstimateGate.decide`: the estimate
+        to apply, None, or :data:`~soft_arm_control.core.gate.WAIT` for more evidence);
+        once decided, solve the next candidate. A decision is appended to
+        :attr:`history` as (t, applied, candidate)."""
         if self.samples == 0:
             return None
-        x = self.solve()
-        ok = bool(np.all(np.isfinite(x)) and self.ls.misfit(x) <= self.ls.misfit(self.x0)
-                  and np.all(self.values(x)['gain'] > 0.0))
-        changed = ok and float(np.max(np.abs(x - self.x))) > UNCHANGED
-        self.history.append((t, changed, x))
-        if not ok:
-            self.rejected += 1
-        return x if changed else None
+        cand = self.gate.candidate
+        x = self.gate.decide(t)
+        if x is WAIT:
+            return None
+        if cand is not None:
+            self.history.append((t, x is not None, cand))
+        x_hat = self.solve()
+        valid = bool(np.all(np.isfinite(x_hat)) and np.all(self.values(x_hat)['gain'] > 0.0))
+        self.gate.propose(x_hat, self.x if x is None else x, valid, t)
+        return x
 
     def take(self, x: np.ndarray) -> bool:
         """Make ``x`` the estimate in force (:meth:`apply`)."""
+        self.gate.applied(self.x, x)
         self.x = x
         self.apply(x)
         self.refits += 1
@@ -272,19 +266,37 @@ class Adaptation:
             self.controller.model_changed()
         self.controller.synergy.set_gain(val['gain'])
 
+    # -- supervisor ----------------------------------------------------------------
+    def freeze(self, reason: str = 'supervisor') -> None:
+        """Apply no estimate until :meth:`unfreeze` (data are still collected and
+        candidates solved, each refused as ``rejected_frozen``)."""
+        self.gate.frozen, self.gate.reason = True, str(reason)
+
+    def unfreeze(self) -> None:
+        """Apply estimates again; the pending candidate is dropped (validated afresh)."""
+        self.gate.frozen, self.gate.reason, self.gate.candidate = False, '', None
+
+    def revert(self) -> None:
+        """Back to the nominal model at once; the data and the candidate are dropped (the
+        identification starts afresh; a freeze stays as it is)."""
+        self._pending, self.gate.candidate = None, None
+        self.ls.reset()
+        self.ls_start.reset()
+        self.take(self.x0.copy())
+
+    def health(self) -> dict:
+        """The supervisor's view, O(1): ``frozen``, ``freeze_reason``, ``validation_ratio``
+        (held-out residual of the last candidate / the model in force's), ``last_jump``
+        (largest change of the last applied estimate, relative), ``excitation`` (of the last
+        candidate: information / prior weight in the direction of its change)."""
+        return self.gate.health()
+
     def estimates(self) -> dict[str, float]:
         """Flat summary for diagnostics: mean / min / max of each group relative to
-        nominal, the gains, sample and refit counts."""
-        val = self.values()
-        out: dict[str, float] = {'enabled': float(self.enabled), 'samples': float(self.samples),
-                                 'refits': float(self.refits), 'rejected': float(self.rejected),
-                                 'gaps': float(self.gaps), 'yielded': float(self.yielded),
-                                 **{f'sigma_{k}': float(v) for k, v in self.applied.count.items()}}
-        for name, rel in (('stiffness', val['stiffness'] / self.k0),
-                          ('damping', val['damping'] / self.d0),   # absolute where D = 0
-                          ('link_scale', val['link_scale'])):
-            out.update({f'{name}_rel_mean': float(np.mean(rel)),
-                        f'{name}_rel_min': float(np.min(rel)),
-                        f'{name}_rel_max': float(np.max(rel))})
-        out.update({f'gain_{j}': float(g) for j, g in enumerate(val['gain'])})
-        return out
+        nominal, the gains, sample, refit and refusal counts."""
+        return {'enabled': float(self.enabled), 'samples': float(self.samples),
+                'refits': float(self.refits), 'gaps': float(self.gaps),
+                'yielded': float(self.yielded), 'frozen': float(self.gate.frozen),
+                **{k: float(v) for k, v in self.gate.count.items()},
+                **{f'sigma_{k}': float(v) for k, v in self.applied.count.items()},
+                **self.layout.summary(self.x)}

@@ -44,6 +44,7 @@ class ParameterLayout:
         self.D_nom = np.diag(arm.D).copy()
         self.d0 = np.where(self.D_nom > 0, self.D_nom, 1.0)     # D_i = 0: absolute N·m·s/rad
         self.N = zero_sum_basis(self.k)
+        self.uniform = uniform
         sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L, 'gain': self.k - 1}
         self.slices, i = {}, 0
         for g in groups:
@@ -83,3 +84,41 @@ class ParameterLayout:
         if 'gain' in sl:
             out['gain'] = 1.0 + self.N @ x[sl['gain']]
         return out
+
+    def regressor_columns(self, arm: ArmModel) -> np.ndarray:
+        """(10·n_joints, L) map from the joint-torque regressor to the link columns: block
+        l holds the nominal π_l (one column of their sum for ``uniform``)."""
+        Pi = np.zeros((10 * (arm.model.njoints - 1), arm.n_links))
+        for l, j in enumerate(arm.link_joints):
+            Pi[10 * (j - 1):10 * j, l] = arm.link_params[l]
+        return Pi.sum(axis=1, keepdims=True) if self.uniform else Pi
+
+    def summary(self, x: np.ndarray) -> dict[str, float]:
+        """Mean / min / max of each group of x relative to nominal (damping absolute where
+        D = 0) and the gains, flat."""
+        val, out = self.values(x), {}
+        for name, rel in (('stiffness', val['stiffness'] / self.k0),
+                          ('damping', val['damping'] / self.d0),
+                          ('link_scale', val['link_scale'])):
+            out.update({f'{name}_rel_mean': float(np.mean(rel)),
+                        f'{name}_rel_min': float(np.min(rel)),
+                        f'{name}_rel_max': float(np.max(rel))})
+        out.update({f'gain_{j}': float(g) for j, g in enumerate(val['gain'])})
+        return out
+
+
+class Columns:
+    """The identified columns of a sample built for the full layout (every group); the
+    nominal terms of the other groups moved to the right-hand side."""
+
+    def __init__(self, full: ParameterLayout, groups: tuple):
+        self.cols = np.concatenate([np.arange(full.P)[full.slices[g]] for g in groups])
+        self.fixed = np.setdiff1d(np.arange(full.P), self.cols)
+        self.fixed_x = full.x0[self.fixed]
+
+    def __call__(self, sample: tuple) -> tuple:
+        A, Z, b, T = sample
+        if self.fixed.size:
+            b = b - A[:, self.fixed] @ self.fixed_x
+            A, Z = A[:, self.cols], Z[:, self.cols]
+        return A, Z, b, T

@@ -1,0 +1,155 @@
+"""Eq. (1) integrated over windows — the momentum form of the identification (no ROS).
+
+Lagrange's form of eq. (1), ṗ − ∂T/∂q + G + K q + D q̇ = S diag(g) σ with the momentum
+p = B(q) q̇, integrated over a window [t_a, t_b] of held periods:
+
+    p(t_b) − p(t_a) + ∫ (G − ∂T/∂q) dt + K ∫ q dt + D (q(t_b) − q(t_a)) = ∫ S diag(g) σ dt.
+
+No acceleration appears and no measured signal is differentiated: q̇ enters only through
+p at the two ends and through the slow term ∂T/∂q (∂T/∂q = Ḃq̇ − C q̇, so
+G − ∂T/∂q = (C q̇ + G) − Ḃ q̇), which is integrated by the trapezoid rule between
+*nodes* (window boundaries, every ``adaptation.sample_every`` periods); K ∫q dt by the
+trapezoid rule over every period, D through q(t_b) − q(t_a) exactly, ∫ S σ dt exactly (σ is
+held). Each group is linear in its unknowns (:mod:`~soft_arm_control.core.identified_params`);
+the link terms are Pinocchio's joint-torque regressor times the nominal π_l. A sample is
+the window ending at a node and starting at the oldest node within ``window_s``, divided
+by its length (window-averaged torques, N·m).
+
+Errors in variables: white noise ε on the measured q̇ at a window's ends enters the
+momentum columns as B ε; least squares would read its variance as information and shrink
+the link densities (towards 0 at rest). The *instrument* row Z is the same row with each
+end's momentum taken at the state one period before the node (independent noise, the
+same signal to O(Δ)): the estimator solves Zᵀ A x = Zᵀ b, which noise does not bias.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pinocchio as pin
+
+FD_STEP = 1e-7            # rad: |ε q̇|∞ of the one-sided difference for Ḃ q̇
+
+
+class MomentumRows:
+    """Windowed rows (A, Z, b) of eq. (1) for the full parameter layout.
+
+    Parameters
+    ----------
+    arm : ArmModel
+        The controller's model (kinematics; its inertias may change, the regressor does
+        not depend on them).
+    layout : ParameterLayout
+        The layout of *all* groups (rows are built for every unknown; the caller selects).
+    Pi : ndarray, shape (10·n_joints, L)
+        Regressor → link columns (the nominal π_l of each link; summed for ``uniform``).
+    window_s : float
+        Longest window of a sample, s.
+    S0 : ndarray or None
+        The nominal synergy matrix if constant (None: J(q)ᵀ of each period's start).
+    period : float
+        The control period, s (each period of a window lasts it; a gap resets).
+    """
+
+    def __init__(self, arm, layout, Pi: np.ndarray, window_s: float, S0: np.ndarray | None,
+                 period: float):
+        self.arm, self.lay, self.Pi, self.window, self.dt = arm, layout, Pi, window_s, period
+        self.free = arm.model.copy()                    # the same arm without gravity
+        self.free.gravity = pin.Motion.Zero()
+        self.fdata = self.free.createData()
+        self.S0 = S0
+        n, sl = arm.n, layout.slices
+        self.n, self.P = n, layout.P
+        self._k, self._d = sl['stiffness'].start, sl['damping'].start
+        self._links, self._gain = sl['links'], sl['gain']
+        self._diag = np.arange(n)
+        self._qsum = np.zeros(n)                       # Σ q over the open sub-window's states
+        self._Ssum = np.zeros((n, layout.k))           # Σ S diag(σ) over its periods
+        self._periods = 0
+        self.ring: deque = deque()                      # nodes: (t, W1, Z1, A inc, b inc, W2, q)
+        self.total = np.zeros((n, layout.P))            # Σ inc over the ring after its start
+        self.total_b = np.zeros(n)
+        self._last = (None, None)                       # (t, W1) of the last node
+        self.nodes = 0
+
+    def reset(self) -> None:
+        """A gap: the next node starts a new ring (no window spans unknown periods)."""
+        self.ring.clear()
+        self._qsum[:] = 0.0
+        self._Ssum[:] = 0.0
+        self._periods = 0
+        self.total[:] = 0.0
+        self.total_b[:] = 0.0
+        self._last = (None, None)
+
+    def period(self, prev, q: np.ndarray, sigma: np.ndarray) -> None:
+        """One held period ending at a state (q rad; σ held; prev = (t₀, q₀, q̇₀)) into the
+        open sub-window (its sums; the period is the control period, gaps reset)."""
+        S = self.S0 if self.S0 is not None else self.arm.jacobian(prev[1]).T   # nominal S(q₀)
+        self._qsum += q
+        self._Ssum += S * sigma
+        self._periods += 1
+
+    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray) -> tuple:
+        """(A, b) of the sub-window closing at this node, N·m·s: K ∫q dt (trapezoid over
+        every period), D Δq, the gains' −∫ S diag(σ) N dt, ∫ S σ dt, the links' ∫(G − ∂T/∂q)
+        dt (trapezoid between nodes)."""
+        tp, q_a, W2p = self.ring[-1][0], self.ring[-1][6], self.ring[-1][5]
+        lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.P))
+        A[self._diag, self._diag + self._k] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
+        A[self._diag, self._diag + self._d] = lay.d0 * (q - q_a)
+        A[:, self._gain] = -dt * (self._Ssum @ lay.N)
+        A[:, self._links] = (0.5 * (t - tp)) * (W2p + W2)
+        return A, dt * self._Ssum.sum(axis=1)
+
+    def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return pin.computeJointTorqueRegressor(self.free, self.fdata, q, 0 * v, v)
+
+    def node(self, t: float, q: np.ndarray, v: np.ndarray, before) -> tuple | None:
+        """Close the sub-window at this state (t s, q rad, q̇ rad/s); ``before`` = (t, q, q̇)
+        of the state one period earlier (the instrument's), or None (instrument 0: no
+        bias, less information). Returns the samples (A, Z, b, T) of the window ending here
+        and of the sub-window since the last node (window-averaged, N·m; length T s), or
+        (None, None) at the ring's first node."""
+        Y1 = self._momentum(q, v)
+        eps = FD_STEP / max(float(np.max(np.abs(v))), 1e-3)
+        Yb = (self._momentum(q + eps * v, v) - Y1) / eps                 # Ḃ q̇
+        Yc = pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v, 0 * v)
+        reuse = before is not None and self._last[0] == before[0]      # a node just before
+        Ys = [Y1, Yc - Yb] + ([self._momentum(before[1], before[2])]
+                              if before is not None and not reuse else [])
+        W = np.vstack(Ys) @ self.Pi
+        n = self.n
+        W1, W2 = W[:n], W[n:2 * n]
+        Z1 = self._last[1] if reuse else W[2 * n:] if before is not None else np.zeros_like(W1)
+        self.nodes += 1
+        ring = self.ring
+        inc = inc_b = short = None
+        if ring:
+            inc, inc_b = self._increment(t, q, W2)
+            self.total += inc
+            self.total_b += inc_b
+            tp, W1p, Z1p = ring[-1][:3]
+            short = self._sample(inc, inc_b, W1 - W1p, Z1 - Z1p, t - tp)
+        self._qsum[:] = 0.0
+        self._Ssum[:] = 0.0
+        self._periods = 0
+        ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
+        while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
+            ring.popleft()                             # the new start's own increment leaves
+            self.total -= ring[0][3]
+            self.total_b -= ring[0][4]
+        if self.nodes % 1000 == 0:                     # no drift of the running sums
+            self.total = sum(r[3] for r in list(ring)[1:])
+            self.total_b = sum(r[4] for r in list(ring)[1:])
+        self._last = (t, W1)
+        if short is None:
+            return None, None
+        ta, W1a, Z1a = ring[0][:3]
+        return self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta), short
+
+    def _sample(self, A0, b, dW1, dZ1, T) -> tuple:
+        A, Z = A0.copy(), A0.copy()
+        A[:, self._links] += dW1
+        Z[:, self._links] += dZ1
+        return A / T, Z / T, b / T, T
