@@ -49,10 +49,10 @@
       bounds: [0.2, 5.0]        # estimates stay within [0.2, 5] x nominal
       max_step: 0.1             # largest change of any estimate per applied refit (relative to nominal)
       validation_window_s: 0.01 # s, held-out windows (data after the candidate's fit), disjoint
-      validation_z: 3.0         # applied only if better than the model in force by 3 standard errors ...
+      validation_z: 4.0         # applied only if better than the model in force by 4 (normal) standard errors ...
       validation_ratio: 1.0     # ... and its held-out residual at most 1.0 x the model in force's
       validation_s: 2.0         # s, a candidate not significantly better within this long is refused
-      min_excitation: 1.0       # the new data must weigh the change at least 1 x as much as the prior
+      min_excitation: 100.0     # the new data must weigh the change at least 100 x as much as the prior
 /**/trajectory:
   ros__parameters:
     trajectory:

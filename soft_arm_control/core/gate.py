@@ -36,7 +36,7 @@ GATE_PARAMS = [
     Param('adaptation.validation_ratio', 1.0, 'apply an estimate only if its residual on '
           'the samples after its fit is at most this times that of the model in force',
           lo=0.0, hi=1.0),
-    Param('adaptation.validation_z', 3.0, 'significance of the held-out improvement, in '
+    Param('adaptation.validation_z', 4.0, 'significance of the held-out improvement, in '
           'normal standard errors (one-sided level; Student\'s t over the held-out windows)',
           lo=0.0, hi=10.0),
     Param('adaptation.validation_window_s', 0.01, 'length of each held-out window (disjoint; '
@@ -44,12 +44,12 @@ GATE_PARAMS = [
     Param('adaptation.validation_s', 2.0, 'a candidate not significantly better than the '
           'model in force after this long on the data after its fit is refused, s',
           lo=0.0, hi=1e6),
-    Param('adaptation.min_excitation', 1.0, 'apply an estimate only if the new data weigh '
+    Param('adaptation.min_excitation', 100.0, 'apply an estimate only if the new data weigh '
           'its change at least this times as much as the prior (information / prior '
           'weight in the direction of the change)', lo=0.0, hi=1e12),
 ]
 WAIT = object()           # decide(): more held-out evidence needed
-MIN_SAMPLES = 2           # held-out windows before any decision
+MIN_SAMPLES = 3           # held-out windows before any decision
 REASONS = ('rejected_invalid', 'rejected_unexcited', 'rejected_validation', 'rejected_frozen')
 
 

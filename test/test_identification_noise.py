@@ -1,0 +1,155 @@
+"""The identification that cannot make things worse: noisy sensors, validation, excitation,
+the supervisor's API. Planar circle (27), offline; the tip from the *true* plant state."""
+import numpy as np
+import pytest
+
+from soft_arm_control.core.adaptation import Adaptation
+from soft_arm_control.core.gate import WAIT, EstimateGate
+from soft_arm_control.studies import experiment
+from soft_arm_sim.core.arm_model import ArmModel, plant_params
+from soft_arm_sim.core.integrator import Plant
+
+
+def noisy(noise_q: float, noise_v: float, seed: int):
+    """Adaptation that reads q, q̇ with seeded white Gaussian noise (rad, rad/s)."""
+    rng = np.random.default_rng(seed)
+
+    class Noisy(Adaptation):
+        def command(self, t, q, v, xd, vd=None, ad=None, effort=None):
+            return super().command(t, q + noise_q * rng.standard_normal(q.shape),
+                                   v + noise_v * rng.standard_normal(v.shape), xd, vd, ad, effort)
+    return Noisy
+
+
+def run(monkeypatch, noise, duration, enabled=True, plant=None, over=None):
+    """(true tip error |x_d − h(q)| per state, the law) of a noisy closed loop."""
+    params = experiment.load('planar_circle', {'adaptation.enabled': enabled, **(over or {})},
+                             plant)
+    monkeypatch.setattr(experiment, 'Adaptation', noisy(*noise, seed=3))
+    log, law = experiment.closed_loop(params, duration)
+    assert not log.diverged, log.message
+    arm = ArmModel(plant_params(params))
+    tip = np.array([arm.tip(q) for q in log.q])
+    return np.linalg.norm(log.xd - tip, axis=1), law
+
+
+def late(err, t0=6.0):
+    return float(np.median(err[int(t0 * 1000):]))
+
+
+def test_noise_on_an_exact_plant_is_no_worse_than_the_plain_law(monkeypatch):
+    """1e-4 rad / 1e-2 rad/s: the shipped identification applies nothing that hurts."""
+    plain, _ = run(monkeypatch, (1e-4, 1e-2), 9.0, enabled=False)
+    err, law = run(monkeypatch, (1e-4, 1e-2), 9.0)
+    assert late(err) <= 1.1 * late(plain) and late(err) < 5e-3
+    est = law.estimates()
+    assert est['rejected_validation'] + est['rejected_unexcited'] > 0     # it did refuse
+
+
+@pytest.mark.xfail(strict=True, reason='target not met (2026-12-18): under 1e-3 rad/s the '
+                   'validation refuses every candidate within 9 s, the tip is the plain '
+                   "law's (docs/robustness.md, 'Under sensor noise')")
+def test_noise_with_a_wrong_model_does_not_diverge_and_beats_the_plain_law(monkeypatch):
+    """K +20 %, link mass +20 %, 1e-5 rad / 1e-3 rad/s: the paper's law is 0.4 m off."""
+    plant = {'arm.stiffness': [0.06], 'arm.link_mass': 0.06}
+    plain, _ = run(monkeypatch, (1e-5, 1e-3), 9.0, enabled=False, plant=plant)
+    err, law = run(monkeypatch, (1e-5, 1e-3), 9.0, plant=plant)
+    assert late(plain) > 0.1 and late(err) < 0.5 * late(plain)
+    assert law.values()['stiffness'].mean() == pytest.approx(0.06, rel=0.05)
+
+
+def test_a_static_hold_freezes_the_identification():
+    """A point target held: after the start the motion dies out and no estimate moves the
+    model (each refused for lack of excitation or of a held-out improvement)."""
+    p = experiment.load('planar_circle', {'trajectory.type': 'point',
+                                          'trajectory.point': [0.6, 0.5]})
+    log, law = experiment.closed_loop(p, 8.0)
+    applied_late = [t for t, ok, _ in law.history if ok and t > 4.0]
+    assert applied_late == []
+    refused = [t for t, ok, _ in law.history if not ok and t > 4.0]
+    est = law.estimates()
+    assert refused and est['rejected_unexcited'] + est['rejected_validation'] >= len(refused)
+
+
+def test_supervisor_freeze_unfreeze_revert_health():
+    p = experiment.load('planar_circle', None, {'arm.stiffness': [0.06]})
+    pp = plant_params(p)
+    plant, law = Plant(ArmModel(pp), pp), Adaptation(ArmModel(p), p)
+    from soft_arm_control.core.targets import Trajectory
+    from soft_arm_sim.core.synergies import Synergy
+    traj, S = Trajectory(2, p), Synergy(ArmModel(pp), pp).S
+
+    def loop(i0, i1):
+        for i in range(i0, i1):
+            cmd = law.command(i * 1e-3, plant.q, plant.v, *traj.at_state(i * 1_000_000))
+            plant.step(S @ cmd.sigma)
+    h = law.health()
+    assert set(h) == {'frozen', 'freeze_reason', 'validation_ratio', 'last_jump', 'excitation'}
+    law.freeze('test')
+    loop(0, 1500)
+    assert law.refits == 0 and law.estimates()['rejected_frozen'] > 0
+    assert law.health()['frozen'] and law.health()['freeze_reason'] == 'test'
+    law.unfreeze()
+    loop(1500, 4000)
+    assert law.refits > 0 and law.values()['stiffness'].mean() > 0.052    # K +20 % seen
+    assert 0.0 < law.health()["last_jump"] <= 0.1 + 1e-12                 # adaptation.max_step
+    law.revert()
+    np.testing.assert_array_equal(law.values()['stiffness'], np.full(20, 0.05))
+    np.testing.assert_array_equal(np.diag(law.arm.K), np.full(20, 0.05))  # the law's model
+    assert law.samples == 0
+
+
+def gate_with_candidate(x_force, x_cand, **kw):
+    g = EstimateGate(np.zeros(2), 1e-8, kw.get('step', 10.0), 1.0, 3.0, 0.0, 1.0)
+    g.propose(x_cand, x_force, True, 0.0)
+    return g
+
+
+def test_gate_applies_only_what_predicts_held_out_data_better():
+    rng = np.random.default_rng(1)
+    truth, force = np.array([1.0, 2.0]), np.array([0.5, 2.5])
+
+    def held_out(g, n=20):
+        for _ in range(n):
+            A = rng.standard_normal((5, 2))
+            b = A @ truth + 1e-3 * rng.standard_normal(5)
+            g.observe(A, A, b, force)
+    good = gate_with_candidate(force, truth + 0.01)
+    held_out(good)
+    assert good.decide(0.5) is not None and good.last_ratio < 0.01
+    bad = gate_with_candidate(force, np.array([-1.0, 4.0]))
+    held_out(bad)
+    assert bad.decide(0.5) is None and bad.count['rejected_validation'] == 1
+    early = gate_with_candidate(force, truth)
+    held_out(early, 1)
+    assert early.decide(0.5) is WAIT                 # one held-out sample decides nothing
+    cut = gate_with_candidate(force, force + np.array([0.5, -0.2]), step=0.1)
+    np.testing.assert_allclose(cut.candidate, force + np.array([0.1, -0.04]))
+    assert cut.count['step_limited'] == 1
+
+
+def test_momentum_rows_hold_on_the_plant_without_acceleration():
+    """The plant's own motion under a held σ satisfies the window-integrated eq. (1) with
+    its true parameters (x = nominal) to the quadrature's accuracy."""
+    p = experiment.load('planar_circle')
+    law, arm = Adaptation(ArmModel(p), p), ArmModel(p)
+    plant = Plant(arm, p)
+    S = law.controller.synergy.S
+    rng = np.random.default_rng(0)
+    res, scale = [], []
+    orig = law._add_sample
+
+    def check(sample, short, t, early):
+        A, _, b, _ = law._select(sample)
+        res.append(float(np.linalg.norm(A @ law.x0 - b)))
+        scale.append(float(np.linalg.norm(b)))
+        orig(sample, short, t, early)
+    law._add_sample = check
+    sigma = np.zeros(2)
+    for i in range(3000):
+        if i % 200 == 0:
+            sigma = 0.05 * rng.standard_normal(2)
+        law.observe(i * 1e-3, plant.q, plant.v, sigma)
+        plant.step(S @ sigma)
+    assert len(res) > 200
+    assert np.max(np.array(res) / np.array(scale)) < 2e-3
