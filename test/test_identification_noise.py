@@ -10,22 +10,13 @@ from soft_arm_sim.core.arm_model import ArmModel, plant_params
 from soft_arm_sim.core.integrator import Plant
 
 
-def noisy(noise_q: float, noise_v: float, seed: int):
-    """Adaptation that reads q, q̇ with seeded white Gaussian noise (rad, rad/s)."""
-    rng = np.random.default_rng(seed)
-
-    class Noisy(Adaptation):
-        def command(self, t, q, v, xd, vd=None, ad=None, effort=None):
-            return super().command(t, q + noise_q * rng.standard_normal(q.shape),
-                                   v + noise_v * rng.standard_normal(v.shape), xd, vd, ad, effort)
-    return Noisy
-
-
-def run(monkeypatch, noise, duration, enabled=True, plant=None, over=None):
-    """(true tip error |x_d − h(q)| per state, the law) of a noisy closed loop."""
+def run(noise, duration, enabled=True, plant=None, over=None, seed=3):
+    """(true tip error |x_d − h(q)| per state, the law) of a closed loop whose plant's
+    sensors add seeded white noise (``sensing.noise_q`` rad, ``sensing.noise_v`` rad/s);
+    the offline log keeps the true state."""
+    sensing = {'sensing.noise_q': noise[0], 'sensing.noise_v': noise[1], 'sensing.seed': seed}
     params = experiment.load('planar_circle', {'adaptation.enabled': enabled, **(over or {})},
-                             plant)
-    monkeypatch.setattr(experiment, 'Adaptation', noisy(*noise, seed=3))
+                             {**(plant or {}), **sensing})
     log, law = experiment.closed_loop(params, duration)
     assert not log.diverged, log.message
     arm = ArmModel(plant_params(params))
@@ -37,10 +28,10 @@ def late(err, t0=6.0):
     return float(np.median(err[int(t0 * 1000):]))
 
 
-def test_noise_on_an_exact_plant_is_no_worse_than_the_plain_law(monkeypatch):
+def test_noise_on_an_exact_plant_is_no_worse_than_the_plain_law():
     """1e-4 rad / 1e-2 rad/s: the shipped identification applies nothing that hurts."""
-    plain, _ = run(monkeypatch, (1e-4, 1e-2), 9.0, enabled=False)
-    err, law = run(monkeypatch, (1e-4, 1e-2), 9.0)
+    plain, _ = run((1e-4, 1e-2), 9.0, enabled=False)
+    err, law = run((1e-4, 1e-2), 9.0)
     assert late(err) <= 1.1 * late(plain) and late(err) < 5e-3
     est = law.estimates()
     assert est['rejected_validation'] + est['rejected_unexcited'] > 0     # it did refuse
@@ -49,11 +40,11 @@ def test_noise_on_an_exact_plant_is_no_worse_than_the_plain_law(monkeypatch):
 @pytest.mark.xfail(strict=True, reason='target not met (2026-12-18): under 1e-3 rad/s the '
                    'validation refuses every candidate within 9 s, the tip is the plain '
                    "law's (docs/robustness.md, 'Under sensor noise')")
-def test_noise_with_a_wrong_model_does_not_diverge_and_beats_the_plain_law(monkeypatch):
+def test_noise_with_a_wrong_model_does_not_diverge_and_beats_the_plain_law():
     """K +20 %, link mass +20 %, 1e-5 rad / 1e-3 rad/s: the paper's law is 0.4 m off."""
     plant = {'arm.stiffness': [0.06], 'arm.link_mass': 0.06}
-    plain, _ = run(monkeypatch, (1e-5, 1e-3), 9.0, enabled=False, plant=plant)
-    err, law = run(monkeypatch, (1e-5, 1e-3), 9.0, plant=plant)
+    plain, _ = run((1e-5, 1e-3), 9.0, enabled=False, plant=plant)
+    err, law = run((1e-5, 1e-3), 9.0, plant=plant)
     assert late(plain) > 0.1 and late(err) < 0.5 * late(plain)
     assert law.values()['stiffness'].mean() == pytest.approx(0.06, rel=0.05)
 
@@ -84,7 +75,9 @@ def test_supervisor_freeze_unfreeze_revert_health():
             cmd = law.command(i * 1e-3, plant.q, plant.v, *traj.at_state(i * 1_000_000))
             plant.step(S @ cmd.sigma)
     h = law.health()
-    assert set(h) == {'frozen', 'freeze_reason', 'validation_ratio', 'last_jump', 'excitation'}
+    assert set(h) == {'frozen', 'freeze_reason', 'validation_ratio', 'last_jump', 'excitation',
+                      'alarm'}
+    assert h['alarm'] is False
     law.freeze('test')
     loop(0, 1500)
     assert law.refits == 0 and law.estimates()['rejected_frozen'] > 0

@@ -175,10 +175,7 @@ class ControllerLoop:
         compute = time.perf_counter() - t0
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
-        health = getattr(law, 'health', None)
-        alarm = bool(health().get('alarm', False)) if health is not None and law.enabled \
-            else False
-        entered = sup.check(stamp * 1e-9, q, v, cmd, alarm)
+        entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'])
         if entered is not None:
             self._degrade(entered, stamp)
         law.observe(stamp * 1e-9, q, v, cmd.sigma, effort,
@@ -206,19 +203,10 @@ class ControllerLoop:
     def _degrade(self, level: int, stamp: int) -> None:
         """Apply the supervisor's new level to the identification (see :mod:`.supervisor`)."""
         law, sup = self.law, self.supervisor
-        if level in (1, 3) and law.enabled:
-            freeze = getattr(law, 'freeze', None)
-            if freeze is not None:
-                freeze(f'supervisor: {sup.reason}')
-            else:
-                law.enabled = False
-        if level >= 2 and law.enabled or level >= 2 and not np.array_equal(law.x, law.x0):
-            revert = getattr(law, 'revert', None)
-            if revert is not None:
-                revert()
-            else:
-                law.enabled = False
-                law.take(law.x0.copy())
+        if law.enabled and level in (1, 3):
+            law.freeze(f'supervisor: {sup.reason}')
+        if law.enabled and level >= 2:
+            law.revert()                             # the nominal model, the data dropped
         if level == 3:
             sup.hold(law.arm, law.controller.synergy, sup.hold_q)
         text = (f'supervisor: {LEVELS[level]} at t = {stamp * 1e-9:.3f} s ({sup.reason})'

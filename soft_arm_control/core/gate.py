@@ -50,6 +50,7 @@ GATE_PARAMS = [
 ]
 WAIT = object()           # decide(): more held-out evidence needed
 MIN_SAMPLES = 3           # held-out windows before any decision
+ALARM_RATIO = 2.0         # in force scoring this much worse than nominal: the supervisor's alarm
 REASONS = ('rejected_invalid', 'rejected_unexcited', 'rejected_validation', 'rejected_frozen')
 
 
@@ -79,6 +80,7 @@ class EstimateGate:
         self.candidate = None
         self.excitation = float('nan')        # of the current candidate
         self.last_ratio = float('nan')        # s(x_c) / s(x in force) at the last decision
+        self.alarm = False                    # see health()
         self.last_jump = 0.0                  # max |Δx| of the last change applied
         self._new = np.zeros((x0.size, x0.size))
         self._scores = np.zeros(5)            # s(candidate), s(in force), s(nominal), Σd, Σd²
@@ -109,6 +111,8 @@ class EstimateGate:
         mean = sd / n if n else 0.0
         sem = np.sqrt(max(sd2 / n - mean ** 2, 0.0) / (n - 1)) if n > 1 else np.inf
         self.last_ratio = sc / sf if sf > 0 else float('nan')
+        # the supervisor's alarm: the model in force explains new data far worse than nominal
+        self.alarm = bool(n >= MIN_SAMPLES and s0 > 0 and sf > ALARM_RATIO * s0)
         crit = self._critical(n)
         better = (n >= MIN_SAMPLES and mean < -crit * sem and sc <= s0
                   and (sc <= self.ratio * sf if sf > 0 else sc < sf))
@@ -161,8 +165,10 @@ class EstimateGate:
         self.last_jump = float(np.max(np.abs(x_new - x_old)))
 
     def health(self) -> dict:
-        """Last validation ratio, last jump, frozen flag and reason, excitation."""
-        return {'frozen': self.frozen, 'freeze_reason': self.reason,
+        """Last validation ratio, last jump, frozen flag and reason, excitation, and the
+        alarm: at the last decision the model in force scored worse than
+        :data:`ALARM_RATIO` × the nominal model on the held-out data."""
+        return {'frozen': self.frozen, 'freeze_reason': self.reason, 'alarm': self.alarm,
                 'validation_ratio': self.last_ratio, 'last_jump': self.last_jump,
                 'excitation': self.excitation}
 
