@@ -23,7 +23,7 @@ from test_nodes import harness, state_msg, target_msg  # noqa: F401  (fixture)
 
 def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     ctrl = harness.add(ControllerNode, tick_batch=1)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    sigmas = harness.collect(JointState, topics.SIGMA)
     ticks = harness.collect(Float64MultiArray, topics.TICK)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     pub_x = harness.publisher(PointStamped, topics.TARGET)
@@ -42,7 +42,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
         pub_js.publish(msg)
         if expect_sigma:
             assert harness.spin_until(lambda: len(sigmas) > before and len(ticks) > before_ticks)
-            return np.array(sigmas[-1][1].data)
+            return np.array(sigmas[-1][1].effort)
         harness.spin_for(0.2)
         assert len(sigmas) == before
         return None
@@ -51,6 +51,9 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     params = load('planar_circle')
     ref = SynergyController(ArmModel(params), params).command(q, v, xd)
     np.testing.assert_allclose(s1, ref.sigma, rtol=1e-12, atol=0)
+    out = sigmas[-1][1]                            # the contract: stamped with its state
+    assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (0, 1_000_000, '')
+    assert list(out.name) == ['sigma_0', 'sigma_1'] and not out.position and not out.velocity
     assert ticks[-1][1].data[0] == pytest.approx(0.001, abs=1e-12)          # stamp_s
     F = len(topics.TICK_FIELDS)
     np.testing.assert_allclose(ticks[-1][1].data[F:F + 2], ref.x_target)
@@ -83,7 +86,8 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     assert vals['states_rejected_nonfinite'] == 1
     assert vals['targets_rejected_nonfinite'] == 1
     assert vals['targets_rejected_frame'] == 1
-    assert all(np.all(np.isfinite(m.data)) for _, m in sigmas + ticks)
+    assert all(np.all(np.isfinite(m.effort)) for _, m in sigmas) and \
+        all(np.all(np.isfinite(m.data)) for _, m in ticks)
 
 
 def test_controller_holds_tip_before_first_target(harness):
@@ -104,7 +108,7 @@ def test_controller_batches_tick_rows(harness):
     order, and the fourth row goes out with the next /diagnostics."""
     ctrl = harness.add(ControllerNode, tick_batch=3, diagnostics_rate_hz=2.0)
     ticks = harness.collect(Float64MultiArray, topics.TICK)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    sigmas = harness.collect(JointState, topics.SIGMA)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     harness.wait_matched(pub_js)
     q = np.full(ctrl.arm.n, 0.05)
@@ -125,7 +129,7 @@ def test_controller_interpolates_and_extrapolates_target_samples(harness):
     (target_sync.hermite5); a state 7 ms past the latest sample gets it carried along its
     own feed-forward (target_extrapolation_s): the rule of the offline runner."""
     ctrl = harness.add(ControllerNode)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    sigmas = harness.collect(JointState, topics.SIGMA)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     pubs = {k: harness.publisher(t, k) for k, t in ((topics.TARGET, PointStamped),
                                                       (topics.TARGET_VELOCITY, Vector3Stamped),
@@ -156,13 +160,37 @@ def test_controller_interpolates_and_extrapolates_target_samples(harness):
         pub_js.publish(state_msg(ctrl.arm.joint_names, q, v, t_state))
         assert harness.spin_until(lambda: len(sigmas) > before)
         ref = law.command(q, v, *expected)
-        np.testing.assert_allclose(sigmas[-1][1].data, ref.sigma, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(sigmas[-1][1].effort, ref.sigma, rtol=1e-12, atol=1e-15)
     assert ctrl.loop.count['targets_interpolated'] == 1 and ctrl.loop.count['targets_extrapolated'] == 1
+
+
+def test_sigma_bytes_are_the_contract_message():
+    """The controller's σ bytes (SigmaEncoder) are sigma_msg serialised: rosbags' bytes
+    exactly, and rclpy reads them back as the same message."""
+    from rclpy.serialization import deserialize_message
+    from soft_arm_control.ros.messages import SigmaEncoder, sigma_msg
+    from soft_arm_sim.io import bagio
+    enc, sigma = SigmaEncoder(3), np.array([0.5, -1.25, 3e-9])
+    for stamp in (0, 1_000_000, 40_622_000_000, 987_654_321):
+        raw = enc.encode(sigma, stamp)
+        back = deserialize_message(raw, JointState)
+        ref = sigma_msg(sigma, stamp)
+        assert back == ref and list(back.effort) == sigma.tolist()
+        assert back.header.stamp.sec * 10**9 + back.header.stamp.nanosec == stamp
+        ts = bagio.typestore().types
+        msg = ts[topics.TYPES[topics.SIGMA]](
+            header=ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](
+                sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=''),
+            name=['sigma_0', 'sigma_1', 'sigma_2'], position=np.zeros(0),
+            velocity=np.zeros(0), effort=sigma)
+        assert raw == bagio.serialize(msg, topics.TYPES[topics.SIGMA])
+    with pytest.raises(ValueError, match='k = 3'):
+        enc.encode(np.zeros(2), 0)
 
 
 def test_controller_drops_undecodable_state_bytes(harness):
     ctrl = harness.add(ControllerNode)
-    sigmas = harness.collect(Float64MultiArray, topics.SIGMA)
+    sigmas = harness.collect(JointState, topics.SIGMA)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     harness.wait_matched(pub_js)
     pub_js.publish(b'\x00\x01\x00\x00' + b'\x00\x00\x00\x00' * 3 + b'\xff\xff\xff\x7f')

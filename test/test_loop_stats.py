@@ -1,19 +1,27 @@
-"""The simulator's loop bookkeeping (σ paired with its state by the stamp in its label)
-and the deadline loop that takes σ itself, without ROS."""
+"""The simulator's loop bookkeeping (σ paired with its state by its stamp), its σ intake
+(the gate) and the deadline loop that takes σ itself, without ROS."""
 import threading
 import time
 from collections import deque
 
 import pytest
 
-from soft_arm_sim.core.loop_stats import LoopStats
+from soft_arm_sim.core.loop_stats import RECENT, LoopStats
 from soft_arm_sim.ros.pacing import DeadlineLoop
-from soft_arm_sim.io.topics import answered_stamp, sigma_label
+from soft_arm_sim.io.cdr import JointStateEncoder
+from soft_arm_sim.io.topics import answered_stamp, sigma_label, sigma_names
 
 MS = 1_000_000
 
 
-def test_sigma_label_round_trip_and_foreign_labels():
+def sigma_bytes(values, stamp_ns: int = 0, names=None) -> bytes:
+    """A ``sigma`` message's CDR bytes (JointState, σ in effort)."""
+    names = sigma_names(len(values)) if names is None else names
+    enc = JointStateEncoder(names, '', (0, 0, len(values)))
+    return enc.encode(*divmod(stamp_ns, 1_000_000_000), (), (), values)
+
+
+def test_old_bags_sigma_label_round_trip_and_foreign_labels():
     assert answered_stamp(sigma_label(12 * MS)) == 12 * MS
     for label in ('sigma', '', 'sigma@', 'sigma@-3', 'sigma@1.5', 'tick@5', 'sigma@x'):
         assert answered_stamp(label) is None
@@ -22,15 +30,15 @@ def test_sigma_label_round_trip_and_foreign_labels():
 def test_pairing_by_stamp_in_time_late_extra_unpaired():
     st = LoopStats()
     st.published(0, 10.000)
-    assert st.pair(sigma_label(0), 10.0004)                  # σ_0 in time
+    assert st.pair(0, 10.0004)                               # σ_0 in time
     st.published(1 * MS, 10.001)
     st.published(2 * MS, 10.002)                             # σ_1 missed its period
-    assert not st.pair(sigma_label(1 * MS), 10.0023)         # late: answers state 1
-    assert st.pair(sigma_label(2 * MS), 10.0026)             # σ_2 still in time
-    assert not st.pair(sigma_label(2 * MS), 10.0027)         # a second σ_2: extra
-    assert not st.pair('sigma', 10.0028)                     # no stamp: unpaired
+    assert not st.pair(1 * MS, 10.0023)                      # late: answers state 1
+    assert st.pair(2 * MS, 10.0026)                          # σ_2 still in time
+    assert not st.pair(2 * MS, 10.0027)                      # a second σ_2: extra
+    assert not st.pair(None, 10.0028)                        # of no state: unpaired
     assert not st.pair(None, 10.0028)
-    assert not st.pair(sigma_label(7 * MS), 10.0029)         # a state never published
+    assert not st.pair(7 * MS, 10.0029)                      # a state never published
     fig = st.figures()
     assert (fig['states_answered_in_time'], fig['sigma_late'], fig['sigma_extra'],
             fig['sigma_unpaired']) == (2, 1, 1, 3)
@@ -43,7 +51,7 @@ def test_a_lost_sigma_shifts_nothing():
     for k in range(100):
         st.published(k * MS, k * 1e-3)
         if k != 3:                                           # σ_3 never arrives
-            assert st.pair(sigma_label(k * MS), k * 1e-3 + 5e-4)
+            assert st.pair(k * MS, k * 1e-3 + 5e-4)
     assert st.figures()['states_answered_in_time'] == 99
 
 
@@ -133,17 +141,41 @@ def test_pm_qos_request_is_held_until_closed():
     assert current() > 7, 'request not released'
 
 
-def test_sigma_gate_controller_only_refuses_unlabelled_sigma_from_the_start():
+def test_stamp_zero_answers_state_zero_only_while_it_may_be_answered():
+    real, lock = LoopStats(), LoopStats(1)
+    for st in (real, lock):
+        assert not st.answers_state(0)                       # nothing published: by hand
+        st.published(0, 1.0)
+        assert st.answers_state(0) and st.answers_state(5 * MS)
+        st.published(1 * MS, 1.001)
+    assert real.answers_state(0) and not lock.answers_state(0)   # a late σ_0 is paired
+    for k in range(2, RECENT + 1):
+        real.published(k * MS, 1.0 + k * 1e-3)
+    assert not real.answers_state(0) and real.answers_state(MS)   # past the window
+
+
+def test_sigma_gate_decodes_checks_and_refuses_a_hand_sigma_beside_a_controller():
     import numpy as np
     from soft_arm_sim.core.sigma_gate import SigmaGate
+    of_state = lambda ns: ns > 0                              # noqa: E731 - state 0 is past
     anyone = SigmaGate(2, 1e-3, 0.1, 1e4)
-    assert anyone.check(np.ones(2), None, 0.0) is None              # by hand, no controller
-    assert anyone.check(np.ones(2), sigma_label(0), 0.01) is None
-    assert anyone.check(np.ones(2), None, 0.02)[0] == 'sigma_dropped_unlabelled'
+    sigma, stamp, bad = anyone.check(sigma_bytes([0.5, -0.25], 3 * MS), 0.0, of_state)
+    assert bad is None and stamp == 3 * MS and sigma.tolist() == [0.5, -0.25]
+    reasons = [anyone.check(raw, 0.0, of_state)[2][0] for raw in (
+        sigma_bytes([1.0, 2.0, 3.0], MS), sigma_bytes([np.nan, 0.0], MS),
+        sigma_bytes([1.0, 2.0], MS, names=['a', 'b']), b'\x00\x01\x00\x00\xff')]
+    assert reasons == ['sigma_dropped_wrong_length', 'sigma_dropped_nonfinite',
+                       'sigma_dropped_names', 'sigma_dropped_malformed']
+    fresh = SigmaGate(2, 1e-3, 0.1, 1e4)
+    assert fresh.check(sigma_bytes([1.0, 1.0]), 0.0, of_state)[1:] == (None, None)  # by hand
+    assert fresh.check(sigma_bytes([1.0, 1.0], MS), 0.01, of_state)[2] is None       # controller
+    assert fresh.check(sigma_bytes([1.0, 1.0]), 0.02, of_state)[2][0] == 'sigma_dropped_unlabelled'
+    assert fresh.check(sigma_bytes([1.0, 1.0]), 0.2, of_state)[2] is None    # controller gone
     stack = SigmaGate(2, 1e-3, 0.1, 1e4, controller_only=True)
-    assert stack.check(np.ones(2), None, 0.0)[0] == 'sigma_dropped_unlabelled'   # before any
-    assert stack.check(np.ones(2), sigma_label(0), 0.01) is None
-    assert stack.check(np.ones(2), None, 10.0)[0] == 'sigma_dropped_unlabelled'  # and after
+    for now in (0.0, 10.0):                                   # before any σ of a state, after
+        assert stack.check(sigma_bytes([1.0, 1.0]), now, of_state)[2][0] == \
+            'sigma_dropped_unlabelled'
+    assert stack.check(sigma_bytes([1.0, 1.0]), 0.0, lambda ns: True)[1:] == (0, None)  # σ_0
 
 
 def test_lateness_follows_the_floor_of_wall_minus_stamp():

@@ -15,11 +15,12 @@ from geometry_msgs.msg import PointStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from soft_arm_sim.io import topics
+from soft_arm_sim.core.loop_stats import RECENT
 from soft_arm_sim.core.params import experiment_files
 from soft_arm_sim.ros.node import after_discovery
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
@@ -88,8 +89,13 @@ def harness(ros_domain):
     h.close()
 
 
-def sigma_msg(values) -> Float64MultiArray:
-    return Float64MultiArray(data=[float(v) for v in values])
+def sigma_msg(values, stamp_ns: int = 0, names=None) -> JointState:
+    """σ as the contract has it (JointState, σ in effort); stamp 0: a σ of no state, by
+    hand; ``names`` default: the synergy names for len(values)."""
+    msg = JointState(name=topics.sigma_names(len(values)) if names is None else names,
+                     effort=[float(v) for v in values])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    return msg
 
 
 def state_msg(names, q, v, t_ns: int) -> JointState:
@@ -132,7 +138,7 @@ def test_after_discovery_waits_for_the_named_subscriber_and_gives_up(harness):
 def lockstep_sim(harness, **params):
     sim = harness.add(SimulatorNode, lockstep=True, marker_rate_hz=0.0, **params)
     states = harness.collect(JointState, topics.JOINT_STATES)
-    pub = harness.publisher(Float64MultiArray, topics.SIGMA)
+    pub = harness.publisher(JointState, topics.SIGMA)
     harness.wait_matched(pub)
     assert harness.spin_until(lambda: states)
     return sim, states, pub
@@ -143,12 +149,16 @@ def test_simulator_drops_bad_sigma(harness):
     pub.publish(sigma_msg([1.0, 2.0, 3.0]))               # k = 2 expected
     pub.publish(sigma_msg([math.nan, 0.0]))
     pub.publish(sigma_msg([0.0, math.inf]))
-    harness.spin_until(lambda: sim.dropped['sigma_dropped_nonfinite'] >= 2, 2.0)
+    pub.publish(sigma_msg([0.01, 0.02], names=['sigma_1', 'sigma_0']))    # not σ's order
+    pub.publish(sigma_msg([0.01, 0.02], names=[]))
+    pub.publish(b'\x00\x01\x00\x00' + b'\x00' * 12 + b'\xff\xff\xff\x7f')  # not a JointState
+    harness.spin_until(lambda: sim.dropped['sigma_dropped_malformed'] >= 1, 2.0)
     assert len(states) == 1                                  # nothing applied: no new state
     pub.publish(sigma_msg([0.01, -0.02]))
     assert harness.spin_until(lambda: len(states) == 2)
     vals = sim.values()
     assert vals['sigma_dropped_wrong_length'] == 1 and vals['sigma_dropped_nonfinite'] == 2
+    assert vals['sigma_dropped_names'] == 2 and vals['sigma_dropped_malformed'] == 1
     assert vals['sigma_received'] == 1
     effort = np.array(states[1][1].effort)
     np.testing.assert_allclose(effort, sim.synergy.S @ [0.01, -0.02], rtol=1e-15)
@@ -227,9 +237,9 @@ def test_watchdog_zeroes_effort(harness):
     sim = harness.add(SimulatorNode, command_timeout_s=timeout, marker_rate_hz=0.0,
                       wait_for_subscribers=1)
     states = harness.collect(JointState, topics.JOINT_STATES)
-    pub = harness.publisher(Float64MultiArray, topics.SIGMA)
+    pub = harness.publisher(JointState, topics.SIGMA)
     harness.wait_matched(pub)
-    assert harness.spin_until(lambda: states)
+    assert harness.spin_until(lambda: len(states) > RECENT)  # σ stamped 0: of no state now
     for _ in range(10):                                      # a few σ by hand, then stop
         pub.publish(sigma_msg([0.02, 0.02]))
         harness.spin_for(0.01)
@@ -243,25 +253,23 @@ def test_watchdog_zeroes_effort(harness):
     assert zero.size and np.all(effort[zero[0]:] == 0)       # … then zero for good
     # the first zero-effort state follows the last σ by about the timeout (wall)
     assert arrival[zero[0]] - t_last < timeout + 0.2
-    vals = sim.values()                      # σ without a stamp label: applied, unpaired
+    vals = sim.values()                      # σ stamped 0 (of no state): applied, unpaired
     assert vals['sigma_unpaired'] == 10 and vals['states_answered_in_time'] == 0
 
 
 def test_real_time_sigma_pairs_by_stamp_and_integrates_its_own_period(harness):
-    """A probe answers every state at once with a σ labelled with the state's stamp and
+    """A probe answers every state at once with a σ stamped with the state's stamp and
     encoding its k; the effort of state k+1 (τ held over period k) must come from σ_k
     whenever σ_k was in time, and never from a σ of a later state."""
     sim = harness.add(SimulatorNode, marker_rate_hz=0.0, wait_for_subscribers=1,
                       max_steps=300)
-    pub = harness.publisher(Float64MultiArray, topics.SIGMA)
+    pub = harness.publisher(JointState, topics.SIGMA)
     states = []
 
     def answer(msg):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         k = round(ns / 1e6)
-        out = sigma_msg([1e-6 * k, -1e-6 * k])
-        out.layout.dim = [MultiArrayDimension(label=topics.sigma_label(ns), size=2, stride=2)]
-        pub.publish(out)
+        pub.publish(sigma_msg([1e-6 * k, -1e-6 * k], ns))
         states.append((k, np.array(msg.effort)))
     harness.probe.create_subscription(JointState, topics.JOINT_STATES, answer, STATE_QOS)
     harness.wait_matched(pub)

@@ -3,7 +3,7 @@
 A shell around :class:`~soft_arm_control.core.control_loop.ControllerLoop` (validation,
 ordering, target sync, the law under the safety supervisor, the identification — the route
 the offline runner takes too): each ``joint_states`` message and each target vector is
-handed to it once; what it answers goes out as ``sigma`` (labelled with the state's stamp)
+handed to it once; what it answers goes out as ``sigma`` (stamped with the state's stamp)
 and ``controller/tick`` rows; what it refuses is counted and warned about (throttled).
 ``sync_target: true`` (lockstep): a state waits until its target is settled. Live
 parameters: gains, singularity, reach, limits and the target rule; the model, synergy,
@@ -36,7 +36,7 @@ from soft_arm_control.core.control_loop import LOOP_PARAMS, ControllerLoop
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS
-from soft_arm_control.ros.messages import sigma_msg, tick_msg, tick_row
+from soft_arm_control.ros.messages import SigmaEncoder, tick_msg, tick_row
 
 NODE_PARAMS = [
     Param('sync_target', False, 'answer a state only once its target is settled (a '
@@ -82,10 +82,10 @@ class ControllerNode(SoftArmNode):
         self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync_target'] else ())
         self.compute_ms = np.zeros(10000)                   # ring of the latest law times
         self.max_compute_ms, self.last_cond, self.last_state_wall = 0.0, float('nan'), None
-        self._sigma: Float64MultiArray | None = None        # refilled for every σ
+        self._sigma = SigmaEncoder(self.arm.m)              # refilled for every σ
         self.tick_rows: list[list[float]] = []
 
-        self.pub_sigma = self.create_publisher(Float64MultiArray, topics.SIGMA, STATE_QOS)
+        self.pub_sigma = self.create_publisher(JointState, topics.SIGMA, STATE_QOS)
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_nodes'], lambda:
@@ -154,8 +154,7 @@ class ControllerNode(SoftArmNode):
     def emit(self, answer) -> None:
         """Publish the σ of one answered state; its tick row and statistics after it."""
         cmd = answer.command
-        self._sigma = sigma_msg(cmd.sigma, answer.stamp, self._sigma)
-        self.pub_sigma.publish(self._sigma)
+        self.pub_sigma.publish(self._sigma.encode(cmd.sigma, answer.stamp))
         self.tick_rows.append(tick_row(answer.stamp, cmd, answer.xd, answer.compute_s))
         if len(self.tick_rows) >= self.tick_batch:
             self.flush_ticks()

@@ -1,24 +1,47 @@
-"""The controller's outgoing messages: σ with the stamp of the state it answers, and
-``controller/tick`` rows (rclpy message types only)."""
+"""The controller's outgoing messages: σ stamped with the state it answers, and
+``controller/tick`` rows (rclpy message types only).
+
+σ goes out as the CDR bytes of its sensor_msgs/JointState (:class:`SigmaEncoder`, written
+in place: no message object per state, as the simulator's ``joint_states``);
+:func:`sigma_msg` builds the same message as an object (by hand, tools, tests).
+"""
 from __future__ import annotations
 
 import numpy as np
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from soft_arm_sim.io import topics
+from soft_arm_sim.io.cdr import JointStateEncoder
 from soft_arm_sim.ros.qos import as_array
 
 
-def sigma_msg(sigma: np.ndarray, stamp_ns: int,
-              msg: Float64MultiArray | None = None) -> Float64MultiArray:
-    """``sigma`` answering the state stamped ``stamp_ns`` (one dim labelled
-    :func:`~soft_arm_sim.io.topics.sigma_label`); ``msg`` (a previous one) is refilled."""
-    if msg is None or len(msg.data) != sigma.size:
-        msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(size=sigma.size, stride=sigma.size)]
-    msg.layout.dim[0].label = topics.sigma_label(stamp_ns)
-    msg.data = as_array(sigma)
+def sigma_msg(sigma: np.ndarray, stamp_ns: int, msg: JointState | None = None) -> JointState:
+    """``sigma`` answering the state stamped ``stamp_ns``: sensor_msgs/JointState with
+    ``header.stamp`` = that stamp, ``frame_id`` '', ``name`` =
+    :func:`~soft_arm_sim.io.topics.sigma_names`, ``effort`` = σ (N·m or N), no position or
+    velocity; ``msg`` (a previous one of the same k) is refilled in place (stamp, effort)."""
+    if msg is None or len(msg.name) != sigma.size:
+        msg = JointState(name=topics.sigma_names(sigma.size))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    msg.effort = as_array(sigma)
     return msg
+
+
+class SigmaEncoder:
+    """The bytes of :func:`sigma_msg` (what rclpy serialises, padding zeroed), k σ values;
+    one buffer refilled in place per σ (``Publisher.publish`` takes bytes)."""
+
+    def __init__(self, k: int):
+        self.k = k
+        self._enc = JointStateEncoder(topics.sigma_names(k), '', (0, 0, k))
+
+    def encode(self, sigma: np.ndarray, stamp_ns: int) -> bytes:
+        """``sigma`` (k values, N·m or N) answering the state stamped ``stamp_ns``."""
+        if len(sigma) != self.k:
+            raise ValueError(f'σ has {len(sigma)} values, this encoder k = {self.k}')
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        return self._enc.encode(sec, nsec, (), (), sigma)
 
 
 def tick_msg(rows: list[list[float]]) -> Float64MultiArray:

@@ -1,7 +1,7 @@
 """Which σ answered which state, and when: the simulator's loop bookkeeping (no rclpy).
 
-The controller labels σ with the stamp of the state it answers
-(:func:`~soft_arm_sim.io.topics.sigma_label`), so a σ is paired with its state exactly: a
+The controller stamps σ with the stamp of the state it answers (``header.stamp`` of
+``sigma``), so a σ is paired with its state exactly: a
 late σ (one for an earlier state) or a lost one shifts nothing. A state is *answered in
 time* when its σ is in before the state's period is over — before the simulator starts
 the next state. Latency is from the state's publication to its σ's arrival (steady
@@ -14,8 +14,6 @@ from collections import deque
 
 import numpy as np
 
-from soft_arm_sim.io import topics
-
 KEEP = 20000          # latencies and lateness kept for the figures (20 s at 1 kHz)
 RECENT = 64           # publication times kept for pairing late σ
 
@@ -23,7 +21,8 @@ RECENT = 64           # publication times kept for pairing late σ
 class LoopStats:
     """Publication times of the recent states, the σ that answered them, the counts."""
 
-    def __init__(self):
+    def __init__(self, recent: int = RECENT):
+        self.recent = recent             # states a σ may still answer (lockstep: 1)
         self.answered = True             # the latest state has its σ
         self.pub_wall = 0.0              # steady time the latest state was published, s
         self.latest_stamp = -1           # its stamp, ns
@@ -39,10 +38,17 @@ class LoopStats:
         self.answered = False
         self.pub_wall, self.latest_stamp = wall, stamp_ns
         self.published_at[stamp_ns] = wall
-        if len(self.published_at) > RECENT:
+        if len(self.published_at) > self.recent:
             del self.published_at[next(iter(self.published_at))]
         if lateness is not None:
             self.lateness.append(lateness)
+
+    def answers_state(self, stamp_ns: int) -> bool:
+        """True if a σ stamped ``stamp_ns`` answers a state: any stamp > 0, and 0 while
+        state 0 is one of the ``recent`` states (real time: the first :data:`RECENT`, so a
+        late σ of state 0 is paired; lockstep: the current one); a σ stamped 0 after that
+        is a σ of no state (by hand: the stamp a hand-written message gets)."""
+        return stamp_ns > 0 or stamp_ns in self.published_at
 
     def first_after_publication(self, now: float) -> bool:
         """Lockstep: a σ at ``now``; True if it is the first since the latest state went
@@ -55,11 +61,10 @@ class LoopStats:
         self.count['states_answered_in_time'] += 1
         return True
 
-    def pair(self, label: str | None, now: float) -> bool:
-        """Real time: a σ labelled ``label`` at ``now``; True if it answers the latest state
-        (in time). A σ of an earlier state counts as late, a second one as extra, one with
-        no known stamp as unpaired."""
-        stamp = topics.answered_stamp(label) if label is not None else None
+    def pair(self, stamp: int | None, now: float) -> bool:
+        """Real time: a σ answering the state stamped ``stamp`` (ns; None: of no state) at
+        ``now``; True if it answers the latest state (in time). A σ of an earlier state
+        counts as late, a second one as extra, one with no known stamp as unpaired."""
         published = self.published_at.get(stamp) if stamp is not None else None
         if published is None:
             self.count['sigma_unpaired'] += 1

@@ -51,8 +51,11 @@ class _Cursor:
         return self.o - n, n - 1
 
     def doubles(self, n: int | None = None) -> tuple[int, int]:
+        """(offset, count) of a float64 block (a sequence: its u32 count first); an empty
+        sequence is not aligned (rclpy and rosbags write no padding for it)."""
         n = self.u32() if n is None else n
-        self.align(8)
+        if n:
+            self.align(8)
         self.o += 8 * n
         return self.o - 8 * n, n
 
@@ -248,12 +251,14 @@ def _cdr_string(out: bytearray, text: str) -> None:
 
 
 class JointStateEncoder:
-    """Serialized JointStates of one layout (joint names, frame, n joints): encoded once,
-    then :meth:`encode` writes the stamp and the position / velocity / effort blocks in
-    place — what rclpy would serialize, without building a message per state (the
-    simulator publishes these bytes; ``test_analyze`` checks them against rclpy)."""
+    """Serialized JointStates of one layout (joint names, frame, the lengths of position,
+    velocity and effort: n each unless ``counts`` says otherwise): encoded once, then
+    :meth:`encode` writes the stamp and the float64 blocks in place — what rclpy would
+    serialize, without building a message per state (the simulator publishes these bytes,
+    the controller its σ: ``counts`` (0, 0, k); ``test_analyze`` and ``test_control_nodes``
+    check them against rclpy)."""
 
-    def __init__(self, names: list[str], frame_id: str):
+    def __init__(self, names: list[str], frame_id: str, counts: tuple | None = None):
         n = len(names)
         out = bytearray(b'\0\1\0\0' + bytes(8))            # CDR little endian, stamp
         _cdr_string(out, frame_id)
@@ -261,18 +266,20 @@ class JointStateEncoder:
         for name in names:
             _cdr_string(out, name)
         self.blocks = []
-        for _ in range(3):                                    # position, velocity, effort
-            out.extend(b'\0' * (-(len(out) - 4) % 4) + struct.pack('<I', n))
-            out.extend(b'\0' * (-(len(out) - 4) % 8))
-            self.blocks.append(len(out))
-            out.extend(bytes(8 * n))
+        for c in counts or (n, n, n):                          # position, velocity, effort
+            out.extend(b'\0' * (-(len(out) - 4) % 4) + struct.pack('<I', c))
+            if c:
+                out.extend(b'\0' * (-(len(out) - 4) % 8))
+            self.blocks.append((len(out), 8 * c))
+            out.extend(bytes(8 * c))
         self.n, self.buf = n, out
 
     def encode(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
-        """The message's bytes (float64 vectors of n values; stamp sec / nanosec)."""
-        buf, n = self.buf, self.n
+        """The message's bytes (float64 vectors of the layout's lengths; stamp sec /
+        nanosec)."""
+        buf = self.buf
         struct.pack_into('<iI', buf, 4, sec, nanosec)
-        for off, vec in zip(self.blocks, (position, velocity, effort)):
-            buf[off:off + 8 * n] = np.ascontiguousarray(vec, '<f8').tobytes()
+        for (off, size), vec in zip(self.blocks, (position, velocity, effort)):
+            if size:
+                buf[off:off + size] = np.ascontiguousarray(vec, '<f8').tobytes()
         return bytes(buf)
-

@@ -19,12 +19,13 @@ _TYPE = topics.TYPES[topics.JOINT_STATES]
 
 class JointStateDecoder:
     """``decode(raw) -> (names, position, velocity, stamp_ns, effort)``; ValueError if
-    undecodable (``effort`` may be empty)."""
+    undecodable (any block may be empty); ``topic`` names the stream in the error."""
 
     MAX_LAYOUTS = 16
 
-    def __init__(self):
+    def __init__(self, topic: str = topics.JOINT_STATES):
         self._layouts: dict[int, dict] = {}
+        self.topic = topic
 
     def decode(self, raw: bytes):
         lay = self._layouts.get(len(raw))
@@ -32,7 +33,7 @@ class JointStateDecoder:
             try:
                 lay = self._parse(raw)
             except (ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
-                raise ValueError(f'undecodable joint_states ({exc})') from None
+                raise ValueError(f'undecodable {self.topic} ({exc})') from None
         (po, pn), (vo, vn), (eo, en) = lay['position'], lay['velocity'], lay['effort']
         sec, nsec = struct.unpack_from('<iI', raw, 4)
         return (lay['names'], np.frombuffer(raw, '<f8', pn, po).copy(),

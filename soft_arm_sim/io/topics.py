@@ -13,7 +13,7 @@ t_k = k × control period, exactly (from integer step counts).
 | ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
-| ``sigma`` | std_msgs/Float64MultiArray, length k, one dim labelled ``sigma@<stamp ns of the state it answers>`` (:func:`sigma_label`; a plain ``sigma`` or no dim: a σ of no state, applied all the same) | one per state | controller → simulator |
+| ``sigma`` | sensor_msgs/JointState: ``header.stamp`` = the stamp of the state it answers, ``frame_id`` '', ``name`` = :func:`sigma_names` (``sigma_0`` … ``sigma_{k-1}``), ``effort`` = σ (N·m or N, k values), position and velocity empty (ignored). Stamp 0 after state 0: a σ of no state (by hand), see :func:`~soft_arm_sim.core.sigma_gate.SigmaGate`. Old bags: :data:`SIGMA_LEGACY_TYPE` | one per state | controller → simulator |
 | ``controller/tick`` | std_msgs/Float64MultiArray, rows × fields (dims ``tick``, ``field``): one row per σ, :data:`TICK_FIELDS`, the target used (m values), then σ (k values) | a batch per ``tick_batch`` σ | controller → recorder |
 | ``/diagnostics`` | diagnostic_msgs/DiagnosticArray, cumulative counters (see the nodes) | 1 Hz | simulator, controller |
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
@@ -50,7 +50,7 @@ TYPES = {
     TARGET: 'geometry_msgs/msg/PointStamped',
     TARGET_VELOCITY: 'geometry_msgs/msg/Vector3Stamped',
     TARGET_ACCELERATION: 'geometry_msgs/msg/Vector3Stamped',
-    SIGMA: 'std_msgs/msg/Float64MultiArray',
+    SIGMA: 'sensor_msgs/msg/JointState',
     TICK: 'std_msgs/msg/Float64MultiArray',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
     ROBOT_DESCRIPTION: 'std_msgs/msg/String',
@@ -86,17 +86,30 @@ def s_to_stamp(t: float) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
-SIGMA_LABEL = 'sigma'
+SIGMA_NAME = 'sigma'
+
+
+def sigma_names(k: int) -> list[str]:
+    """The ``name`` of a ``sigma`` message: one per synergy, ``sigma_0`` … ``sigma_{k-1}``
+    (σ_i is the i-th column of S, eq. (20))."""
+    return [f'{SIGMA_NAME}_{i}' for i in range(k)]
+
+
+# Bags recorded before σ was a JointState (2026-12-18) carry it as this type, its one dim
+# labelled ``sigma@<stamp ns of the state it answers>`` (or another label, or no dim: a σ of
+# no state). Only the analysis of such bags (and the tests that write one) uses these.
+SIGMA_LEGACY_TYPE = 'std_msgs/msg/Float64MultiArray'
+SIGMA_LABEL = SIGMA_NAME
 
 
 def sigma_label(stamp_ns: int) -> str:
-    """The label of σ's dimension: ``sigma@<ns>``, the stamp of the state σ answers, so the
-    simulator pairs σ with its state exactly (a lost or late σ shifts nothing)."""
+    """Old bags: the label of σ's dimension, ``sigma@<ns>`` (the state σ answers)."""
     return f'{SIGMA_LABEL}@{stamp_ns}'
 
 
 def answered_stamp(label: str) -> int | None:
-    """The state stamp (ns) in a σ dimension label from :func:`sigma_label`, else None."""
+    """Old bags: the state stamp (ns) in a σ dimension label from :func:`sigma_label`, else
+    None."""
     head, sep, tail = label.partition('@')
     if head != SIGMA_LABEL or not sep or not tail.isdigit():
         return None

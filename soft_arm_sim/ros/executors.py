@@ -44,11 +44,12 @@ class OwnSubscription:
     the loop thread holds while it integrates and publishes (measured: 4–5 % of states
     late by a few tens of µs). The subscription is taken out of the node's list (rclpy
     keeps no other record of it), so every executor, the EventsExecutor included, skips
-    it; :meth:`destroy` (call before the node is destroyed) releases it."""
+    it; :meth:`destroy` (call before the node is destroyed) releases it. ``raw``: take the
+    CDR ``bytes`` (the simulator decodes σ itself)."""
 
-    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile):
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile, raw: bool = False):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-        self.sub = node.create_subscription(msg_type, topic, lambda _m: None, qos)
+        self.sub = node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
         node._subscriptions.remove(self.sub)        # noqa: SLF001 - no executor serves it
         self._node = node
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)

@@ -16,11 +16,11 @@ import sys
 import time
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from soft_arm_sim.core.integrator import Divergence
-from soft_arm_sim.core.loop_stats import LoopStats
+from soft_arm_sim.core.loop_stats import RECENT, LoopStats
 from soft_arm_sim.core.params import Param
 from soft_arm_sim.core.sigma_gate import SIGMA_REASONS, SigmaGate
 from soft_arm_sim.core.sim_loop import PLANT_LOOP_PARAMS, plant_loop
@@ -40,8 +40,8 @@ NODE_PARAMS = [
     Param('pacing', 'thread', 'real-time pacing: a dedicated thread or an executor timer',
           choices=('thread', 'timer')),
     *SimOutputs.PARAMS,
-    Param('sigma_source', 'any', "any: labelled σ, or unlabelled (by hand) while no controller "
-          "publishes; controller: labelled σ only (the stack's)", choices=('any', 'controller')),
+    Param('sigma_source', 'any', "any: a state's σ, or one stamped 0 (by hand) while no controller"
+          " publishes; controller: a state's σ only (the stack's)", choices=('any', 'controller')),
     Param('sigma_limit', 1e4, '|σ_i| clipped to this, N or N·m (counted); 0: none', lo=0.0,
           dynamic=True),
 ]
@@ -62,7 +62,7 @@ class SimulatorNode(SoftArmNode):
         self.started, self.diverged, self.diverge_message = False, False, ''
         self.gate = SigmaGate(self.arm.m, self.period, p['command_timeout_s'], p['sigma_limit'],
                               p['sigma_source'] == 'controller')
-        self.stats = LoopStats()         # which σ answered which state, latencies
+        self.stats = LoopStats(1 if self.lockstep else RECENT)   # which σ answered which state
         self.count = {'states_published': 0, 'sigma_received': 0, 'watchdog_events': 0,
                       'states_republished': 0, 'resyncs': 0}
         self.dropped = Dropped(self)
@@ -78,14 +78,14 @@ class SimulatorNode(SoftArmNode):
         self.own_sigma = self.deadline_loop = None
         if not self.lockstep and p['pacing'] == 'thread':
             # the loop thread takes σ itself and publishes /diagnostics: nothing else runs it
-            self.own_sigma = OwnSubscription(self, Float64MultiArray, topics.SIGMA, STATE_QOS)
+            self.own_sigma = OwnSubscription(self, JointState, topics.SIGMA, STATE_QOS, raw=True)
             sys.setswitchinterval(min(sys.getswitchinterval(), self.period / 5))
             self.deadline_loop = DeadlineLoop(self.period, self.realtime_tick, self.own_sigma,
                                               self.on_sigma, self.on_resync,
                                               name='simulator_loop', alive=self.context.ok)
             self.deadline_loop.start()
         else:
-            self.create_subscription(Float64MultiArray, topics.SIGMA, self.on_sigma, STATE_QOS)
+            self.create_subscription(JointState, topics.SIGMA, self.on_sigma, STATE_QOS, raw=True)
             self.create_timer(self.diag_every, self.publish_diagnostics, clock=clock)
             if self.lockstep:
                 self.create_timer(0.005, self.lockstep_tick, clock=clock)
@@ -134,17 +134,15 @@ class SimulatorNode(SoftArmNode):
             self.deadline_loop.stop()
         self.finish(code)
 
-    def on_sigma(self, msg: Float64MultiArray) -> None:
-        data, now = np.asarray(msg.data, dtype=float), time.monotonic()
-        label = msg.layout.dim[0].label if msg.layout.dim else None
-        bad = self.gate.check(data, label, now)
+    def on_sigma(self, raw: bytes) -> None:
+        now = time.monotonic()                   # stamp None: a σ of no state (by hand)
+        data, stamp, bad = self.gate.check(raw, now, self.stats.answers_state)
         if bad is not None or self.exit_code is not None:
             if bad is not None:
                 self.dropped.drop(*bad)
             return
         self.count['sigma_received'] += 1
         if self.lockstep:
-            stamp = topics.answered_stamp(label or '')
             if stamp is not None and stamp != self.loop.stamp_ns():
                 self.dropped.drop('sigma_dropped_other_state', f'σ answers state {stamp} ns, '
                                   f'not the current {self.loop.stamp_ns()} ns')
@@ -152,8 +150,8 @@ class SimulatorNode(SoftArmNode):
             first = self.stats.first_after_publication(now)
             if not first:
                 return                           # a second σ for one state: ignored
-        else:                                    # paired by the stamp in its label
-            first = self.stats.pair(label, now)
+        else:                                    # paired by its stamp
+            first = self.stats.pair(stamp, now)
         sigma, clipped = self.gate.clip(data)
         if clipped:
             self.dropped.drop('sigma_clipped', f'|σ| = {np.max(np.abs(data)):.3g} clipped to '
