@@ -60,7 +60,7 @@ def test_bulk_decoder_matches_rosbags(bag):
         got = decode_many(raws, msgtype)
         for i in (0, 1, 777, len(raws) - 1):
             msg = bagio.deserialize(raws[i], msgtype)
-            if topic == T.JOINT_STATES:
+            if msgtype == T.TYPES[T.JOINT_STATES]:                # joint_states, sigma
                 assert got['layout']['names'] == list(msg.name)
                 for f in ('position', 'velocity', 'effort'):
                     np.testing.assert_array_equal(got[f][i], getattr(msg, f))
@@ -121,8 +121,8 @@ def test_joint_state_encoder_bytes_deserialize_to_the_message():
         assert no_effort[4].size == 0 and np.array_equal(no_effort[1], q)
 
 
-def test_sigma_with_stamp_labels_decodes_in_bulk():
-    ts, ty = bagio.typestore().types, T.TYPES[T.SIGMA]
+def test_old_bags_sigma_with_stamp_labels_decodes_in_bulk():
+    ts, ty = bagio.typestore().types, T.SIGMA_LEGACY_TYPE
     Dim, Layout = ts['std_msgs/msg/MultiArrayDimension'], ts['std_msgs/msg/MultiArrayLayout']
     stamps = [0, 5, 995 * 10**6, 10**9, 10**10 + 7]          # labels of 7 … 17 characters
     raws = [bagio.serialize(ts[ty](layout=Layout(dim=[Dim(label=T.sigma_label(s), size=2,
@@ -161,6 +161,29 @@ def test_bag_metrics_equal_offline_metrics(offline, bag):
     assert loop['missed_cycles'] == 0 and loop['states_answered'] == 2000
     assert loop['watchdog_events'] == 0 and loop['dropped_inputs_total'] == 0
     assert met['experiment'] == 'planar_circle'
+
+
+def test_old_bags_float64multiarray_sigma_give_the_same_run(offline, bag, tmp_path):
+    """A bag recorded before σ was a JointState (Float64MultiArray labelled sigma@<ns>)
+    gives the run, the loop figures and the bag summary of the new bag; unlabelled σ (no
+    stamp: matched to the tick rows by value) the same σ log times."""
+    from soft_arm_control.analysis import bag_info
+    old = analyze.runlog_to_bag(offline, tmp_path / 'old', segment_s=0.5, legacy_sigma=True)
+    assert raw_topics(old)[T.SIGMA]['type'] == T.SIGMA_LEGACY_TYPE
+    assert raw_topics(bag)[T.SIGMA]['type'] == T.TYPES[T.SIGMA] != T.SIGMA_LEGACY_TYPE
+    (log, met), (new_log, new_met) = analyze.analyze_bag(old), analyze.analyze_bag(bag)
+    np.testing.assert_array_equal(log.sigma, new_log.sigma)
+    assert met['loop'] == new_met['loop'] and met['loop']['skipped_total'] == 0
+    assert met['loop']['missed_cycles'] == 0 and met['loop']['lost']['sigma_not_recorded'] == 0
+    assert bag_info.summary(old)['topics'][T.SIGMA]['last_stamp_s'] == \
+        pytest.approx(1.999, abs=1e-12)                                   # from the label
+    data = columns(old, offline.params)
+    np.testing.assert_array_equal(data[T.SIGMA]['stamp_ns'], np.round(offline.t * 1e9))
+    data[T.SIGMA]['stamp_ns'][:] = -1                                     # unlabelled
+    log2, loop2 = analyze.bag_to_runlog(old, offline.params, data)
+    np.testing.assert_array_equal(log2.sigma, offline.sigma)
+    assert loop2['latency_median_ms'] == pytest.approx(0.21, abs=1e-6)
+    assert loop2['missed_cycles'] == 0
 
 
 def test_truncated_last_segment_is_skipped(offline, bag, tmp_path):

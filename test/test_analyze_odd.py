@@ -33,22 +33,23 @@ def _rewrite(bag, path, extra=(), drop=lambda topic, i: False):
 
 
 def _odd_messages(log_ns: int) -> list:
-    """Hostile but honest traffic: a target in frame 'world', a σ of 3 values, joint
+    """Hostile but honest traffic: a target in frame 'world', a σ of 3 values, one of
+    other names, joint
     states of another arm (other names; the right names but 3 joints), bytes that do not
     parse, a /diagnostics that is not one."""
     ts = bagio.typestore().types
     hdr = lambda frame: ts['std_msgs/msg/Header'](   # noqa: E731
         stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=5_000_000), frame_id=frame)
     point = ts['geometry_msgs/msg/Point'](0.1, 0.2, 0.0)
-    dim = ts['std_msgs/msg/MultiArrayDimension'](label=T.sigma_label(5_000_000), size=3,
-                                                  stride=3)
-    sigma3 = ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
-        dim=[dim], data_offset=0), data=np.array([1e12, 1.0, 2.0]))
+    sigma = lambda names, v: ts[T.TYPES[T.SIGMA]](   # noqa: E731
+        header=hdr(''), name=names, position=np.zeros(0), velocity=np.zeros(0),
+        effort=np.array(v))
     js = lambda names: ts[T.TYPES[T.JOINT_STATES]](   # noqa: E731
         header=hdr('base'), name=names, position=np.full(len(names), 1e6),
         velocity=np.zeros(len(names)), effort=np.zeros(len(names)))
     msgs = [(T.TARGET, ts[T.TYPES[T.TARGET]](header=hdr('world'), point=point)),
-            (T.SIGMA, sigma3),
+            (T.SIGMA, sigma(T.sigma_names(3), [1e12, 1.0, 2.0])),
+            (T.SIGMA, sigma(['sigma_1', 'sigma_0'], [1e12, 1.0])),    # not the synergies
             (T.JOINT_STATES, js([f'other_{i}' for i in range(20)])),
             (T.JOINT_STATES, js(['joint_0', 'joint_1', 'joint_2']))]
     out = [(topic, log_ns + i, bagio.serialize(msg, T.TYPES[topic]))
@@ -66,11 +67,11 @@ def test_odd_traffic_is_skipped_and_counted(offline, bag, tmp_path):
     np.testing.assert_allclose(log.x, offline.x, atol=1e-12)
     _same_metrics(offline.metrics(), {k: met[k] for k in offline.metrics()})
     skipped = met['loop']['skipped']
-    assert skipped[T.TARGET] == {'frame': 1} and skipped[T.SIGMA] == {'length': 1}
+    assert skipped[T.TARGET] == {'frame': 1} and skipped[T.SIGMA] == {'length': 1, 'names': 1}
     assert skipped[T.JOINT_STATES] == {'joint_names': 2}       # other names; 3 of 20
     assert skipped[T.TIP] == {'unparseable': 1}
     assert skipped[T.DIAGNOSTICS] == {'unparseable': 1}
-    assert met['loop']['skipped_total'] == 6
+    assert met['loop']['skipped_total'] == 7
 
 
 def test_lost_states_and_targets_are_counted(offline, bag, tmp_path):

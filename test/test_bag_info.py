@@ -36,7 +36,7 @@ def test_summary_of_a_recorded_run(bag):
     assert js['type'] == T.TYPES[T.JOINT_STATES] and js['count'] == STATES
     assert js['first_stamp_s'] == 0.0 and js['last_stamp_s'] == pytest.approx(1.999, abs=1e-12)
     assert js['rate_sim_hz'] == pytest.approx(1000.0) and js['rate_hz'] == pytest.approx(1000.0)
-    assert s['topics'][T.SIGMA]['last_stamp_s'] == pytest.approx(1.999, abs=1e-12)  # its label
+    assert s['topics'][T.SIGMA]['last_stamp_s'] == pytest.approx(1.999, abs=1e-12)  # header
     assert s['topics'][T.TICK]['first_stamp_s'] is None                             # no stamp
     assert s['topics'][T.TICK]['count'] == STATES // 10                             # batches
     assert s['duration_s'] == pytest.approx(1.999, abs=1e-12)

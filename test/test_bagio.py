@@ -27,11 +27,15 @@ def joint_state(k: int) -> bytes:
     return bagio.serialize(msg, TYPES[JOINT_STATES])
 
 
-def sigma(k: int) -> bytes:
+def sigma(k: int, stamp_ns: int = 0) -> bytes:
     ts = bagio.typestore()
-    Arr, Layout = ts.types['std_msgs/msg/Float64MultiArray'], ts.types['std_msgs/msg/MultiArrayLayout']
-    return bagio.serialize(Arr(layout=Layout(dim=[], data_offset=0),
-                               data=np.array([k * 0.5, -k * 0.25])), TYPES[SIGMA])
+    JointState, Header, Time = (ts.types[t] for t in (
+        'sensor_msgs/msg/JointState', 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time'))
+    msg = JointState(header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
+                                   frame_id=''), name=['sigma_0', 'sigma_1'],
+                     position=np.zeros(0), velocity=np.zeros(0),
+                     effort=np.array([k * 0.5, -k * 0.25]))
+    return bagio.serialize(msg, TYPES[SIGMA])
 
 
 def write_bag(path, storage):
@@ -196,8 +200,8 @@ def test_recorder_status_in_custom_data(tmp_path):
 
 
 def test_gap_counter_counts_the_holes_of_the_grid():
-    from soft_arm_sim.io.gaps import GapCounter, header_stamp_ns, sigma_stamp_ns
-    from soft_arm_sim.io.topics import sigma_label
+    from soft_arm_sim.io.gaps import GapCounter, header_stamp_ns, sigma_stamp_ns, stamp_of
+    from soft_arm_sim.io.topics import SIGMA_LEGACY_TYPE, sigma_label
     g = GapCounter()
     stamps = [k * 1_000_000 for k in range(1000) if not (100 <= k < 130 or k in (500, 501))]
     for s in stamps + [stamps[-1]]:                        # one repeated at the end
@@ -209,6 +213,11 @@ def test_gap_counter_counts_the_holes_of_the_grid():
     ts = bagio.typestore().types
     dim = ts['std_msgs/msg/MultiArrayDimension'](label=sigma_label(987_654_321), size=2,
                                                   stride=2)
-    raw = bagio.serialize(ts[TYPES[SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
-        dim=[dim], data_offset=0), data=np.zeros(2)), TYPES[SIGMA])
-    assert sigma_stamp_ns(raw) == 987_654_321 and sigma_stamp_ns(sigma(3)) is None
+    old = bagio.serialize(ts[SIGMA_LEGACY_TYPE](layout=ts['std_msgs/msg/MultiArrayLayout'](
+        dim=[dim], data_offset=0), data=np.zeros(2)), SIGMA_LEGACY_TYPE)    # an old bag's σ
+    unlabelled = bagio.serialize(ts[SIGMA_LEGACY_TYPE](layout=ts['std_msgs/msg/MultiArrayLayout'](
+        dim=[], data_offset=0), data=np.zeros(2)), SIGMA_LEGACY_TYPE)
+    assert sigma_stamp_ns(old) == 987_654_321 and sigma_stamp_ns(unlabelled) is None
+    assert stamp_of(SIGMA, SIGMA_LEGACY_TYPE)(old) == 987_654_321
+    assert stamp_of(SIGMA, TYPES[SIGMA])(sigma(3, 987_654_321)) == 987_654_321   # its header
+    assert stamp_of(ROBOT_DESCRIPTION, TYPES[ROBOT_DESCRIPTION]) is None

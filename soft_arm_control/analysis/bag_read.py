@@ -8,8 +8,14 @@ numbers per state, not a Python object per message — whatever the bag's length
 message that does not fit the run is skipped and counted per topic and reason
 (``skipped``): bytes that do not parse, a target / tip in another frame than ``base``
 (or empty), a JointState with other joint names or lengths, a σ of another length than
-k, non-finite numbers, a controller/tick of another row width. The controller rejects
-the same targets and σ, so the analysis sees the run the loop saw.
+k or (a JointState) other names than the synergies', non-finite numbers, a controller/tick
+of another row width. The controller rejects the same targets and the simulator the same
+σ, so the analysis sees the run the loop saw.
+
+σ is read in both forms: sensor_msgs/JointState (σ in ``effort``, the stamp of the state
+it answers in its header) and, in bags recorded before 2026-12-18,
+:data:`~soft_arm_sim.io.topics.SIGMA_LEGACY_TYPE` (that stamp in its label ``sigma@<ns>``;
+−1 for a σ of no state: another label, or none).
 
 Of the joint velocities only the first state's are kept (``velocity0``): the metrics and
 figures need ẋ(0) = J(q₀) q̇₀ only, and a 10-min bag of 20 joints holds 96 MB of them.
@@ -34,6 +40,8 @@ STATE_TOPICS = (T.JOINT_STATES, T.GROUND_TRUTH)      # JointState: measured, tru
 ANALYSED = (T.JOINT_STATES, T.GROUND_TRUTH, T.TIP, T.TARGET, T.TARGET_VELOCITY,
             T.TARGET_ACCELERATION, T.SIGMA, T.TICK, T.DIAGNOSTICS)
 FRAMES = ('', T.BASE_FRAME)
+#: types a topic may also have in older bags
+LEGACY_TYPES = {T.SIGMA: (T.SIGMA_LEGACY_TYPE,)}
 TICK_KEPT = ('stamp_s', 'cond', 'clamped')       # tick columns the analysis keeps (then σ)
 
 
@@ -105,6 +113,10 @@ class BagReader:
         """Why messages of layout ``lay`` do not fit the run (None: they fit)."""
         if lay is None:
             return 'unparseable'
+        if topic == T.SIGMA and 'names' in lay:          # the JointState σ
+            if lay['effort'][1] != self.m:
+                return 'length'
+            return 'names' if lay['names'] != T.sigma_names(self.m) else None
         if topic in STATE_TOPICS:
             if sorted(lay['names']) != sorted(self.names):
                 return 'joint_names'
@@ -130,7 +142,9 @@ class BagReader:
             eff = g['effort'] if g['effort'].shape[1] else np.zeros_like(g['position'])
             return {'stamp_ns': g['stamp_ns'], 'position': g['position'][:, perm],
                     'velocity': g['velocity'][:, perm], 'effort': eff[:, perm]}
-        if topic == T.SIGMA:                  # stamp: of the state it answers (label), or −1
+        if topic == T.SIGMA:                  # stamp: of the state it answers, or −1 (old bags)
+            if 'effort' in g:
+                return {'data': g['effort'], 'stamp_ns': g['stamp_ns']}
             return {'data': g['data'], 'stamp_ns': g['label_stamp_ns']}
         if topic == T.TICK:
             w = self.tick_width
@@ -190,23 +204,23 @@ class BagReader:
 
     def read(self, path) -> dict:
         """{topic: columns} of the topics present (see :class:`Topic`)."""
-        pending: dict[str, tuple[str, list, list]] = {}
+        pending: dict[tuple[str, str], tuple[list, list]] = {}
         for topic, msgtype, log_ns, raw in bagio.iter_raw(path, ANALYSED):
             self.seen[topic] += 1
-            if msgtype != T.TYPES[topic]:
+            if msgtype != T.TYPES[topic] and msgtype not in LEGACY_TYPES.get(topic, ()):
                 self.skipped[topic]['type'] += 1
                 continue
             if topic == T.DIAGNOSTICS:
                 self._diagnostic(raw)
                 continue
-            _, raws, logs = pending.setdefault(topic, (msgtype, [], []))
+            raws, logs = pending.setdefault((topic, msgtype), ([], []))
             raws.append(raw)
             logs.append(log_ns)
             if len(raws) >= CHUNK:
                 self._decode(topic, msgtype, raws, logs)
                 raws.clear()
                 logs.clear()
-        for topic, (msgtype, raws, logs) in pending.items():
+        for (topic, msgtype), (raws, logs) in pending.items():
             if raws:
                 self._decode(topic, msgtype, raws, logs)
         out = {t: d.result() for t, d in self.topics.items() if self.topics[t].cols['log_ns'].n}

@@ -5,6 +5,9 @@
 the stamps and log times of a lockstep run, encoded in bulk from rosbags-serialised
 templates (:func:`~.cdr.fill_template`). Used by the tests and benchmarks of the bag
 analysis (:mod:`.analyze`): a bag of an offline run must give that run's metrics.
+``legacy_sigma``: σ as bags recorded before 2026-12-18 carry it
+(:data:`~soft_arm_sim.io.topics.SIGMA_LEGACY_TYPE`, labelled ``sigma@<ns>``), which the
+analysis still reads.
 """
 from __future__ import annotations
 
@@ -39,7 +42,7 @@ def _tick_batches(rows: np.ndarray) -> list[bytes]:
     return out
 
 
-def _templates(arm: ArmModel) -> dict:
+def _templates(arm: ArmModel, k: int) -> dict:
     """One rosbags-serialised example per written type, and its layout (numbers zero)."""
     ts = bagio.typestore().types
     hdr = ts['std_msgs/msg/Header'](stamp=ts['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
@@ -54,6 +57,9 @@ def _templates(arm: ArmModel) -> dict:
             header=hdr, vector=ts['geometry_msgs/msg/Vector3'](0., 0., 0.)),
     }
     msgs[T.TARGET] = msgs[T.TIP]
+    msgs[T.SIGMA] = ts[T.TYPES[T.SIGMA]](                         # the controller's σ
+        header=ts['std_msgs/msg/Header'](stamp=hdr.stamp, frame_id=''),
+        name=T.sigma_names(k), position=np.zeros(0), velocity=np.zeros(0), effort=np.zeros(k))
 
     out = {}
     for topic, msg in msgs.items():
@@ -64,17 +70,18 @@ def _templates(arm: ArmModel) -> dict:
 
 
 def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1e9,
-                  tip: bool = True, target_every: int = 1) -> Path:
+                  tip: bool = True, target_every: int = 1, legacy_sigma: bool = False) -> Path:
     """Write a RunLog as the bag the ROS stack records (exact topic contract; tests and
     benchmarks). Log times: state k at LOG_EPOCH + t_k, tip +5 µs, its target −50 µs,
     sigma +210 µs; controller/tick in batches of TICK_BATCH rows (the controller's
     default), +220 µs after the batch's last state; segments split every ``segment_s``;
     one final /diagnostics per node; ``tip`` False: no ``tip`` topic (as the stack records
     by default); ``target_every`` k: a target (and its velocity) with every k-th state
-    only (the stack's trajectory samples every 10 ms). Provenance ``config.params`` = the run's params."""
+    only (the stack's trajectory samples every 10 ms); ``legacy_sigma``: σ of the old type
+    (see the module). Provenance ``config.params`` = the run's params."""
     arm = ArmModel(log.params)
     N, m, k = len(log), arm.m, log.sigma.shape[1]
-    tpl = _templates(arm)
+    tpl = _templates(arm, k)
     stamp = np.round(np.asarray(log.t) * 1e9).astype(np.int64)
     effort = np.vstack([np.zeros((1, arm.n)), log.tau[:-1]])
     tick = np.zeros((N, len(T.TICK_FIELDS) + m + k))
@@ -87,13 +94,15 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     topics = (T.JOINT_STATES,) + ((T.TIP,) if tip else ()) + (T.TARGET, T.TARGET_VELOCITY,
                                                              T.SIGMA, T.TICK)
     now = [LOG_EPOCH_NS + int(stamp[0]) - 50_000]
-    with bagio.SegmentedBagWriter(path, storage, segment_s,
-                                  {t: T.TYPES[t] for t in topics + (T.DIAGNOSTICS,)}, meta,
+    types = {t: T.TYPES[t] for t in topics + (T.DIAGNOSTICS,)}
+    if legacy_sigma:
+        types[T.SIGMA] = T.SIGMA_LEGACY_TYPE
+    with bagio.SegmentedBagWriter(path, storage, segment_s, types, meta,
                                   clock=lambda: now[0] * 1e-9) as w:
         for i in range(0, N, BLOCK):                  # a block at a time: bounded memory
             rows = slice(i, min(i + BLOCK, N))
             for log_ns, _, topic, raw in _events(tpl, stamp[rows], log, rows, effort, tick,
-                                                 target_every):
+                                                 target_every, legacy_sigma):
                 if topic not in topics:
                     continue
                 now[0] = log_ns
@@ -104,7 +113,7 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
 
 
 def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick,
-            target_every: int = 1) -> list:
+            target_every: int = 1, legacy_sigma: bool = False) -> list:
     """The messages of the states ``rows`` (a whole number of tick batches but the last),
     (log time, stream, topic, raw) in log-time order; targets with every
     ``target_every``-th state."""
@@ -121,7 +130,9 @@ def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick
         (T.TARGET, ts - 50 * us, fill_template(tpl[T.TARGET], ts, {'xyz': log.xd[tr]})),
         (T.TARGET_VELOCITY, ts - 49 * us,
          fill_template(tpl[T.TARGET_VELOCITY], ts, {'xyz': log.vd[tr]})),
-        (T.SIGMA, stamp + 210 * us, _sigma_messages(stamp, log.sigma[rows])),
+        (T.SIGMA, stamp + 210 * us, _legacy_sigma(stamp, log.sigma[rows])
+         if legacy_sigma else
+         fill_template(tpl[T.SIGMA], stamp, {'effort': log.sigma[rows]})),
         (T.TICK, stamp[last_row] + 220 * us, _tick_batches(tick[rows])),
     ]
     return sorted((LOG_EPOCH_NS + int(t), i, topic, raw)
@@ -129,9 +140,10 @@ def _events(tpl: dict, stamp: np.ndarray, log: RunLog, rows: slice, effort, tick
                   for t, raw in zip(times, raws))
 
 
-def _sigma_messages(stamp: np.ndarray, sigma: np.ndarray) -> list[bytes]:
-    """σ messages labelled ``sigma@<stamp ns>`` as the controller sends them, in bulk: one
-    rosbags-serialised template per label length, digits and data written in place."""
+def _legacy_sigma(stamp: np.ndarray, sigma: np.ndarray) -> list[bytes]:
+    """Old bags' σ messages, labelled ``sigma@<stamp ns>`` as the controller sent them
+    until 2026-12-18, in bulk: one rosbags-serialised template per label length, digits
+    and data written in place."""
     ts = bagio.typestore().types
     out: list = [None] * len(stamp)
     digits = np.array([len(str(int(v))) for v in stamp])
@@ -139,8 +151,8 @@ def _sigma_messages(stamp: np.ndarray, sigma: np.ndarray) -> list[bytes]:
         sel = np.flatnonzero(digits == d)
         dim = ts['std_msgs/msg/MultiArrayDimension'](label=T.sigma_label(10 ** (d - 1)),
                                                       size=sigma.shape[1], stride=sigma.shape[1])
-        raw = bagio.serialize(ts[T.TYPES[T.SIGMA]](layout=ts['std_msgs/msg/MultiArrayLayout'](
-            dim=[dim], data_offset=0), data=np.zeros(sigma.shape[1])), T.TYPES[T.SIGMA])
+        raw = bagio.serialize(ts[T.SIGMA_LEGACY_TYPE](layout=ts['std_msgs/msg/MultiArrayLayout'](
+            dim=[dim], data_offset=0), data=np.zeros(sigma.shape[1])), T.SIGMA_LEGACY_TYPE)
         lay = multiarray_layout(raw)
         rows = np.tile(np.frombuffer(raw, np.uint8), (len(sel), 1))
         off, n = lay['labels'][0]

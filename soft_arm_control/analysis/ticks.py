@@ -42,9 +42,10 @@ def match_in_order(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def sigma_log_of_rows(rows_sigma: np.ndarray, sig: dict | None,
                       row_stamps: np.ndarray | None = None) -> np.ndarray:
     """Per tick row: the log time of the recorded ``sigma`` message carrying its σ (ns),
-    −1 where none is in the bag. σ labelled ``sigma@<ns>`` (the stack's) are matched by
-    the stamp of the state they answer (``row_stamps``, ns), others by their exact values,
-    in order; either way a lost or unrecorded message shifts nothing."""
+    −1 where none is in the bag. σ that carry the stamp of the state they answer (the
+    JointState's header; in old bags the label ``sigma@<ns>``) are matched by it
+    (``row_stamps``, ns), others (old bags: unlabelled, ``stamp_ns`` −1) by their exact
+    values, in order; either way a lost or unrecorded message shifts nothing."""
     if not sig or not len(sig['log_ns']):
         return -np.ones(len(rows_sigma), np.int64)
     labels = sig.get('stamp_ns')

@@ -4,8 +4,8 @@
 the stamps of the first and last message (by log time), every stamp of the topics in
 ``all_stamps`` (``joint_states``: its gaps), and the raw messages of the topics in
 ``keep`` (``/diagnostics``: a few thousand in a 10-min bag). A stamp is the header stamp
-(or a Clock's time) read at CDR byte 4, or the state stamp in a σ's label
-(:data:`~soft_arm_sim.io.gaps.STAMP_OF`); topics without one have none.
+(or a Clock's time) read at CDR byte 4, or, in old bags, the state stamp in a σ's label
+(:func:`~soft_arm_sim.io.gaps.stamp_of`); topics without one have none.
 
 Indexed MCAP segments (every closed segment rosbags or rosbag2 writes) are read from
 their index: the message index of each chunk gives the log times and the offset of every
@@ -27,7 +27,7 @@ import numpy as np
 from rosbags.rosbag2.storage_mcap import McapReader, decompress
 
 from soft_arm_sim.io import bag_reader
-from soft_arm_sim.io.gaps import STAMP_OF, header_stamp_ns
+from soft_arm_sim.io.gaps import header_stamp_ns, stamp_of
 from soft_arm_sim.io.topics import contract_name
 
 _MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8   # opcode, length, channel, sequence, log, publish time
@@ -50,8 +50,9 @@ def has_header(msgtype: str) -> bool:
 
 def stamp_reader(topic: str, msgtype: str) -> Callable | None:
     """raw CDR → stamp (ns) or None for ``topic``, None if its messages carry no stamp."""
-    if topic in STAMP_OF:
-        return STAMP_OF[topic]
+    read = stamp_of(topic, msgtype)
+    if read is not None:
+        return read
     return header_stamp_ns if has_header(msgtype) else None
 
 

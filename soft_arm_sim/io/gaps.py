@@ -1,8 +1,8 @@
 """Losses found in the stamps of a recorded stream (no rclpy), as the recorder counts them.
 
 Stamps are counts: the state k carries k × period, the σ answering it carries that stamp
-in its label (``sigma@<ns>``, :func:`~soft_arm_sim.io.topics.sigma_label`), targets sit on
-the trajectory's sample grid. A stream's period is the smallest positive step seen; a
+in its header (in old bags, of :data:`~soft_arm_sim.io.topics.SIGMA_LEGACY_TYPE`, in its
+label ``sigma@<ns>``), targets sit on the trajectory's sample grid. A stream's period is the smallest positive step seen; a
 step of r periods means r − 1 messages lost (one gap). A stamp that goes backwards or
 repeats is counted as ``out_of_order`` (a restart, a second publisher) and restarts the
 count there.
@@ -25,7 +25,8 @@ def header_stamp_ns(raw) -> int | None:
 
 
 def sigma_stamp_ns(raw) -> int | None:
-    """The state stamp in the first dimension label of a σ (``sigma@<ns>``), else None."""
+    """Old bags: the state stamp in the first dimension label of a σ of
+    :data:`~soft_arm_sim.io.topics.SIGMA_LEGACY_TYPE` (``sigma@<ns>``), else None."""
     if len(raw) < 12 or int.from_bytes(raw[4:8], 'little') < 1:
         return None
     n = int.from_bytes(raw[8:12], 'little')
@@ -38,7 +39,15 @@ def sigma_stamp_ns(raw) -> int | None:
 STAMP_OF = {T.JOINT_STATES: header_stamp_ns, T.GROUND_TRUTH: header_stamp_ns,
             T.TIP: header_stamp_ns,
             T.TARGET: header_stamp_ns, T.TARGET_VELOCITY: header_stamp_ns,
-            T.TARGET_ACCELERATION: header_stamp_ns, T.SIGMA: sigma_stamp_ns}
+            T.TARGET_ACCELERATION: header_stamp_ns, T.SIGMA: header_stamp_ns}
+#: the same for a topic recorded as another type than the contract's (old bags)
+LEGACY_STAMP_OF = {(T.SIGMA, T.SIGMA_LEGACY_TYPE): sigma_stamp_ns}
+
+
+def stamp_of(topic: str, msgtype: str):
+    """raw CDR → stamp (ns) or None for a gridded ``topic`` recorded as ``msgtype``; None if
+    the topic is not gridded."""
+    return LEGACY_STAMP_OF.get((topic, msgtype)) or STAMP_OF.get(topic)
 
 
 class GapCounter:

@@ -45,7 +45,7 @@ from rclpy.qos import QoSProfile
 
 from soft_arm_sim.io.bagio import RECORDER_KEY, STORAGES, SegmentedBagWriter, provenance, \
     transient_local_qos
-from soft_arm_sim.io.gaps import STAMP_OF, GapCounter
+from soft_arm_sim.io.gaps import GapCounter, stamp_of
 from soft_arm_sim.core.params import ConfigError, Param, addressed_nodes, check_sections, \
     load_param_files, node_overrides, parse_overrides
 from soft_arm_sim.ros.executors import PollingExecutor, take_all
@@ -162,7 +162,8 @@ class Recorder(SoftArmNode):
             metadata=meta, qos={self.stored[t]: transient_local_qos() for t in self.types
                                 if t in LATCHED_TOPICS},
             min_free_bytes=int(p['min_free_mb'] * 2**20))
-        self.gaps = {t: GapCounter() for t in self.types if t in STAMP_OF}
+        self.stamp_of = {t: stamp_of(t, ty) for t, ty in self.types.items()}
+        self.gaps = {t: GapCounter() for t, read in self.stamp_of.items() if read}
         self.count = 0
         self._failure_logged = False
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
@@ -187,7 +188,7 @@ class Recorder(SoftArmNode):
         write, got, gaps = self.writer.write, 0, self.gaps
         for topic, sub in self._subs.items():
             counter = gaps.get(topic)
-            stamp_of, stored = STAMP_OF.get(topic), self.stored[topic]
+            stamp_of, stored = self.stamp_of[topic], self.stored[topic]
             for raw, received_ns in take_all(sub):
                 write(stored, received_ns, raw)
                 if counter is not None:
