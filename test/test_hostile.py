@@ -13,7 +13,6 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import Float64MultiArray
 
 from soft_arm_sim.core.arm_model import ArmModel
 from soft_arm_sim.core.params import experiment_params
@@ -33,8 +32,10 @@ def hostile_messages(names):
         t = PointStamped()
         t.header.frame_id, (t.point.x, t.point.y) = frame, xy
         yield topics.TARGET, t
-    yield topics.SIGMA, Float64MultiArray(data=[1.0, 2.0, 3.0])             # wrong length
-    yield topics.SIGMA, Float64MultiArray(data=[1e12, -1e12])               # huge, unlabelled
+    sigma = lambda v, names=topics.sigma_names(2): JointState(name=names, effort=v)  # noqa: E731
+    yield topics.SIGMA, sigma([1.0, 2.0, 3.0])                              # wrong length
+    yield topics.SIGMA, sigma([1e12, -1e12])                                # huge, stamped 0
+    yield topics.SIGMA, sigma([1e12, -1e12], ['elbow', 'wrist'])            # other names
 
 
 def test_hostile_traffic_changes_nothing_that_matters(tmp_path, ros_domain):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from soft_arm_control.ros.controller_node import ControllerNode
 from soft_arm_control.studies.experiment import load, run
@@ -35,7 +34,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
     parameters of the simulator only (its sensors), ``controller`` of the controller."""
     h = Harness()
     try:
-        sigmas = h.collect(Float64MultiArray, topics.SIGMA)
+        sigmas = h.collect(JointState, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         truth = h.collect(JointState, topics.GROUND_TRUTH)
         h.add(ControllerNode, sync_target=True, **(controller or {}))
@@ -50,7 +49,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
         exact = sim.loop.sensors.exact
         assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states and
                             (exact or len(truth) >= n_states), 5.0)
-        sigma = np.array([m.data for _, m in sigmas])
+        sigma = np.array([m.effort for _, m in sigmas])
         q = np.array([m.position for _, m in states])
         stamps = np.array([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
                            for _, m in states])

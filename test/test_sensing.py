@@ -247,7 +247,6 @@ def test_the_simulator_publishes_the_measured_state_and_the_truth(harness):
     """joint_states carries the measurement, joint_states/ground_truth the true state with
     the same stamp; a state republished (no σ in time) is measured the same."""
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
     from soft_arm_sim.ros.simulator_node import SimulatorNode
     from test_nodes import sigma_msg
@@ -256,7 +255,7 @@ def test_the_simulator_publishes_the_measured_state_and_the_truth(harness):
     truth = harness.collect(JointState, T.GROUND_TRUTH)
     sim = harness.add(SimulatorNode, lockstep=True, marker_rate_hz=0.0, command_timeout_s=0.05,
                       wait_for_subscribers=1, **params)
-    pub = harness.publisher(Float64MultiArray, T.SIGMA)
+    pub = harness.publisher(JointState, T.SIGMA)
     harness.wait_matched(pub)
     assert harness.spin_until(lambda: len(states) >= 3 and len(truth) >= 3, 30.0)
     assert sim.count['states_republished'] >= 2
