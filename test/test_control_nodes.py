@@ -52,7 +52,8 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     ref = SynergyController(ArmModel(params), params).command(q, v, xd)
     np.testing.assert_allclose(s1, ref.sigma, rtol=1e-12, atol=0)
     out = sigmas[-1][1]                            # the contract: stamped with its state
-    assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (0, 1_000_000, '')
+    stamp = out.header.stamp
+    assert (stamp.sec, stamp.nanosec, out.header.frame_id) == (0, 1_000_000, '')
     assert list(out.name) == ['sigma_0', 'sigma_1'] and not out.position and not out.velocity
     assert ticks[-1][1].data[0] == pytest.approx(0.001, abs=1e-12)          # stamp_s
     F = len(topics.TICK_FIELDS)

@@ -1,7 +1,8 @@
 """Hostile but honest traffic from another process during a real stack run: spoofed states
-with the right joint names, foreign-frame and base targets, σ of the wrong length and
-huge unlabelled σ. The run does not diverge, the launch exits 0, the bag is analysable
-and every refusal is counted."""
+with the right joint names, foreign-frame and base targets, σ of the wrong length, huge σ
+stamped 0 (by hand: refused beside the stack's controller) and σ of other names. The run
+does not diverge, the launch exits 0, the bag is analysable and every refusal is
+counted."""
 from __future__ import annotations
 
 import subprocess

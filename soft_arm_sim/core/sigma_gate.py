@@ -5,11 +5,11 @@
   the synergy names (:func:`~soft_arm_sim.io.topics.sigma_names`) is refused.
 * A σ *of a state* (``header.stamp`` > 0, or 0 while state 0 may still be answered:
   :meth:`~soft_arm_sim.core.loop_stats.LoopStats.answers_state`) comes from a controller
-  answering the state of that stamp; a σ *of no state* (stamp 0 once state 0 is past: a σ by hand) is
-  applied only while no controller's stream is active (no σ of a state after state 0
-  within ``max(command_timeout_s, 2 periods)``): stray or hostile σ cannot override a
-  running controller; with ``controller_only`` (``sigma_source: controller``) a σ of no
-  state is never applied, not even before the controller's first.
+  answering the state of that stamp; a σ *of no state* (stamp 0 once state 0 is past: a
+  σ by hand) is applied only while no controller's stream is active (no σ of a state
+  after state 0 within ``max(command_timeout_s, 2 periods)``): stray or hostile σ cannot
+  override a running controller; with ``controller_only`` (``sigma_source: controller``)
+  a σ of no state is never applied, not even before the controller's first.
 * Each |σ_i| is clipped to ``sigma_limit`` (counted) so the plant stays integrable whatever
   is published.
 * Watchdog (real time): no accepted σ for ``command_timeout_s`` ⇒ σ = 0, once per episode.
@@ -36,7 +36,7 @@ class SigmaGate:
         self.controller_only = controller_only
         self.names = tuple(topics.sigma_names(k))
         self.decoder = JointStateDecoder(topics.SIGMA)
-        self.last_labelled: float | None = None     # steady s
+        self.last_of_state: float | None = None     # steady s
         self.last_accepted: float | None = None
         self.watchdog_active = False
 
@@ -60,12 +60,12 @@ class SigmaGate:
         if names != self.names:
             return ('sigma_dropped_names', f'σ names {list(names)}, expected {list(self.names)}')
         if stamp is not None:                    # state 0's σ may be by hand: no mark
-            self.last_labelled = now if stamp > 0 else self.last_labelled
+            self.last_of_state = now if stamp > 0 else self.last_of_state
         elif self.controller_only:
             return ('sigma_dropped_unlabelled', 'σ of no state (stamp 0): this simulator '
                     "applies a controller's σ only (sigma_source: controller)")
-        elif self.last_labelled is not None and \
-                now - self.last_labelled < max(self.timeout, 2 * self.period):
+        elif self.last_of_state is not None and \
+                now - self.last_of_state < max(self.timeout, 2 * self.period):
             return ('sigma_dropped_unlabelled', 'σ of no state while a controller publishes σ')
         return None
 

@@ -2,10 +2,10 @@
 
 Stamps are counts: the state k carries k × period, the σ answering it carries that stamp
 in its header (in old bags, of :data:`~soft_arm_sim.io.topics.SIGMA_LEGACY_TYPE`, in its
-label ``sigma@<ns>``), targets sit on the trajectory's sample grid. A stream's period is the smallest positive step seen; a
-step of r periods means r − 1 messages lost (one gap). A stamp that goes backwards or
-repeats is counted as ``out_of_order`` (a restart, a second publisher) and restarts the
-count there.
+label ``sigma@<ns>``), targets sit on the trajectory's sample grid. A stream's period is
+the smallest positive step seen; a step of r periods means r − 1 messages lost (one gap).
+A stamp that goes backwards or repeats is counted as ``out_of_order`` (a restart, a
+second publisher) and restarts the count there.
 """
 from __future__ import annotations
 
