@@ -162,8 +162,7 @@ class Recorder(SoftArmNode):
             metadata=meta, qos={self.stored[t]: transient_local_qos() for t in self.types
                                 if t in LATCHED_TOPICS},
             min_free_bytes=int(p['min_free_mb'] * 2**20))
-        self.stamp_of = {t: stamp_of(t, ty) for t, ty in self.types.items()}
-        self.gaps = {t: GapCounter() for t, read in self.stamp_of.items() if read}
+        self.gaps = {t: GapCounter() for t, ty in self.types.items() if stamp_of(t, ty)}
         self.count = 0
         self._failure_logged = False
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
@@ -188,11 +187,11 @@ class Recorder(SoftArmNode):
         write, got, gaps = self.writer.write, 0, self.gaps
         for topic, sub in self._subs.items():
             counter = gaps.get(topic)
-            stamp_of, stored = self.stamp_of[topic], self.stored[topic]
+            read, stored = stamp_of(topic, self.types[topic]), self.stored[topic]
             for raw, received_ns in take_all(sub):
                 write(stored, received_ns, raw)
                 if counter is not None:
-                    counter.add(stamp_of(raw))
+                    counter.add(read(raw))
                 got += 1
         self.count += got
         self.writer.poll()
