@@ -37,7 +37,8 @@ class SigmaEncoder:
         self._enc = JointStateEncoder(topics.sigma_names(k), '', (0, 0, k))
 
     def encode(self, sigma: np.ndarray, stamp_ns: int) -> bytes:
-        """``sigma`` (k values, N·m or N) answering the state stamped ``stamp_ns``."""
+        """The bytes of ``sigma`` (k values, N·m or N; τ = S σ, eq. (20)) answering the
+        state stamped ``stamp_ns`` (ns); ValueError for another k."""
         if len(sigma) != self.k:
             raise ValueError(f'σ has {len(sigma)} values, this encoder k = {self.k}')
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
