@@ -36,7 +36,8 @@
     supervisor:                 # watches the loop, degrades in steps (soft_arm_control/core/supervisor.py)
       enabled: true
       error_margin_m: 0.05      # m, |e - e_ideal(26)| above this ...
-      error_time_s: 0.25        # s, ... for this long: one level down (frozen, nominal, hold)
+      error_time_s: 0.5         # s, ... for this long ...
+      error_growth: 1.5         # ... and grown by this factor: one level down (frozen, nominal, hold)
       saturated_time_s: 0.5     # s, sigma at its limit this long: one level down
       bounds_fraction: 0.8      # a joint beyond 0.8 of sim.max_abs_q / max_abs_v: hold at once
       recover_s: 2.0            # s, hold: back to nominal after the tip was calm this long

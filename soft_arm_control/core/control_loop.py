@@ -175,11 +175,13 @@ class ControllerLoop:
         compute = time.perf_counter() - t0
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
-        entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'])
-        if entered is not None:
-            self._degrade(entered, stamp)
+        refits = law.refits
         law.observe(stamp * 1e-9, q, v, cmd.sigma, effort,
                     bool(busy(stamp)) if busy is not None else False)
+        entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'],
+                            law.refits > refits)
+        if entered is not None:
+            self._degrade(entered, stamp)
 
     def _new_transient(self, t: float, xd, vd, ad) -> None:
         """Restart the supervisor's ideal (26) where the target jumps from the last state's

@@ -8,7 +8,9 @@ a late period must never drive the arm away. Each state, after the law's command
   ë + K_d ė + K_p e = 0 propagated exactly (Φ = exp(A Δ) per period) from the error at the
   last reset (the first state, a target step, a level change, and every state where the
   law does not promise (26): a limited command, or singularity damping): further apart
-  than ``supervisor.error_margin_m`` for ``supervisor.error_time_s``;
+  than ``supervisor.error_margin_m`` for ``supervisor.error_time_s`` and growing by
+  ``supervisor.error_growth`` over that time (a runaway; a wrong model that the
+  identification is correcting, or the paper's law off by a bounded error, is no runaway);
 * ``saturation`` — σ at its limit (``limits.*``) for ``supervisor.saturated_time_s``;
 * ``identification`` — the identification reports an alarm (its ``health()``);
 * ``bounds`` — a joint beyond ``supervisor.bounds_fraction`` of the simulator's divergence
@@ -48,7 +50,9 @@ SUPERVISOR_PARAMS = [
           'identification, nominal model, hold); false: the law alone'),
     Param('supervisor.error_margin_m', 0.05, 'tracking: |e − e_ideal(26)| above this, m',
           lo=1e-6, hi=10.0),
-    Param('supervisor.error_time_s', 0.25, 'tracking: ... for this long, s', lo=0.0, hi=60.0),
+    Param('supervisor.error_time_s', 0.5, 'tracking: ... for this long, s', lo=0.0, hi=60.0),
+    Param('supervisor.error_growth', 1.5, 'tracking: ... and grown by this factor over that '
+          'time (a bounded or shrinking deviation is no runaway)', lo=1.0, hi=1e6),
     Param('supervisor.saturated_time_s', 0.5, 'saturation: σ limited for this long, s',
           lo=0.0, hi=60.0),
     Param('supervisor.bounds_fraction', 0.8, 'bounds: a joint beyond this fraction of '
@@ -74,6 +78,7 @@ class Supervisor:
             p['supervisor.max_recoveries']
         self.hold_damping = p['supervisor.hold_damping']
         self.margin, self.err_time = p['supervisor.error_margin_m'], p['supervisor.error_time_s']
+        self.growth = p['supervisor.error_growth']
         self.sat_time, self.recover = p['supervisor.saturated_time_s'], p['supervisor.recover_s']
         f = p['supervisor.bounds_fraction']
         self.max_q, self.max_v = f * p['sim.max_abs_q'], f * p['sim.max_abs_v']
@@ -121,11 +126,15 @@ class Supervisor:
         sigma_s, damp = self._hold
         return sigma_s - damp @ v
 
-    def check(self, t: float, q: np.ndarray, v: np.ndarray, cmd, alarm: bool = False
-              ) -> int | None:
+    def check(self, t: float, q: np.ndarray, v: np.ndarray, cmd, alarm: bool = False,
+              correcting: bool = False) -> int | None:
         """One state (t s, q rad, q̇ rad/s) and the law's command for it (``alarm``: the
-        identification's). Returns the level entered now (None: unchanged); the caller
-        applies it (:class:`~soft_arm_control.core.control_loop.ControllerLoop`)."""
+        identification's; ``correcting``: it applied a validated estimate since the last
+        state, so a deviation growing meanwhile is the model error it is removing, not a
+        runaway: the tracking window starts again). Returns the level entered now (None:
+        unchanged); the caller applies it (:class:`~soft_arm_control.core.control_loop.ControllerLoop`)."""
+        if correcting:
+            self._since['tracking'] = None
         if not self.enabled:
             return None
         e = cmd.x_target - cmd.x
@@ -140,7 +149,7 @@ class Supervisor:
                 self.max_deviation = dev
         if not cmd.finite or np.abs(q).max() > self.max_q or np.abs(v).max() > self.max_v:
             return self._go(3, 'bounds', cmd.x, q) if self.level < 3 else None
-        found = self._timed('tracking', dev > self.margin, t, self.err_time) or \
+        found = self._growing(dev, t) or \
             self._timed('saturation', cmd.saturated, t, self.sat_time) or \
             ('identification' if alarm and self.level == 0 else None)
         if self.level == 3:
@@ -160,6 +169,22 @@ class Supervisor:
         if found is not None:
             nxt = self.level + 1 if self.identifies else 3
             return self._go(min(nxt, 3), found, cmd.x, q)
+        return None
+
+    def _growing(self, dev: float, t: float) -> str | None:
+        """'tracking' once the deviation from (26) has stayed above the margin for
+        ``error_time_s`` and grown by ``error_growth`` over that window (a loop running
+        away); a large but steady or shrinking deviation — a wrong model being identified,
+        the paper's law off by a bounded error — starts the next window instead."""
+        since = self._since['tracking']
+        if dev <= self.margin:
+            self._since['tracking'] = None
+        elif since is None:
+            self._since['tracking'] = (t, dev)
+        elif t - since[0] >= self.err_time:
+            if dev >= self.growth * since[1]:
+                return 'tracking'
+            self._since['tracking'] = (t, dev)
         return None
 
     def _timed(self, name: str, active: bool, t: float, limit: float) -> str | None:

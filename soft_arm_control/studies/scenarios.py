@@ -105,6 +105,17 @@ def run_offline(duration: float, task) -> Outcome:
                      f'{sv["supervisor.state"]} ({sv["supervisor.reason"]})')
 
 
+def run_noise_seed(duration: float, task) -> tuple:
+    """(seed, law, diverged, steady median m) of the planar circle under the noise
+    condition with sensor seed ``seed``; law 'shipped' (identification and supervisor on)
+    or 'paper' (neither)."""
+    seed, law = task
+    noise = {**CONDITIONS['noise'], 'sensing.seed': seed}
+    over = {} if law == 'shipped' else {'adaptation.enabled': False, 'supervisor.enabled': False}
+    log, _ = experiment.closed_loop(experiment.load('planar_circle', over, noise), duration)
+    return seed, law, bool(log.diverged), log.metrics().get('steady_error_median_m')
+
+
 def run_lockstep(name: str, condition: str, duration: float, bag_dir: Path,
                  domain_id: int | None = None) -> Outcome:
     """One case through the lockstep stack (the bag analysed)."""
@@ -229,8 +240,19 @@ def main(argv=None) -> int:
     ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (lockstep)')
     ap.add_argument('--hand-target', type=float, default=0.0, metavar='S', help='instead: '
                     'a hand target held S s in real time beside two busy loops')
+    ap.add_argument('--noise-seeds', type=int, default=0, metavar='N', help='instead: the '
+                    'planar circle under the noise condition, seeds 0..N-1, shipped vs paper')
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.noise_seeds:
+        tasks = [(k, law) for k in range(a.noise_seeds) for law in ('shipped', 'paper')]
+        res = sweep.run_tasks(run_noise_seed, tasks, a.duration, a.jobs, a.ray, label='noise ')
+        lines = ['| seed | law | diverged | steady median mm |', '|---|---|---|---|']
+        lines += [f'| {k} | {law} | {div} | {"—" if med is None else f"{1e3 * med:.3f}"} |'
+                  for k, law, div, med in res]
+        (a.out / 'noise_seeds.md').write_text('\n'.join(lines) + '\n')
+        print('\n'.join(lines))
+        return 1 if any(r[2] for r in res) else 0
     if a.hand_target:
         res, log, metrics, err = hand_target(a.hand_target, bag_dir=a.out / 'bags',
                                              domain_id=a.domain_id, busy=2)
