@@ -12,7 +12,9 @@ a late period must never drive the arm away. Each state, after the law's command
   ``supervisor.error_growth`` over that time (a runaway; a wrong model that the
   identification is correcting, or the paper's law off by a bounded error, is no runaway);
 * ``saturation`` — σ at its limit (``limits.*``) for ``supervisor.saturated_time_s``;
-* ``identification`` — the identification reports an alarm (its ``health()``);
+* ``identification`` — the identification reports an alarm (its ``health()``: the model in
+  force explains new data far worse than the nominal one) while the loop is off (26) by
+  more than the margin (an alarm that does not hurt the tracking changes nothing);
 * ``bounds`` — a joint beyond ``supervisor.bounds_fraction`` of the simulator's divergence
   bounds (``sim.max_abs_q``, ``sim.max_abs_v``), or a non-finite σ: at once to the last level.
 
@@ -151,7 +153,7 @@ class Supervisor:
             return self._go(3, 'bounds', cmd.x, q) if self.level < 3 else None
         found = self._growing(dev, t) or \
             self._timed('saturation', cmd.saturated, t, self.sat_time) or \
-            ('identification' if alarm and self.level == 0 else None)
+            ('identification' if alarm and dev > self.margin and self.level == 0 else None)
         if self.level == 3:
             calm = math.sqrt(float(cmd.xdot @ cmd.xdot)) <= self.calm_speed
             if not calm or self.recoveries >= self.max_recoveries:
