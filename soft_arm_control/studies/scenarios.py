@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -124,9 +123,10 @@ def run_lockstep(name: str, condition: str, duration: float, bag_dir: Path,
     params = experiment.load(name)
     overrides = {f'simulator:{k}': v for k, v in plant_of(params, condition).items()}
     run = f'{name}_{condition}'.replace(' ', '_').replace('%', 'pc').replace(',', '')
-    with open(os.devnull, 'w', encoding='utf-8') as quiet:
+    Path(bag_dir).mkdir(parents=True, exist_ok=True)
+    with open(Path(bag_dir) / f'{run}.log', 'w', encoding='utf-8') as log_file:  # the nodes' logs
         res = launch(name, duration, lockstep=True, bag_dir=str(bag_dir), run_name=run,
-                     overrides=overrides, domain_id=domain_id, analyze=False, out=quiet)
+                     overrides=overrides, domain_id=domain_id, analyze=False, out=log_file)
     log, metrics = analyze_bag(res.bag)
     ctrl = (metrics.get('loop') or {}).get('diagnostics', {}).get('controller', {})
     sup = f'{ctrl.get("supervisor.state", "?")} ({ctrl.get("supervisor.reason", "?")})'
