@@ -39,7 +39,8 @@
       error_time_s: 0.5         # s, ... for this long ...
       error_growth: 1.5         # ... and grown by this factor: one level down (frozen, nominal, hold)
       saturated_time_s: 0.5     # s, sigma at its limit this long: one level down
-      bounds_fraction: 0.8      # a joint beyond 0.8 of sim.max_abs_q / max_abs_v: hold at once
+      bounds_fraction: 0.8      # a joint beyond 0.8 of sim.max_abs_q / max_abs_v ...
+      max_joint_speed_rad_s: 20.0  # rad/s, ... or faster than this: hold at once (the shipped runs: < 0.5)
       recover_s: 2.0            # s, hold: back to nominal after the tip was calm this long
       calm_speed_m_s: 0.01      # m/s, hold: calm below this tip speed
       max_recoveries: 3         # hold: returns to nominal at most this many times

@@ -16,7 +16,8 @@ a late period must never drive the arm away. Each state, after the law's command
   force explains new data far worse than the nominal one) while the loop is off (26) by
   more than the margin (an alarm that does not hurt the tracking changes nothing);
 * ``bounds`` — a joint beyond ``supervisor.bounds_fraction`` of the simulator's divergence
-  bounds (``sim.max_abs_q``, ``sim.max_abs_v``), or a non-finite σ: at once to the last level.
+  bounds (``sim.max_abs_q``, ``sim.max_abs_v``) or faster than
+  ``supervisor.max_joint_speed_rad_s``, or a non-finite σ: at once to the last level.
 
 The levels, each entered once at most per episode and counted:
 
@@ -59,6 +60,8 @@ SUPERVISOR_PARAMS = [
           lo=0.0, hi=60.0),
     Param('supervisor.bounds_fraction', 0.8, 'bounds: a joint beyond this fraction of '
           'sim.max_abs_q or sim.max_abs_v', lo=0.01, hi=1.0),
+    Param('supervisor.max_joint_speed_rad_s', 20.0, 'bounds: ... or faster than this, rad/s '
+          '(the shipped runs stay below 0.5)', lo=1e-3, hi=1e6),
     Param('supervisor.recover_s', 2.0, 'hold: back to nominal after the tip was calm this '
           'long, s', lo=0.0, hi=3600.0),
     Param('supervisor.calm_speed_m_s', 0.01, 'hold: the tip is calm below this speed, m/s',
@@ -83,7 +86,8 @@ class Supervisor:
         self.growth = p['supervisor.error_growth']
         self.sat_time, self.recover = p['supervisor.saturated_time_s'], p['supervisor.recover_s']
         f = p['supervisor.bounds_fraction']
-        self.max_q, self.max_v = f * p['sim.max_abs_q'], f * p['sim.max_abs_v']
+        self.max_q = f * p['sim.max_abs_q']
+        self.max_v = min(f * p['sim.max_abs_v'], p['supervisor.max_joint_speed_rad_s'])
         self.period = 1.0 / p['sim.publish_rate_hz']
         self.identifies = identifies
         self.set_gains(Kp, Kd)
