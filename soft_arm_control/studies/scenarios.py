@@ -258,8 +258,8 @@ def main(argv=None) -> int:
                                              domain_id=a.domain_id, busy=2)
         ctrl = metrics['loop']['diagnostics'].get('controller', {})
         print(f'hand target {a.hand_target:g} s, two busy loops: exit {res.code}, diverged '
-              f'{metrics["diverged"]}, final error {1e3 * err[-1]:.3f} mm, max over the last '
-              f'10 s {1e3 * err[log.t > log.t[-1] - 10].max():.3f} mm, in time '
+              f'{metrics["diverged"]}, final error {err[-1]:.3g} m, max over the last '
+              f'10 s {err[log.t > log.t[-1] - 10].max():.3g} m, in time '
               f'{metrics["loop"].get("sim_in_time_fraction")}, supervisor '
               f'{ctrl.get("supervisor.state")} ({ctrl.get("supervisor.reason")})')
         return 0 if res.code == 0 and not metrics['diverged'] and err[-1] <= 1e-3 else 1
