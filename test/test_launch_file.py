@@ -9,6 +9,7 @@ dict as a file whose section is the node's fully-qualified name when name and na
 are given, else ``/**``).
 """
 import importlib.util
+import os
 import re
 import sys
 import types
@@ -18,7 +19,7 @@ import pytest
 import yaml
 
 from soft_arm_control.stack.bringup import environment, node_commands
-from soft_arm_control.stack.description import NODES
+from soft_arm_control.stack.description import NODES, blas_env
 from soft_arm_sim.core.param_files import load_param_files
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -151,12 +152,14 @@ def test_the_launch_files_nodes_have_the_same_environment(monkeypatch):
     env = environment([])
     for kwargs in launched.values():
         assert kwargs['additional_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
-                                            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+                                            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+                                            **blas_env(os.environ)}
     from soft_arm_control.stack.description import describe
     assert environment(describe('planar_circle'))['FASTRTPS_DEFAULT_PROFILES_FILE'] == profile
     assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env
     monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/mine.xml')   # a user's: kept
-    assert all(k['additional_env'] == {} for k in launch_file_nodes(monkeypatch).values())
+    assert all(k['additional_env'] == blas_env(os.environ)
+               for k in launch_file_nodes(monkeypatch).values())
 
 
 def test_launch_file_in_a_namespace_gives_the_same_parameters(monkeypatch):

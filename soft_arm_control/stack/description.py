@@ -126,6 +126,17 @@ def dds_env(folder: Path, environ: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
+#: One BLAS thread per node: the nodes' matrices are small (n ≤ 40), and a multi-threaded
+#: BLAS spins its worker threads, at the node's SCHED_FIFO priority, against the other
+#: real-time nodes (a lockstep spatial stack ran ≈ 30× slower than the offline runner).
+BLAS_ENV = {k: '1' for k in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS')}
+
+
+def blas_env(environ: Mapping[str, str]) -> dict[str, str]:
+    """:data:`BLAS_ENV` for the keys the environment does not set itself."""
+    return {k: v for k, v in BLAS_ENV.items() if k not in environ}
+
+
 def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
              duration: float | None = None, record: bool = True, realtime: bool = True,
              run_name: str = '', overrides: Mapping[str, Any] | None = None,
@@ -151,7 +162,8 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     overrides = dict(overrides or {})
     stem = Path(str(experiment)).stem
     run_name = run_name or datetime.now().strftime(f'{stem}_%Y%m%d_%H%M%S')
-    env = dds_env(folder, os.environ if environ is None else environ)
+    environ = os.environ if environ is None else environ
+    env = {**dds_env(folder, environ), **blas_env(environ)}
     own = stack_params(duration, lockstep, record, realtime, trajectory)
     specs = []
     if record:
