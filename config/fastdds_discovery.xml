@@ -7,8 +7,10 @@
      (default 5 x 100 ms), then one every 1 s (default 3 s).
      Local means local: every socket binds 127.0.0.1 (check: ss -uanp;
      test/test_dds_loopback.py). This profile is the whole of "localhost only":
-     * one UDPv4 transport whitelisted to 127.0.0.1 replaces the builtin ones (UDPv4 on every
-       interface + shared memory); shared memory is left out on purpose (docs/reliability.md);
+     * one UDPv4 transport whitelisted to 127.0.0.1 and one shared-memory transport (no
+       network socket: same-host data, as before 2026-12-18) replace the builtin ones (UDPv4
+       on every interface + shared memory). Without shared memory the real-time planar
+       circle answered 52 % of its states in time instead of 94 % (docs/reliability.md);
      * discovery (metatraffic) and user data listen on unicast 127.0.0.1 only: giving a
        unicast metatraffic locator means no multicast locator is made;
      * the participants find each other through the initial peers 127.0.0.1, on the ports of
@@ -27,10 +29,15 @@
       </interfaceWhiteList>
       <maxInitialPeersRange>32</maxInitialPeersRange>
     </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>soft_arm_shm</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="soft_arm_discovery" is_default_profile="true">
     <rtps>
       <userTransports>
+        <transport_id>soft_arm_shm</transport_id>
         <transport_id>soft_arm_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
