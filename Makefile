@@ -44,7 +44,7 @@ bench: $(STAMP)
 # the analysis's wall time and peak memory (SOAK_S=120 for a shorter run).
 SOAK_S ?= 600
 soak: $(STAMP)
-	$(BIN)/python -m soft_arm_control.stack.soak --duration $(SOAK_S)
+	$(BIN)/python -m soft_arm_control.benchmarks.soak --duration $(SOAK_S)
 
 clean:
 	rm -rf out build *.egg-info

@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- Fast DDS participant defaults for the soft_arm stack (soft-arm-launch and the launch file
      set FASTRTPS_DEFAULT_PROFILES_FILE to this file unless it is set already, and with it
-     ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT: soft_arm_control/stack/description.py
+     ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT: soft_arm_control/bringup/description.py
      dds_env).
      Faster discovery of processes started together: 20 initial announcements 50 ms apart
      (default 5 x 100 ms), then one every 1 s (default 3 s).

@@ -5,7 +5,7 @@
     ros2 launch soft_arm soft_arm.launch.py set:='gains.kp=[2.0];simulator:arm.stiffness=[0.06]'
 
 The same stack as ``soft-arm-launch`` (one description,
-:func:`soft_arm_control.stack.description.describe`): each node gets the experiment's
+:func:`soft_arm_control.bringup.description.describe`): each node gets the experiment's
 parameter files from the package share folder (its ``base_files``, then
 ``config/<experiment>.yaml``), then the stack's parameters as a dict, which launch_ros
 writes under the node's own name (name and namespace are given), so that it beats every
@@ -19,7 +19,7 @@ The launch ends when the simulator exits: with 0 when it finished its run, with 
 (``ros2 launch`` exits 1, launch logs ``Caught exception in launch ...: simulator failed
 (exit 3: the plant diverged)``) when any node exits non-zero — the simulator's divergence
 (3), a configuration error (2), a crash — by the rule of
-:func:`soft_arm_control.stack.exits.node_exit`.
+:func:`soft_arm_control.bringup.exits.node_exit`.
 """
 import functools
 import os
@@ -28,9 +28,9 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
-from soft_arm_control.stack.description import describe
-from soft_arm_control.stack.exits import node_exit
-from soft_arm_sim.core.params import parse_overrides
+from soft_arm_control.bringup.description import describe
+from soft_arm_control.bringup.exits import node_exit
+from soft_arm_sim.config.params import parse_overrides
 
 PACKAGE = 'soft_arm'
 ARGUMENTS = (   # name, default, description

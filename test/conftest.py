@@ -26,8 +26,8 @@ def ros_domain(monkeypatch):
 
 def arm_params(kind: str, **extra) -> dict:
     """The arm parameters of config/arm_<kind>.yaml, with ``extra`` on top."""
-    from soft_arm_sim.core.params import find_config
-    from soft_arm_sim.core.param_files import load_param_files
+    from soft_arm_sim.config.params import find_config
+    from soft_arm_sim.config.param_files import load_param_files
     params = load_param_files([find_config(f'arm_{kind}.yaml')], 'simulator')
     params.update(extra)
     return params
@@ -36,7 +36,7 @@ def arm_params(kind: str, **extra) -> dict:
 @pytest.fixture(scope='session', params=['planar', 'spatial'])
 def arm(request):
     """The planar (n = 20) and the spatial (n = 40) arm of the paper (Sec. IV, V)."""
-    from soft_arm_sim.core.arm_model import ArmModel
+    from soft_arm_sim.arm.arm_model import ArmModel
     return ArmModel(arm_params(request.param))
 
 
@@ -44,3 +44,34 @@ def arm(request):
 def rng():
     import numpy as np
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture
+def harness(ros_domain):
+    """A :class:`ros_harness.Harness` in this test's domain, closed afterwards."""
+    from ros_harness import Harness
+    h = Harness()
+    yield h
+    h.close()
+
+
+@pytest.fixture(scope='module')
+def offline():
+    from soft_arm_control.studies import experiment
+    from soft_arm_sim.config.experiments import load_experiment
+    return experiment.run(load_experiment('planar_circle'), 2.0)
+
+
+@pytest.fixture(scope='module')
+def bag(offline, tmp_path_factory):
+    from soft_arm_control.analysis.runlog_bag import runlog_to_bag
+    return runlog_to_bag(offline, tmp_path_factory.mktemp('bags') / 'planar2',
+                         segment_s=0.5)
+
+
+def pytest_collection_modifyitems(items):
+    """Every test on DDS or the stack's processes (it takes a ROS domain) is an integration
+    test: ``pytest -m "not integration"`` runs the pure ones alone."""
+    for item in items:
+        if 'ros_domain' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.integration)

@@ -10,9 +10,10 @@ import pytest
 
 from soft_arm_control.core.adaptation import Adaptation, zero_sum_basis
 from soft_arm_control.studies import experiment
-from soft_arm_sim.core.arm_model import ArmModel, plant_params
-from soft_arm_sim.core.params import ConfigError
-from soft_arm_sim.core.synergies import Synergy, actuation_gain
+from soft_arm_sim.arm.arm_model import ArmModel, plant_params
+from soft_arm_sim.config.params import ConfigError
+from soft_arm_sim.arm.synergies import Synergy, actuation_gain
+from soft_arm_sim.config.experiments import load_experiment
 
 DURATION = 12.0
 COMBINED = {'arm.stiffness': [0.06], 'arm.damping': [0.0035], 'arm.link_mass': 0.06,
@@ -27,7 +28,7 @@ def window_error(log, t0: float = 9.0) -> np.ndarray:
 
 
 def circle(compensated: bool, plant: dict | None = None):
-    params = experiment.load('planar_circle', {'adaptation.enabled': compensated}, plant)
+    params = load_experiment('planar_circle', {'adaptation.enabled': compensated}, plant)
     return experiment.closed_loop(params, DURATION)
 
 
@@ -80,7 +81,7 @@ def test_unexcited_parameters_keep_their_prior():
     """A constant target: once at rest, q̇ = q̈ = 0 carry no information about D or the
     inertia; the estimates stay near nominal and the tip is no worse than the plain law's."""
     over = {'trajectory.type': 'point', 'trajectory.point': [0.6, 0.5]}
-    p = experiment.load('planar_circle', over)
+    p = load_experiment('planar_circle', over)
     log, law = experiment.closed_loop(p, 10.0)
     plain = experiment.run({**p, 'adaptation.enabled': False}, 10.0)
     est = law.values()
@@ -91,7 +92,7 @@ def test_unexcited_parameters_keep_their_prior():
 
 
 def test_plain_law_is_one_switch_away():
-    p = experiment.load('planar_circle', {'adaptation.enabled': False})
+    p = load_experiment('planar_circle', {'adaptation.enabled': False})
     law = Adaptation(ArmModel(p), p)
     q, v = np.full(20, 0.05), np.zeros(20)
     for k in range(200):
@@ -102,7 +103,7 @@ def test_plain_law_is_one_switch_away():
 
 
 def test_bad_adaptation_config_names_the_key():
-    p = experiment.load('planar_circle')
+    p = load_experiment('planar_circle')
     for over, key in (({'adaptation.estimate': ['stiffness', 'mass']}, 'adaptation.estimate'),
                       ({'adaptation.bounds': [1.5, 2.0]}, 'adaptation.bounds'),
                       ({'adaptation.refit_s': 0.0}, 'adaptation.refit_s'),
@@ -120,7 +121,7 @@ def test_gain_gauge_basis():
 
 
 def test_link_scale_equals_a_heavier_arm():
-    p = experiment.load('planar_circle')
+    p = load_experiment('planar_circle')
     arm, heavy = ArmModel(p), ArmModel({**p, 'arm.link_mass': 0.06})
     arm.set_dynamics(np.full(20, 0.06), np.full(20, 0.001), 1.2)
     q, v = np.linspace(-0.3, 0.4, 20), np.linspace(0.5, -0.2, 20)
@@ -132,7 +133,7 @@ def test_link_scale_equals_a_heavier_arm():
 
 
 def test_actuation_gain_is_applied_by_the_plant_only():
-    p = experiment.load('planar_circle', {'adaptation.enabled': False},
+    p = load_experiment('planar_circle', {'adaptation.enabled': False},
                         {'actuation.gain': [1.1, 0.9]})
     log = experiment.run(p, 0.2)
     arm = ArmModel(p)
@@ -163,8 +164,8 @@ def late_sigma_loop(duration: float, with_effort: bool, late_every: int = 4):
     ``late_every``-th σ misses its period (the plant holds the previous σ one more period,
     as the real-time simulator does); the law gets the effort S σ held, or not."""
     from soft_arm_control.core.targets import Trajectory
-    from soft_arm_sim.core.integrator import Plant
-    params = experiment.load('planar_circle', None, COMBINED)
+    from soft_arm_sim.plant.integrator import Plant
+    params = load_experiment('planar_circle', None, COMBINED)
     pp = plant_params(params)
     arm = ArmModel(pp)
     plant, actuation = Plant(arm, pp), Synergy(arm, pp)

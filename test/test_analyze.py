@@ -10,46 +10,31 @@ import numpy as np
 import pytest
 
 from soft_arm_control.analysis import analyze
+from soft_arm_control.analysis.runlog_bag import runlog_to_bag
+from soft_arm_control.analysis import report
+from soft_arm_control.analysis.bag_read import read_bag
 
 from soft_arm_control.studies import experiment
+from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_sim.io.cdr import JointStateEncoder, decode_many, multiarray_rows
 from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_reader, bagio
 from soft_arm_sim.io import topics as T
-
-
-@pytest.fixture(scope='module')
-def offline():
-    return experiment.run(experiment.load('planar_circle'), 2.0)
-
-
-@pytest.fixture(scope='module')
-def bag(offline, tmp_path_factory):
-    return analyze.runlog_to_bag(offline, tmp_path_factory.mktemp('bags') / 'planar2',
-                                 segment_s=0.5)
+from bag_helpers import same_metrics
 
 
 def raw_topics(bag) -> dict:
     """Per topic: ``raw`` CDR list and ``type``, as recorded."""
     got: dict = {}
-    for topic, msgtype, _, raw in bagio.iter_raw(bag):
+    for topic, msgtype, _, raw in bag_reader.iter_raw(bag):
         got.setdefault(topic, {'type': msgtype, 'raw': []})['raw'].append(raw)
     return got
 
 
 def columns(bag, params):
-    from soft_arm_sim.core.arm_model import ArmModel
+    from soft_arm_sim.arm.arm_model import ArmModel
     arm = ArmModel(params)
-    return analyze.read_bag(bag, list(arm.joint_names), arm.m)[0]
-
-
-def _same_metrics(a: dict, b: dict, rel=1e-6):
-    for key, va in a.items():
-        vb = b[key]
-        if isinstance(va, float):
-            assert vb == pytest.approx(va, rel=rel, abs=1e-12), key
-        else:
-            assert va == vb, key
+    return read_bag(bag, list(arm.joint_names), arm.m)[0]
 
 
 def test_bulk_decoder_matches_rosbags(bag):
@@ -154,7 +139,7 @@ def test_bag_metrics_equal_offline_metrics(offline, bag):
         np.testing.assert_allclose(getattr(log, name), getattr(offline, name), rtol=0,
                                    atol=1e-12, err_msg=name)
     np.testing.assert_array_equal(log.v, offline.v[:1])     # q̇ of the first state only
-    _same_metrics(offline.metrics(), met)
+    same_metrics(offline.metrics(), met)
     loop = met['loop']
     # runlog_to_bag logs σ 210 µs after its state: the latency the recorder sees
     assert loop['latency_median_ms'] == pytest.approx(0.21, abs=1e-6)
@@ -168,7 +153,7 @@ def test_old_bags_float64multiarray_sigma_give_the_same_run(offline, bag, tmp_pa
     gives the run, the loop figures and the bag summary of the new bag; unlabelled σ (no
     stamp: matched to the tick rows by value) the same σ log times."""
     from soft_arm_control.analysis import bag_info
-    old = analyze.runlog_to_bag(offline, tmp_path / 'old', segment_s=0.5, legacy_sigma=True)
+    old = runlog_to_bag(offline, tmp_path / 'old', segment_s=0.5, legacy_sigma=True)
     assert raw_topics(old)[T.SIGMA]['type'] == T.SIGMA_LEGACY_TYPE
     assert raw_topics(bag)[T.SIGMA]['type'] == T.TYPES[T.SIGMA] != T.SIGMA_LEGACY_TYPE
     (log, met), (new_log, new_met) = analyze.analyze_bag(old), analyze.analyze_bag(bag)
@@ -196,7 +181,7 @@ def test_truncated_last_segment_is_skipped(offline, bag, tmp_path):
     last.write_bytes(last.read_bytes()[:last.stat().st_size // 2])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
-        closed = bagio.bag_info(cut)['topics'][T.JOINT_STATES][1]
+        closed = bag_reader.bag_info(cut)['topics'][T.JOINT_STATES][1]
         log, met = analyze.analyze_bag(cut)
     assert any(last.name in str(w.message) for w in caught)
     # the three closed segments (0.5 s of log time each) hold the first ≈ 1.5 s of states
@@ -217,9 +202,9 @@ def test_hold_and_match():
 
 
 def test_cli_two_bags(offline, bag, tmp_path):
-    other = analyze.runlog_to_bag(offline, tmp_path / 'copy', storage='sqlite3')
+    other = runlog_to_bag(offline, tmp_path / 'copy', storage='sqlite3')
     out = tmp_path / 'out'
-    assert analyze.main([str(bag), str(other), '--out', str(out)]) == 0
+    assert report.main([str(bag), str(other), '--out', str(out)]) == 0
     table = (out / 'summary.md').read_text().splitlines()
     assert len(table) == 4 and table[2].startswith('| planar2 |') and '| copy |' in table[3]
     for name in ('planar2', 'copy'):
@@ -230,12 +215,12 @@ def test_cli_two_bags(offline, bag, tmp_path):
         series = np.genfromtxt(out / name / 'series.csv', delimiter=',', names=True)
         assert len(series) == 2000 and 'error' in series.dtype.names
     assert (out / 'comparison_error.png').exists()
-    assert analyze.main([str(tmp_path / 'nope'), '--out', str(out)]) == 1
+    assert report.main([str(tmp_path / 'nope'), '--out', str(out)]) == 1
 
 
 def test_tip_fallback_and_no_target(offline, tmp_path):
     """Without tip and target topics: x from forward kinematics, target = the first tip."""
-    full = columns(analyze.runlog_to_bag(offline, tmp_path / 'b'), offline.params)
+    full = columns(runlog_to_bag(offline, tmp_path / 'b'), offline.params)
     data = {t: d for t, d in full.items() if t not in (T.TIP, T.TARGET, T.TARGET_VELOCITY)}
     log, _ = analyze.bag_to_runlog(tmp_path / 'b', offline.params, data)
     np.testing.assert_allclose(log.x[::200], offline.x[::200], atol=1e-12)
@@ -245,17 +230,17 @@ def test_tip_fallback_and_no_target(offline, tmp_path):
 
 def test_spatial_bag_metrics_equal_offline(tmp_path):
     """40 joints, m = k = 3, gravity: the same round trip as the planar arm."""
-    log = experiment.run(experiment.load('spatial_circle'), 0.5)
-    rebuilt, met = analyze.analyze_bag(analyze.runlog_to_bag(log, tmp_path / 'spatial'))
+    log = experiment.run(load_experiment('spatial_circle'), 0.5)
+    rebuilt, met = analyze.analyze_bag(runlog_to_bag(log, tmp_path / 'spatial'))
     assert rebuilt.q.shape == (500, 40) and rebuilt.x.shape == (500, 3)
     np.testing.assert_allclose(rebuilt.tau, log.tau, rtol=0, atol=1e-12)
-    _same_metrics(log.metrics(), met)
+    same_metrics(log.metrics(), met)
 
 
 def test_cli_parameters_from_an_experiment(offline, bag, tmp_path):
     """--experiment/--set replace the bag's provenance: other gains ⇒ another ideal curve."""
     out = tmp_path / 'o'
-    assert analyze.main([str(bag), '--out', str(out), '--no-figures', '--experiment',
+    assert report.main([str(bag), '--out', str(out), '--no-figures', '--experiment',
                          'planar_circle', '--set', 'gains.kp=[4.0]']) == 0
     met = json.loads((out / 'metrics.json').read_text())
     own = offline.metrics()
@@ -268,7 +253,7 @@ def test_offline_runs_and_bags_in_one_table(offline, bag, tmp_path):
     (tmp_path / 'offline').mkdir()
     offline.save(tmp_path / 'offline' / 'run.npz')
     out = tmp_path / 'cmp'
-    assert analyze.main([str(tmp_path / 'offline' / 'run.npz'), str(bag), '--out', str(out),
+    assert report.main([str(tmp_path / 'offline' / 'run.npz'), str(bag), '--out', str(out),
                          '--no-figures']) == 0
     rows = (out / 'summary.md').read_text().splitlines()[2:]
     assert rows[0].startswith('| offline |') and rows[1].startswith('| planar2 |')
@@ -280,9 +265,8 @@ def test_targets_at_a_lower_rate_are_carried_to_each_state():
     """Real time: one target per 10 states; the analysis evaluates x_d(t_k) as the
     controller does (feed-forward extrapolation), not a staircase."""
     from soft_arm_control.analysis.analyze import target_at_states
-    from soft_arm_control.studies.experiment import load
     from soft_arm_control.core.targets import Trajectory
-    traj = Trajectory(2, load('planar_circle'))
+    traj = Trajectory(2, load_experiment('planar_circle'))
     stamps = np.arange(200) * 1_000_000                     # states at 1 kHz, ns
     ts = stamps[::10]
     samples = [traj.sample(t * 1e-9) for t in ts]
@@ -304,10 +288,10 @@ def test_targets_at_a_lower_rate_are_carried_to_each_state():
 def test_the_tip_is_the_plants_when_the_models_differ(tmp_path, monkeypatch):
     """A plant with longer links than the controller's model: the bag's analysis computes
     the tip with the plant's kinematics (as the offline run does), from the provenance."""
-    from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel
-    params = experiment.load('planar_circle', None, {'arm.link_length': 0.055})
+    from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel
+    params = load_experiment('planar_circle', None, {'arm.link_length': 0.055})
     log = experiment.run(params, 0.3)
-    rebuilt, _ = analyze.analyze_bag(analyze.runlog_to_bag(log, tmp_path / 'b'))
+    rebuilt, _ = analyze.analyze_bag(runlog_to_bag(log, tmp_path / 'b'))
     np.testing.assert_allclose(rebuilt.x, log.x, atol=1e-12)
     model_tip = np.array([ArmModel(params).tip(q) for q in log.q[::50]])
     assert np.min(np.linalg.norm(model_tip - log.x[::50], axis=1)) > 0.05   # 1.1 m vs 1 m
@@ -316,7 +300,7 @@ def test_the_tip_is_the_plants_when_the_models_differ(tmp_path, monkeypatch):
                            'sim.step_s': 0.001},
              'controller': {'arm.link_length': 0.05, 'arm.stiffness': [0.05],
                             'sim.step_s': 0.001, 'gains.kp': [1.0]}}
-    monkeypatch.setattr(analyze.bagio, 'read_metadata',
+    monkeypatch.setattr(analyze.provenance, 'read_metadata',
                         lambda path: {'experiment': 'planar_circle', 'config': {'nodes': nodes}})
     got = analyze.params_of('a_stack_bag')
     assert got['arm.link_length'] == 0.05 and got['gains.kp'] == [1.0]

@@ -5,31 +5,14 @@ import numpy as np
 import pytest
 
 from soft_arm_control.analysis import analyze
+from soft_arm_control.analysis.runlog_bag import runlog_to_bag
 
 from soft_arm_sim.io import bagio
 from soft_arm_sim.io import topics as T
 
 
-from test_analyze import _same_metrics, bag, offline  # noqa: F401  (fixtures)
-
-
-def _rewrite(bag, path, extra=(), drop=lambda topic, i: False):
-    """A copy of ``bag`` without the messages ``drop`` names and with ``extra``
-    ``(topic, log_ns, raw)`` added (log-time order), as one segment."""
-    msgs = []
-    seen: dict = {}
-    for topic, _, log_ns, raw in bagio.iter_raw(bag):
-        i = seen[topic] = seen.get(topic, -1) + 1
-        if not drop(topic, i):
-            msgs.append((log_ns, topic, bytes(raw)))
-    msgs += [(t, topic, raw) for topic, t, raw in extra]
-    msgs.sort(key=lambda m: m[0])
-    meta = bagio.read_metadata(bag)
-    with bagio.SegmentedBagWriter(path, topics={t: T.TYPES[t] for t in {m[1] for m in msgs}},
-                                  metadata=meta, segment_s=1e9) as w:
-        for log_ns, topic, raw in msgs:
-            w.write(topic, log_ns, raw)
-    return path
+from soft_arm_sim.config.experiments import load_experiment
+from bag_helpers import rewrite_bag, same_metrics
 
 
 def _odd_messages(log_ns: int) -> list:
@@ -61,11 +44,11 @@ def _odd_messages(log_ns: int) -> list:
 
 def test_odd_traffic_is_skipped_and_counted(offline, bag, tmp_path):
     from soft_arm_control.analysis.runlog_bag import LOG_EPOCH_NS
-    path = _rewrite(bag, tmp_path / 'odd', _odd_messages(LOG_EPOCH_NS + 5_000_000))
+    path = rewrite_bag(bag, tmp_path / 'odd', _odd_messages(LOG_EPOCH_NS + 5_000_000))
     log, met = analyze.analyze_bag(path)
     assert len(log) == 2000
     np.testing.assert_allclose(log.x, offline.x, atol=1e-12)
-    _same_metrics(offline.metrics(), {k: met[k] for k in offline.metrics()})
+    same_metrics(offline.metrics(), {k: met[k] for k in offline.metrics()})
     skipped = met['loop']['skipped']
     assert skipped[T.TARGET] == {'frame': 1} and skipped[T.SIGMA] == {'length': 1, 'names': 1}
     assert skipped[T.JOINT_STATES] == {'joint_names': 2}       # other names; 3 of 20
@@ -77,7 +60,7 @@ def test_odd_traffic_is_skipped_and_counted(offline, bag, tmp_path):
 def test_lost_states_and_targets_are_counted(offline, bag, tmp_path):
     """States 100…149 and the 20 targets from 500 on missing from the bag: counted from
     the stamps (one gap each), the rest analysed."""
-    path = _rewrite(bag, tmp_path / 'lossy', drop=lambda topic, i:
+    path = rewrite_bag(bag, tmp_path / 'lossy', drop=lambda topic, i:
                     (topic == T.JOINT_STATES and 100 <= i < 150) or
                     (topic == T.TARGET and 500 <= i < 520))
     log, met = analyze.analyze_bag(path)
@@ -138,9 +121,9 @@ def test_a_diverged_run_is_reported_failed(tmp_path):
     import json
     from soft_arm_control.analysis import report
     from soft_arm_control.studies import experiment
-    log = experiment.run(experiment.load('planar_circle', {'sim.max_abs_q': 0.1}), 3.0)
+    log = experiment.run(load_experiment('planar_circle', {'sim.max_abs_q': 0.1}), 3.0)
     assert log.diverged and len(log) < 3000
-    bag = analyze.runlog_to_bag(log, tmp_path / 'div')
+    bag = runlog_to_bag(log, tmp_path / 'div')
     report.report([bag], tmp_path / 'out', figures=False)
     met = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
     assert met['diverged'] is True
@@ -157,12 +140,12 @@ def test_a_killed_run_stopped_early_and_a_finished_one_did_not(bag, tmp_path):
     from soft_arm_control.analysis import report
     from soft_arm_control.analysis.runlog_bag import LOG_EPOCH_NS
     tail = lambda topic, i: topic == T.JOINT_STATES and i >= 1500   # noqa: E731
-    _, met = analyze.analyze_bag(_rewrite(bag, tmp_path / 'lost', drop=tail))
+    _, met = analyze.analyze_bag(rewrite_bag(bag, tmp_path / 'lost', drop=tail))
     assert len(met['loop']['diagnostics']['simulator']) > 3 and met['failure'] is None
     running = _sim_diagnostics(LOG_EPOCH_NS + 10**9, 10**9, states_published=1000,
                                states_answered_in_time=1000,
                                states_planned=2000, diverged=False, stop_reason='')
-    killed = _rewrite(bag, tmp_path / 'killed', extra=[running],
+    killed = rewrite_bag(bag, tmp_path / 'killed', extra=[running],
                       drop=lambda topic, i: tail(topic, i) or topic == T.DIAGNOSTICS)
     results = report.report([bag, killed], tmp_path / 'out', figures=False)
     assert results['planar2']['failure'] is None and not results['planar2']['diverged']

@@ -4,7 +4,7 @@ import pinocchio as pin
 import pytest
 
 from conftest import arm_params
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.arm.arm_model import ArmModel
 
 
 def random_state(arm, rng, scale=0.3):

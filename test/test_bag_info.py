@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from soft_arm_control.analysis import analyze, bag_info
-from soft_arm_sim.io import bag_reader, bag_scan, bagio
+from soft_arm_sim.io import bag_reader, bag_scan, bag_writer, bagio, provenance
+from soft_arm_control.analysis.runlog_bag import runlog_to_bag
 from soft_arm_sim.io import topics as T
 
-from test_analyze import bag, offline  # noqa: F401  (fixtures: a 2-s planar circle)
-from test_analyze_odd import _rewrite
+from soft_arm_sim.config.experiments import load_experiment
+from bag_helpers import rewrite_bag
 
 STATES = 2000            # 2 s at 1 kHz
 
@@ -43,7 +44,7 @@ def test_summary_of_a_recorded_run(bag):
     assert s['states'] == {'received': STATES, 'lost': 0, 'gaps': 0, 'longest_gap_s': 0.0,
                            'out_of_order': 0, 'period_s': pytest.approx(1e-3)}
     assert s['provenance']['experiment'] == 'planar_circle'
-    assert s['provenance']['git_commit'] == bagio.read_metadata(bag)['git_commit']
+    assert s['provenance']['git_commit'] == provenance.read_metadata(bag)['git_commit']
     assert s['simulator']['stop_reason'] == f'{STATES} states published: done'
     assert not s['diverged'] and s['simulator']['failure'] is None
     assert s['log_duration_s'] == pytest.approx(1.999 + 0.5e-3 + 50e-6, abs=1e-9)
@@ -52,7 +53,7 @@ def test_summary_of_a_recorded_run(bag):
 def test_lost_states_are_counted_by_the_recorders_rule(bag, tmp_path):
     """States 100…149 and 1500…1509 missing: 60 lost in 2 gaps, the longest 50 ms; the
     same count as the analysis finds."""
-    lossy = _rewrite(bag, tmp_path / 'lossy', drop=lambda topic, i: topic == T.JOINT_STATES
+    lossy = rewrite_bag(bag, tmp_path / 'lossy', drop=lambda topic, i: topic == T.JOINT_STATES
                      and (100 <= i < 150 or 1500 <= i < 1510))
     st = bag_info.summary(lossy)['states']
     assert (st['received'], st['lost'], st['gaps']) == (STATES - 60, 60, 2)
@@ -65,7 +66,7 @@ def test_lost_states_are_counted_by_the_recorders_rule(bag, tmp_path):
 def test_index_path_equals_reading_every_message(offline, tmp_path, storage):
     """Every figure of the MCAP index path is what reading every message gives; a sqlite3
     bag (read message by message) gives the same summary as the MCAP bag."""
-    path = analyze.runlog_to_bag(offline, tmp_path / storage, storage=storage, segment_s=0.7)
+    path = runlog_to_bag(offline, tmp_path / storage, storage=storage, segment_s=0.7)
     keep, every = (T.DIAGNOSTICS,), (T.JOINT_STATES, T.SIGMA)
     fast, files, _ = bag_scan.scan(path, every, keep)
     slow = scan_by_message(path, every, keep)
@@ -80,7 +81,7 @@ def test_index_path_equals_reading_every_message(offline, tmp_path, storage):
     np.testing.assert_array_equal(fast[T.JOINT_STATES].stamps(), np.round(offline.t * 1e9))
     np.testing.assert_array_equal(fast[T.SIGMA].stamps(), np.round(offline.t * 1e9))
     if storage == 'sqlite3':
-        mcap = bag_info.summary(analyze.runlog_to_bag(offline, tmp_path / 'm', segment_s=0.7))
+        mcap = bag_info.summary(runlog_to_bag(offline, tmp_path / 'm', segment_s=0.7))
         lite = bag_info.summary(path)
         for key in ('topics', 'states', 'duration_s', 'simulator', 'closed_cleanly', 'messages'):
             assert lite[key] == mcap[key], key
@@ -101,8 +102,8 @@ def test_nothing_is_decoded_but_the_diagnostics(bag, monkeypatch):
 
 def test_a_diverged_run(tmp_path):
     from soft_arm_control.studies import experiment
-    log = experiment.run(experiment.load('planar_circle', {'sim.max_abs_q': 0.1}), 3.0)
-    s = bag_info.summary(analyze.runlog_to_bag(log, tmp_path / 'div'))
+    log = experiment.run(load_experiment('planar_circle', {'sim.max_abs_q': 0.1}), 3.0)
+    s = bag_info.summary(runlog_to_bag(log, tmp_path / 'div'))
     assert s['diverged'] and s['simulator']['diverged'] is True
     assert s['simulator']['stop_reason'] == log.message
     assert s['simulator']['failure'].startswith('plant diverged at t = 2.')
@@ -112,14 +113,14 @@ def test_a_diverged_run(tmp_path):
 def test_a_killed_recorder_left_its_open_segment(tmp_path):
     """The writer never closed (SIGKILL): the open segment's folder stays, unreadable;
     the closed segments are summarised and the bag says it was not closed cleanly."""
-    from test_bagio import joint_state
+    from bag_helpers import joint_state
     now = [0.0]
-    w = bagio.SegmentedBagWriter(tmp_path / 'killed', topics={T.JOINT_STATES: T.TYPES[
+    w = bag_writer.SegmentedBagWriter(tmp_path / 'killed', topics={T.JOINT_STATES: T.TYPES[
         T.JOINT_STATES]}, segment_s=1.0, clock=lambda: now[0])
     for k in range(250):
         now[0] = k / 100                                   # a segment per 100 states
         w.write(T.JOINT_STATES, 10**18 + k * 10**6, joint_state(k))
-    w.set_custom(bagio.RECORDER_KEY, {'messages_written': 250, 'write_failed': None})
+    w.set_custom(provenance.RECORDER_KEY, {'messages_written': 250, 'write_failed': None})
     assert len(w.closed) == 2                              # … and the third one open
     s = bag_info.summary(tmp_path / 'killed')
     assert s['topics'][T.JOINT_STATES]['count'] == 200 and s['duration_s'] == pytest.approx(0.199)
@@ -136,7 +137,7 @@ def test_a_failed_write_is_not_a_clean_close(bag, tmp_path):
     meta = failed / 'metadata.yaml'
     import yaml
     info = yaml.safe_load(meta.read_text())
-    info['rosbag2_bagfile_information']['custom_data'][bagio.RECORDER_KEY] = json.dumps(
+    info['rosbag2_bagfile_information']['custom_data'][provenance.RECORDER_KEY] = json.dumps(
         {'messages_written': info['rosbag2_bagfile_information']['message_count'],
          'write_failed': 'disk full: 0.50 MiB free', 'messages_dropped_after_failure': 7})
     meta.write_text(yaml.safe_dump(info, sort_keys=False))

@@ -7,24 +7,14 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_reader, bag_writer, bagio, provenance
 from soft_arm_sim.io.topics import JOINT_STATES, ROBOT_DESCRIPTION, SIGMA, TYPES
+from bag_helpers import joint_state
 
 TYPES = {JOINT_STATES: TYPES[JOINT_STATES], SIGMA: TYPES[SIGMA],
          ROBOT_DESCRIPTION: TYPES[ROBOT_DESCRIPTION]}
 SEGMENTS = 3
 PER_SEGMENT = 40         # control ticks per segment; 2 messages per tick
-
-
-def joint_state(k: int) -> bytes:
-    ts = bagio.typestore()
-    JointState, Header, Time = (ts.types[t] for t in (
-        'sensor_msgs/msg/JointState', 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time'))
-    q = np.sin(0.01 * k + np.arange(3))
-    msg = JointState(header=Header(stamp=Time(sec=k // 1000, nanosec=(k % 1000) * 1_000_000),
-                                   frame_id='base'),
-                     name=['j0', 'j1', 'j2'], position=q, velocity=-q, effort=2 * q)
-    return bagio.serialize(msg, TYPES[JOINT_STATES])
 
 
 def sigma(k: int, stamp_ns: int = 0) -> bytes:
@@ -42,8 +32,8 @@ def write_bag(path, storage):
     """A bag of SEGMENTS segments (fake wall clock) and the messages written, in order."""
     now = [0.0]
     written = []
-    meta = bagio.provenance({'sim.step_s': 0.001}, ['a.yaml'])
-    with bagio.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
+    meta = provenance.provenance({'sim.step_s': 0.001}, ['a.yaml'])
+    with bag_writer.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
                                   metadata=meta, clock=lambda: now[0],
                                   qos={ROBOT_DESCRIPTION: bagio.transient_local_qos()}) as w:
         urdf = bagio.serialize(bagio.typestore().types['std_msgs/msg/String'](data='<robot/>'),
@@ -63,7 +53,7 @@ def write_bag(path, storage):
 def test_segments_round_trip(tmp_path, storage):
     path = tmp_path / 'run1'
     written, w = write_bag(path, storage)
-    suffix = bagio.STORAGES[storage][0]
+    suffix = bag_writer.STORAGES[storage][0]
     files = sorted(p.name for p in path.iterdir() if p.suffix == suffix)
     assert files == [f'run1_{i}{suffix}' for i in range(SEGMENTS)]
     info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
@@ -71,10 +61,10 @@ def test_segments_round_trip(tmp_path, storage):
     assert info['message_count'] == len(written)
     assert sum(f['message_count'] for f in info['files']) == len(written)
 
-    got = list(bagio.iter_raw(path))
+    got = list(bag_reader.iter_raw(path))
     assert [(t, ns, bytes(raw)) for t, _, ns, raw in got] == written
     assert all(ty == TYPES[t] for t, ty, _, _ in got)
-    only = list(bagio.iter_raw(path, [SIGMA]))
+    only = list(bag_reader.iter_raw(path, [SIGMA]))
     assert [bytes(r) for *_, r in only] == [r for t, _, r in written if t == SIGMA]
     js = bagio.deserialize(got[1][3], TYPES[JOINT_STATES])
     np.testing.assert_allclose(js.position, np.sin(np.arange(3)))
@@ -84,12 +74,12 @@ def test_segments_round_trip(tmp_path, storage):
     with Reader(path) as reader:
         assert reader.message_count == len(written)
         assert sum(1 for _ in reader.messages()) == len(written)
-        prov = json.loads(reader.storage.metadata.custom[bagio.PROVENANCE_KEY])
+        prov = json.loads(reader.storage.metadata.custom[provenance.PROVENANCE_KEY])
     assert prov['config'] == {'sim.step_s': 0.001}
-    meta = bagio.read_metadata(path)
+    meta = provenance.read_metadata(path)
     assert meta['config_files'] == ['a.yaml'] and meta['hostname'] and meta['start_time']
     assert meta['versions']['rosbags']
-    summary = bagio.bag_info(path)
+    summary = bag_reader.bag_info(path)
     assert summary['topics'][JOINT_STATES] == (TYPES[JOINT_STATES], SEGMENTS * PER_SEGMENT)
 
 
@@ -101,7 +91,7 @@ def test_truncated_segment_is_skipped_with_warning(tmp_path, storage):
     data = last.read_bytes()
     last.write_bytes(data[:len(data) // 2])
     with pytest.warns(UserWarning, match=last.name):
-        got = list(bagio.iter_raw(path))
+        got = list(bag_reader.iter_raw(path))
     kept = sum(f['count'] for f in w.closed[:-1])
     assert 0 < kept < len(written)
     assert [(t, ns, bytes(r)) for t, _, ns, r in got][:kept] == written[:kept]
@@ -115,21 +105,21 @@ def test_bare_file_and_unclosed_segment(tmp_path):
     n0 = w.closed[0]['count']
     with warnings.catch_warnings():
         warnings.simplefilter('error')          # a bare, complete file reads silently
-        got = list(bagio.iter_raw(first))
+        got = list(bag_reader.iter_raw(first))
     assert [(t, ns, bytes(r)) for t, _, ns, r in got] == written[:n0]
     # a recorder killed mid-segment leaves <run>_<i>/<run>_<i>.mcap without a footer
     open_dir = path / f'run3_{SEGMENTS}'
     open_dir.mkdir()
     (open_dir / f'run3_{SEGMENTS}.mcap').write_bytes(first.read_bytes()[:200])
     with pytest.warns(UserWarning, match=f'run3_{SEGMENTS}.mcap'):
-        assert len(list(bagio.iter_raw(path))) == len(written)
+        assert len(list(bag_reader.iter_raw(path))) == len(written)
 
 
 def test_writer_refuses_to_overwrite(tmp_path):
     path = tmp_path / 'run4'
     write_bag(path, 'mcap')
     with pytest.raises(FileExistsError):
-        bagio.SegmentedBagWriter(path, topics=TYPES)
+        bag_writer.SegmentedBagWriter(path, topics=TYPES)
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
@@ -148,7 +138,7 @@ def test_write_error_closes_what_was_written(tmp_path, storage, monkeypatch):
         return real(self, *args)
     monkeypatch.setattr(Writer, 'write', failing)
     path, now = tmp_path / 'full', [0.0]
-    w = bagio.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
+    w = bag_writer.SegmentedBagWriter(path, storage=storage, segment_s=1.0, topics=TYPES,
                                  clock=lambda: now[0])
     ok = []
     for k in range(150):
@@ -163,7 +153,7 @@ def test_write_error_closes_what_was_written(tmp_path, storage, monkeypatch):
     assert info['message_count'] == in_closed
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')            # the aborted open segment, if left
-        got = [bagio.deserialize(r, ty).position[0] for _, ty, _, r in bagio.iter_raw(path)]
+        got = [bagio.deserialize(r, ty).position[0] for _, ty, _, r in bag_reader.iter_raw(path)]
     np.testing.assert_allclose(got, [np.sin(0.01 * k) for k in range(in_closed)])
 
 
@@ -173,7 +163,7 @@ def test_low_disk_space_closes_the_open_segment(tmp_path, monkeypatch):
     from soft_arm_sim.io import bag_writer
     free = [10 * 2**20]
     monkeypatch.setattr(bag_writer, 'free_bytes', lambda _p: free[0])
-    w = bagio.SegmentedBagWriter(tmp_path / 'low', topics=TYPES, min_free_bytes=2**20)
+    w = bag_writer.SegmentedBagWriter(tmp_path / 'low', topics=TYPES, min_free_bytes=2**20)
     for k in range(30):
         w.write(JOINT_STATES, 10**18 + k, joint_state(k))
     w.poll()
@@ -183,7 +173,7 @@ def test_low_disk_space_closes_the_open_segment(tmp_path, monkeypatch):
     assert w.failed.startswith('disk full') and not w.write(JOINT_STATES, 10**18 + 99, joint_state(99))
     w.close()
     assert w.message_count == 30 and len(w.closed) == 1
-    assert len(list(bagio.iter_raw(tmp_path / 'low'))) == 30
+    assert len(list(bag_reader.iter_raw(tmp_path / 'low'))) == 30
 
 
 def test_message_count_after_close_counts_each_message_once(tmp_path):
@@ -192,11 +182,11 @@ def test_message_count_after_close_counts_each_message_once(tmp_path):
 
 
 def test_recorder_status_in_custom_data(tmp_path):
-    w = bagio.SegmentedBagWriter(tmp_path / 'st', topics=TYPES)
+    w = bag_writer.SegmentedBagWriter(tmp_path / 'st', topics=TYPES)
     w.write(JOINT_STATES, 10**18, joint_state(0))
-    w.set_custom(bagio.RECORDER_KEY, {'lost': {JOINT_STATES: 3}})
+    w.set_custom(provenance.RECORDER_KEY, {'lost': {JOINT_STATES: 3}})
     w.close()
-    assert bagio.read_recorder_status(tmp_path / 'st') == {'lost': {JOINT_STATES: 3}}
+    assert provenance.read_recorder_status(tmp_path / 'st') == {'lost': {JOINT_STATES: 3}}
 
 
 def test_gap_counter_counts_the_holes_of_the_grid():

@@ -1,5 +1,5 @@
 """The bare-rclpy floor of the real-time loop runs on real DDS and pairs every answer."""
-from soft_arm_control.stack.bench_floor import paced_floor
+from soft_arm_control.benchmarks.bench_floor import paced_floor
 
 
 def test_paced_floor_answers_every_state(ros_domain):

@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from soft_arm_sim.core.param_files import experiment_files
-from soft_arm_sim.io import bagio
-from soft_arm_control.stack.bringup import STACK_TARGETS, node_commands
+from soft_arm_sim.config.param_files import experiment_files
+from soft_arm_sim.io import bag_reader, provenance
+from soft_arm_control.bringup.bringup import node_commands
+from soft_arm_control.bringup.description import STACK_TARGETS
 from soft_arm_sim.io.topics import JOINT_STATES, SIGMA, TIP
+from soft_arm_sim.config.experiments import load_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 1000.0          # sim.publish_rate_hz of planar_circle
@@ -22,7 +24,7 @@ analyze = pytest.importorskip('soft_arm_control.analysis.analyze', reason='helpe
 
 
 def launch(tmp_path, run, *args, timeout=240):
-    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.stack.bringup', 'planar_circle',
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.bringup.bringup', 'planar_circle',
                            '--bag-dir', str(tmp_path), '--run-name', run, *args],
                           capture_output=True, text=True, timeout=timeout)
     return proc, tmp_path / run
@@ -31,7 +33,7 @@ def launch(tmp_path, run, *args, timeout=240):
 def stamps_ns(bag, topic):
     return np.array([sec * 10**9 + ns for sec, ns in
                      (struct.unpack_from('<iI', raw, 4) for *_, raw in
-                      bagio.iter_raw(bag, [topic]))])
+                      bag_reader.iter_raw(bag, [topic]))])
 
 
 def test_launch_file_compiles():
@@ -68,12 +70,12 @@ def real_time_run(tmp_path, duration: float):
     # SCHED_FIFO applied, or a warning that it is not permitted here: never silent
     assert sum('SCHED_FIFO' in line for line in proc.stdout.splitlines()) >= 4
     assert sum('PM QoS' in line for line in proc.stdout.splitlines()) == 1   # simulator
-    topics = bagio.bag_info(bag)['topics']
+    topics = bag_reader.bag_info(bag)['topics']
     for topic in (JOINT_STATES, SIGMA, 'target', '/diagnostics', 'robot_description'):
         assert topics[topic][1] > 0, topic
     assert TIP not in topics          # not recorded by default: the analysis computes h(q)
     n = topics[JOINT_STATES][1]
-    assert bagio.read_metadata(bag)['experiment'] == 'planar_circle'
+    assert provenance.read_metadata(bag)['experiment'] == 'planar_circle'
     log, metrics = analyze.analyze_bag(bag)
     assert not metrics['diverged']
     # every state published (the simulator's final /diagnostics) is in the bag or counted
@@ -134,7 +136,7 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     assert metrics['loop']['diagnostics']['simulator']['states_planned'] == len(states)
     # the lockstep stack is the offline closed loop (experiment.run), state for state
     from soft_arm_control.studies import experiment
-    offline = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS}, duration)
+    offline = experiment.run({**load_experiment('planar_circle'), **STACK_TARGETS}, duration)
     assert len(log.t) == len(offline.t)
     np.testing.assert_allclose(log.x, offline.x, atol=1e-6)
 
@@ -178,13 +180,13 @@ def test_set_reaches_every_node_or_the_one_it_names():
 
 
 def test_set_with_an_unknown_node_is_a_configuration_error(capsys):
-    from soft_arm_control.stack.bringup import main
+    from soft_arm_control.bringup.bringup import main
     assert main(['planar_circle', '--set', 'simulatr:arm.stiffness=[0.06]']) == 2
     assert 'simulatr:arm.stiffness' in capsys.readouterr().err
 
 
 def test_metrics_line_shows_the_keys_a_run_has():
-    from soft_arm_control.stack.bringup import metrics_line
+    from soft_arm_control.bringup.bringup import metrics_line
     line = metrics_line({'rms_error_m': 0.0123456789, 'diverged': False, 'final_error_m': None,
                          'failure': None, 'loop': {'states': 1000, 'latency_p99_ms': 0.8}})
     assert line == 'diverged False, RMS tip error, m 0.0123457, states 1000, p99, ms 0.8'
@@ -197,7 +199,7 @@ def test_a_diverging_lockstep_run_fails_and_its_bag_says_why(tmp_path, ros_domai
     """The plant leaves max_abs_q = 0.1 rad (at t ≈ 2.05 s): the simulator exits 3, the
     launch fails naming it, the metrics say diverged with the simulator's reason first."""
     import io
-    from soft_arm_control.stack.bringup import launch as run
+    from soft_arm_control.bringup.bringup import launch as run
     out = io.StringIO()
     result = run('planar_circle', duration=3.0, lockstep=True, bag_dir=str(tmp_path),
                  run_name='div', overrides={'simulator:sim.max_abs_q': 0.1}, realtime=False,
@@ -218,7 +220,7 @@ def test_a_failed_recorder_fails_the_launch_with_one_line(tmp_path, ros_domain):
     """The recorder cannot create its bag (its folder is under a file): exit 1, and one
     line names the recorder."""
     (tmp_path / 'file').write_text('')
-    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.stack.bringup',
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.bringup.bringup',
                            'planar_circle', '--duration', '0.2', '--lockstep', '--no-realtime',
                            '--bag-dir', str(tmp_path / 'file' / 'bags'), '--run-name', 'r'],
                           capture_output=True, text=True, timeout=120)
@@ -229,7 +231,7 @@ def test_a_failed_recorder_fails_the_launch_with_one_line(tmp_path, ros_domain):
 
 def test_a_failed_analysis_or_a_bag_without_metadata_is_a_failure(tmp_path, monkeypatch):
     import io
-    from soft_arm_control.stack.bringup import check_bag
+    from soft_arm_control.bringup.bringup import check_bag
 
     def broken(bag):
         raise ValueError('no states')

@@ -7,9 +7,9 @@ import pytest
 
 from conftest import arm_params
 from soft_arm_control.core.controller import SynergyController
-from soft_arm_control.studies.experiment import load
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import ConfigError, find_config, read_param_file
+from soft_arm_sim.config.experiments import load_experiment
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.params import ConfigError, find_config, read_param_file
 
 
 @pytest.mark.parametrize('overrides,key', [
@@ -48,11 +48,11 @@ def test_explicit_matrix_synergy_is_used_as_given():
 
 
 def test_every_shipped_experiment_loads():
-    from soft_arm_sim.core.params import config_dir
+    from soft_arm_sim.config.params import config_dir
     names = [p.stem for p in config_dir().glob('*.yaml') if not p.stem.startswith('arm_')]
     assert 'planar_circle' in names
     for name in names:
-        params = load(name)
+        params = load_experiment(name)
         arm = ArmModel(params)
         SynergyController(arm, params)
 
@@ -108,7 +108,7 @@ def test_bad_files_are_one_line_naming_the_file_exit_2(tmp_path, text, words):
 
 
 def test_string_lists_stay_strings_and_reject_numbers():
-    from soft_arm_sim.core.params import Param, check_value
+    from soft_arm_sim.config.params import Param, check_value
     spec = Param('topics', ['joint_states'], 'topics')
     assert check_value(spec, ['a', 'b']) == ['a', 'b']
     with pytest.raises(ConfigError, match='topics'):
@@ -116,7 +116,7 @@ def test_string_lists_stay_strings_and_reject_numbers():
 
 
 def test_a_section_for_no_node_of_the_stack_is_refused(tmp_path):
-    from soft_arm_sim.core.params import check_sections
+    from soft_arm_sim.config.params import check_sections
     ok, typo = tmp_path / 'ok.yaml', tmp_path / 'typo.yaml'
     ok.write_text('/**:\n  ros__parameters: {}\n/**/controller:\n  ros__parameters: {}\n'
                   '/arm1/simulator:\n  ros__parameters: {}\n')

@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import Plant
-from soft_arm_sim.core.sim_loop import SimLoop
-from soft_arm_sim.core.synergies import Synergy
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import Plant
+from soft_arm_sim.plant.sim_loop import SimLoop
+from soft_arm_sim.arm.synergies import Synergy
 
 from soft_arm_control.core.control_loop import ControllerLoop
 from soft_arm_control.studies import experiment
+from soft_arm_sim.config.experiments import load_experiment
 
 
 def planar(**extra):
-    return experiment.load('planar_circle', extra)
+    return load_experiment('planar_circle', extra)
 
 
 def answer_one(loop, names, q, v, stamp, effort=None):
@@ -59,7 +60,7 @@ def test_sync_mode_waits_for_the_target_of_a_state():
 def test_tip_speed_limit_holds_on_a_far_step_with_stiff_gains():
     """K_p = 100 I towards a target 0.6 m away would ask 6 m/s of the tip; with
     limits.tip_speed_max = 0.5 m/s the tip never exceeds it by more than 5 %, and arrives."""
-    p = experiment.load('planar_step', {'gains.kp': [100.0], 'gains.kd': [20.0],
+    p = load_experiment('planar_step', {'gains.kp': [100.0], 'gains.kd': [20.0],
                                         'limits.tip_speed_max': 0.5,
                                         'trajectory.points': [0.2, 0.7], 'trajectory.times': [0.0]})
     log, _ = experiment.closed_loop(p, 4.0)
@@ -73,7 +74,7 @@ def test_paper_law_unstable_under_model_error_is_held_not_diverged():
     """The paper's law with the plant 10 % softer than its model diverges (README: Robust
     exactness); the supervisor sees the error leave (26), and its passive hold keeps
     every joint far inside the divergence bounds. Without it, the plant runs away."""
-    p = experiment.load('planar_circle', {'adaptation.enabled': False},
+    p = load_experiment('planar_circle', {'adaptation.enabled': False},
                         {'arm.stiffness': [0.045]})
     log, _ = experiment.closed_loop(p, 14.0)
     assert not log.diverged and log.supervisor['supervisor.entered_hold'] >= 1
@@ -119,7 +120,7 @@ def test_a_step_stream_through_the_loop_equals_the_dense_targets():
     """planar_step with 10-ms samples (the stack's) gives the dense run's σ: a step is never
     interpolated (was σ ≈ 8852 N·m at the first step), and the first hold ends within
     3 mm with σ bounded (the exact model offline: 0.6–1.75 mm per hold)."""
-    dense = experiment.load('planar_step')
+    dense = load_experiment('planar_step')
     sampled = {**dense, 'trajectory.sample_period_s': 0.01}
     a, _ = experiment.closed_loop(dense, 10.2)
     b, _ = experiment.closed_loop(sampled, 10.2)
@@ -131,9 +132,9 @@ def test_a_step_stream_through_the_loop_equals_the_dense_targets():
 
 @pytest.mark.parametrize('name', ['planar_circle', 'spatial_circle_fast'])
 def test_the_supervisor_stays_quiet_on_the_rehearsed_runs(name):
-    log, _ = experiment.closed_loop(experiment.load(name), 3.0)
+    log, _ = experiment.closed_loop(load_experiment(name), 3.0)
     sv = log.supervisor
     assert sv['supervisor.level'] == 0 and not any(
         v for k, v in sv.items() if k.endswith('_conditions')), sv
-    assert sv['supervisor.max_deviation_m'] < 0.5 * experiment.load(name).get(
+    assert sv['supervisor.max_deviation_m'] < 0.5 * load_experiment(name).get(
         'supervisor.error_margin_m', 0.05)

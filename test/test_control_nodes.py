@@ -11,14 +11,14 @@ from std_msgs.msg import Float64MultiArray
 
 from soft_arm_control.core.controller import SynergyController
 from soft_arm_control.ros.controller_node import ControllerNode
-from soft_arm_control.studies.experiment import load
+from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_control.core.targets import Trajectory
 from soft_arm_control.ros.trajectory_node import TrajectoryNode
 from soft_arm_sim.io import topics
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.arm.arm_model import ArmModel
 from soft_arm_control.core.target_sync import extrapolate, hermite5
 
-from test_nodes import harness, state_msg, target_msg  # noqa: F401  (fixture)
+from ros_harness import state_msg, target_msg
 
 
 def test_controller_rejects_bad_input_and_maps_joint_names(harness):
@@ -48,7 +48,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
         return None
 
     s1 = send_state(state_msg(names, q, v, 1_000_000), True)
-    params = load('planar_circle')
+    params = load_experiment('planar_circle')
     ref = SynergyController(ArmModel(params), params).command(q, v, xd)
     np.testing.assert_allclose(s1, ref.sigma, rtol=1e-12, atol=0)
     out = sigmas[-1][1]                            # the contract: stamped with its state
@@ -151,7 +151,7 @@ def test_controller_interpolates_and_extrapolates_target_samples(harness):
     assert harness.spin_until(lambda: all(
         ctrl.loop.targets.complete(ctrl.loop.targets.samples.get(s, {})) for s in samples))
     q, v = np.full(ctrl.arm.n, 0.05), np.zeros(ctrl.arm.n)
-    params = load('planar_circle')
+    params = load_experiment('planar_circle')
     law = SynergyController(ArmModel(params), params)
     (t0, s0), (t1, s1) = samples.items()
     for t_state, expected in (
@@ -206,7 +206,7 @@ def test_trajectory_timer_stamps_and_values(harness):
     xs = harness.collect(PointStamped, topics.TARGET)
     vs = harness.collect(Vector3Stamped, topics.TARGET_VELOCITY)
     assert harness.spin_until(lambda: len(xs) >= 5 and len(vs) >= 5)
-    ref = Trajectory(2, load('planar_circle'))
+    ref = Trajectory(2, load_experiment('planar_circle'))
     v_by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m.vector for _, m in vs}
     for _, m in xs[:5]:
         ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec

@@ -5,10 +5,11 @@ import pytest
 from conftest import arm_params
 from soft_arm_control.core.controller import SynergyController, saturate_radius
 from soft_arm_control.core.metrics import ideal_error
-from soft_arm_control.studies.experiment import load, run
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import Plant
-from soft_arm_sim.core.params import ConfigError
+from soft_arm_control.studies.experiment import run
+from soft_arm_sim.config.experiments import load_experiment
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import Plant
+from soft_arm_sim.config.params import ConfigError
 
 FAMILIES = ['identity', 'jacobian', 'ramp', 'cosine']
 
@@ -87,12 +88,12 @@ def test_closed_loop_follows_ideal_26_within_0_1mm(family):
     (the one-step implicit compensation it replaced: 0.14 mm)."""
     overrides = {'synergy.family': family, 'sim.initial_q': [0.05], 'trajectory.type': 'point',
                  'trajectory.point': [0.5, 0.6], 'singularity.ratio': 0.0}
-    log = run(load('planar_circle', overrides), 4.0)
+    log = run(load_experiment('planar_circle', overrides), 4.0)
     m = log.metrics()
     assert not log.diverged
     assert np.linalg.norm(log.xd[0] - log.x[0]) > 0.3           # a real transient
     assert m['max_deviation_from_ideal_m'] < 1e-4
-    plain = run(load('planar_circle', {**overrides, 'sampling.hold_s': 0.0}), 4.0).metrics()
+    plain = run(load_experiment('planar_circle', {**overrides, 'sampling.hold_s': 0.0}), 4.0).metrics()
     assert plain['max_deviation_from_ideal_m'] > 10 * m['max_deviation_from_ideal_m']
 
 
@@ -190,9 +191,9 @@ def test_reach_saturation_is_c2_and_flags(rng):
 
 
 def test_targets_near_the_base_are_pushed_out_and_flagged():
-    from soft_arm_control.studies.experiment import load
-    from soft_arm_sim.core.arm_model import ArmModel
-    params = load('planar_circle')
+    from soft_arm_sim.config.experiments import load_experiment
+    from soft_arm_sim.arm.arm_model import ArmModel
+    params = load_experiment('planar_circle')
     ctrl = SynergyController(ArmModel(params), params)
     for xd in (np.zeros(2), np.array([0.01, -0.02])):
         xc, vc, ac, flagged = ctrl.clamp(xd, np.ones(2), np.ones(2))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from soft_arm_control.stack.description import DDS_PROFILE, DDS_PROFILE_ENV, DDS_RANGE_ENV, \
+from soft_arm_control.bringup.description import DDS_PROFILE, DDS_PROFILE_ENV, DDS_RANGE_ENV, \
     NODES, dds_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -141,7 +141,7 @@ def test_every_socket_of_the_stack_is_on_loopback(tmp_path, ros_domain, monkeypa
     log = tmp_path / 'launch.log'
     with open(log, 'w') as out:
         proc = subprocess.Popen(
-            [sys.executable, '-m', 'soft_arm_control.stack.bringup', 'planar_circle',
+            [sys.executable, '-m', 'soft_arm_control.bringup.bringup', 'planar_circle',
              '--lockstep', '--duration', '1', '--no-realtime', '--bag-dir', str(tmp_path),
              '--run-name', 'lo'], stdout=out, stderr=subprocess.STDOUT)
         seen: dict[str, set] = {}

@@ -8,14 +8,15 @@ from soft_arm_control.analysis.figures import (all_figures, comparison_figure, i
                                       sigma_unit, snapshot_indices)
 from soft_arm_control.core.metrics import rms
 from soft_arm_control.core.runlog import RunLog
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import find_config
-from soft_arm_sim.core.param_files import load_param_files
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.params import find_config
+from soft_arm_sim.config.param_files import load_param_files
+from soft_arm_sim.config.experiments import load_experiment
 
 
 @pytest.fixture(scope='module')
 def planar_log():
-    return experiment.run(experiment.load('planar_circle'), 1.0)
+    return experiment.run(load_experiment('planar_circle'), 1.0)
 
 
 def _png_ok(path):
@@ -66,7 +67,7 @@ def test_spatial_snapshots(tmp_path):
 
 
 def test_ideal_error_restarts_at_target_steps(tmp_path):
-    params = experiment.load('planar_step', {'trajectory.times': [0.0, 0.4, 0.6, 0.8]})
+    params = load_experiment('planar_step', {'trajectory.times': [0.0, 0.4, 0.6, 0.8]})
     log = experiment.run(params, 1.0)
     e = ideal_run_error(log)
     assert rms(e) == pytest.approx(log.metrics()['ideal_rms_error_m'], rel=1e-12)
@@ -83,7 +84,7 @@ def test_error_figure_draws_the_steady_band(tmp_path):
     import matplotlib.pyplot as plt
     from soft_arm_control.analysis.figures import _steady_band
     from soft_arm_control.core.metrics import ideal_error
-    params = {**experiment.load('planar_circle'), 'gains.kd': [2.0]}
+    params = {**load_experiment('planar_circle'), 'gains.kd': [2.0]}
     arm = ArmModel(params)
     N = 20000
     t = np.arange(N) * 1e-3

@@ -15,8 +15,8 @@ from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 from rclpy.executors import SingleThreadedExecutor
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.param_files import experiment_params
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.param_files import experiment_params
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.qos import STATE_QOS
 from soft_arm_control.analysis import analyze
@@ -41,7 +41,7 @@ def hostile_messages(names):
 
 def test_hostile_traffic_changes_nothing_that_matters(tmp_path, ros_domain):
     run = tmp_path / 'hostile'
-    proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_control.stack.bringup',
+    proc = subprocess.Popen([sys.executable, '-m', 'soft_arm_control.bringup.bringup',
                              'planar_circle', '--duration', '4', '--lockstep', '--bag-dir',
                              str(tmp_path), '--run-name', 'hostile'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

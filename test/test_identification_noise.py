@@ -6,8 +6,9 @@ import pytest
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.gate import WAIT, EstimateGate
 from soft_arm_control.studies import experiment
-from soft_arm_sim.core.arm_model import ArmModel, plant_params
-from soft_arm_sim.core.integrator import Plant
+from soft_arm_sim.arm.arm_model import ArmModel, plant_params
+from soft_arm_sim.plant.integrator import Plant
+from soft_arm_sim.config.experiments import load_experiment
 
 
 def run(noise, duration, enabled=True, plant=None, over=None, seed=3):
@@ -15,7 +16,7 @@ def run(noise, duration, enabled=True, plant=None, over=None, seed=3):
     sensors add seeded white noise (``sensing.noise_q`` rad, ``sensing.noise_v`` rad/s);
     the offline log keeps the true state."""
     sensing = {'sensing.noise_q': noise[0], 'sensing.noise_v': noise[1], 'sensing.seed': seed}
-    params = experiment.load('planar_circle', {'adaptation.enabled': enabled, **(over or {})},
+    params = load_experiment('planar_circle', {'adaptation.enabled': enabled, **(over or {})},
                              {**(plant or {}), **sensing})
     log, law = experiment.closed_loop(params, duration)
     assert not log.diverged, log.message
@@ -52,7 +53,7 @@ def test_noise_with_a_wrong_model_does_not_diverge_and_beats_the_plain_law():
 def test_a_static_hold_freezes_the_identification():
     """A point target held: after the start the motion dies out and no estimate moves the
     model (each refused for lack of excitation or of a held-out improvement)."""
-    p = experiment.load('planar_circle', {'trajectory.type': 'point',
+    p = load_experiment('planar_circle', {'trajectory.type': 'point',
                                           'trajectory.point': [0.6, 0.5]})
     log, law = experiment.closed_loop(p, 8.0)
     applied_late = [t for t, ok, _ in law.history if ok and t > 4.0]
@@ -63,11 +64,11 @@ def test_a_static_hold_freezes_the_identification():
 
 
 def test_supervisor_freeze_unfreeze_revert_health():
-    p = experiment.load('planar_circle', None, {'arm.stiffness': [0.06]})
+    p = load_experiment('planar_circle', None, {'arm.stiffness': [0.06]})
     pp = plant_params(p)
     plant, law = Plant(ArmModel(pp), pp), Adaptation(ArmModel(p), p)
     from soft_arm_control.core.targets import Trajectory
-    from soft_arm_sim.core.synergies import Synergy
+    from soft_arm_sim.arm.synergies import Synergy
     traj, S = Trajectory(2, p), Synergy(ArmModel(pp), pp).S
 
     def loop(i0, i1):
@@ -124,7 +125,7 @@ def test_gate_applies_only_what_predicts_held_out_data_better():
 def test_momentum_rows_hold_on_the_plant_without_acceleration():
     """The plant's own motion under a held σ satisfies the window-integrated eq. (1) with
     its true parameters (x = nominal) to the quadrature's accuracy."""
-    p = experiment.load('planar_circle')
+    p = load_experiment('planar_circle')
     law, arm = Adaptation(ArmModel(p), p), ArmModel(p)
     plant = Plant(arm, p)
     S = law.controller.synergy.S

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from conftest import arm_params
-from soft_arm_control.studies.benchmark import passive, radau_reference
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import Divergence, Plant
+from soft_arm_control.benchmarks.benchmark import passive, radau_reference
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import Divergence, Plant
 
 T = 0.4          # s of passive motion
 Q0 = 0.05        # rad on every joint: a smooth bend released from rest

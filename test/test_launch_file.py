@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from soft_arm_control.stack.bringup import environment, node_commands
-from soft_arm_control.stack.description import NODES, blas_env
-from soft_arm_sim.core.param_files import load_param_files
+from soft_arm_control.bringup.bringup import environment, node_commands
+from soft_arm_control.bringup.description import NODES, blas_env
+from soft_arm_sim.config.param_files import load_param_files
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -154,7 +154,7 @@ def test_the_launch_files_nodes_have_the_same_environment(monkeypatch):
         assert kwargs['additional_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
                                             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
                                             **blas_env(os.environ)}
-    from soft_arm_control.stack.description import describe
+    from soft_arm_control.bringup.description import describe
     assert environment(describe('planar_circle'))['FASTRTPS_DEFAULT_PROFILES_FILE'] == profile
     assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env
     monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/mine.xml')   # a user's: kept
@@ -188,7 +188,7 @@ def test_the_launch_files_executables_are_console_scripts():
     ('controller', 0, False, False, ''),          # stopping because the launch is
 ])
 def test_node_exit_decides_error_or_clean_end(name, code, failed, shutdown, says):
-    from soft_arm_control.stack.exits import node_exit
+    from soft_arm_control.bringup.exits import node_exit
     assert node_exit(name, code) == (failed, shutdown, says)
 
 

@@ -8,15 +8,16 @@ import pytest
 from sensor_msgs.msg import JointState
 
 from soft_arm_control.ros.controller_node import ControllerNode
-from soft_arm_control.studies.experiment import load, run
+from soft_arm_control.studies.experiment import run
+from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_control.ros.trajectory_node import TrajectoryNode
-from soft_arm_sim.core.arm_model import plant_params
-from soft_arm_sim.core.sensing import Sensors
+from soft_arm_sim.arm.arm_model import plant_params
+from soft_arm_sim.plant.sensing import Sensors
 from soft_arm_sim.io import topics
-from soft_arm_control.stack.bringup import STACK_TARGETS
+from soft_arm_control.bringup.description import STACK_TARGETS
 from soft_arm_sim.ros.simulator_node import SimulatorNode
 
-from test_nodes import Harness
+from ros_harness import Harness
 
 N_STATES = 300          # 0.3 s of simulation at 1 kHz
 
@@ -64,7 +65,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
 
 @pytest.fixture(scope='module')
 def offline():
-    return run(load('planar_circle'), N_STATES * 1e-3)   # x_d at every state
+    return run(load_experiment('planar_circle'), N_STATES * 1e-3)   # x_d at every state
 
 
 def check_equal(lockstep, offline):
@@ -89,7 +90,7 @@ def test_lockstep_on_sampled_targets_equals_offline_runner(ros_domain, offline):
     soft-arm-launch: the offline runner interpolates the samples with the same arithmetic
     (equal to rounding), and the quintic Hermite target at each state equals the target
     evaluated there: the run equals the one with a target at every state."""
-    sampled = run({**load('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
+    sampled = run({**load_experiment('planar_circle'), **STACK_TARGETS}, N_STATES * 1e-3)
     got = lockstep_run(N_STATES, CLOCK)
     check_equal(got, sampled)
     check_equal(got, offline)
@@ -112,7 +113,7 @@ def test_lockstep_with_noisy_sensors_equals_offline_runner(ros_domain):
     joint_states/ground_truth; the noise of state k depends on (seed, k) only, so the
     stack's σ stream is the offline runner's to 1e-9 (2 s, sampled targets as in
     soft-arm-launch; the paper's law: the identification is not made for this noise)."""
-    params = load('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS}, NOISY)
+    params = load_experiment('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS}, NOISY)
     offline = run(params, N_NOISY * 1e-3)
     sigma, q, stamps, true_q = lockstep_run(N_NOISY, CLOCK, NOISY, {'adaptation.enabled': False})
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)

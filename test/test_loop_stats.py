@@ -6,7 +6,7 @@ from collections import deque
 
 import pytest
 
-from soft_arm_sim.core.loop_stats import RECENT, LoopStats
+from soft_arm_sim.plant.loop_stats import RECENT, LoopStats
 from soft_arm_sim.ros.pacing import DeadlineLoop
 from soft_arm_sim.io.cdr import JointStateEncoder
 from soft_arm_sim.io.topics import answered_stamp, sigma_label, sigma_names
@@ -156,7 +156,7 @@ def test_stamp_zero_answers_state_zero_only_while_it_may_be_answered():
 
 def test_sigma_gate_decodes_checks_and_refuses_a_hand_sigma_beside_a_controller():
     import numpy as np
-    from soft_arm_sim.core.sigma_gate import SigmaGate
+    from soft_arm_sim.plant.sigma_gate import SigmaGate
     of_state = lambda ns: ns > 0                              # noqa: E731 - state 0 is past
     anyone = SigmaGate(2, 1e-3, 0.1, 1e4)
     sigma, stamp, bad = anyone.check(sigma_bytes([0.5, -0.25], 3 * MS), 0.0, of_state)

@@ -9,112 +9,20 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped
-from rclpy.experimental import EventsExecutor
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from soft_arm_sim.io import topics
-from soft_arm_sim.core.loop_stats import RECENT
-from soft_arm_sim.core.param_files import experiment_files
+from soft_arm_sim.plant.loop_stats import RECENT
 from soft_arm_sim.ros.node import after_discovery
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.ros.simulator_node import SimulatorNode, main as simulator_main
 
-PARAM_FILES = [str(f) for f in experiment_files('planar_circle')]   # base files first
+from ros_harness import sigma_msg
 
-
-class Harness:
-    """One rclpy context (this test's domain) with the experiment's parameter files, one
-    EventsExecutor, and a probe node for test publishers/subscribers."""
-
-    def __init__(self, files=PARAM_FILES):
-        self.ctx = rclpy.Context()
-        args = ['--ros-args'] + [a for f in files for a in ('--params-file', f)]
-        rclpy.init(context=self.ctx, args=args)
-        self.exe = EventsExecutor(context=self.ctx)
-        self.probe = rclpy.create_node('probe', context=self.ctx)
-        self.exe.add_node(self.probe)
-        self.nodes = [self.probe]
-
-    def add(self, cls, **params):
-        node = cls(context=self.ctx,
-                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.exe.add_node(node)
-        self.nodes.append(node)
-        return node
-
-    def collect(self, msg_type, topic, qos=None) -> list:
-        """Every message received on ``topic``, with its arrival time (steady, s)."""
-        got = []
-        # deep enough that a probe starved on a busy machine loses nothing (reliable)
-        qos = qos or QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
-        self.probe.create_subscription(msg_type, topic,
-                                       lambda m: got.append((time.monotonic(), m)), qos)
-        return got
-
-    def publisher(self, msg_type, topic):
-        return self.probe.create_publisher(msg_type, topic, STATE_QOS)
-
-    def spin_until(self, cond, timeout=10.0) -> bool:
-        end = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > end:
-                return False
-            self.exe.spin_once(timeout_sec=0.01)
-        return True
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
-
-    def wait_matched(self, pub, n=1, timeout=5.0) -> None:
-        assert self.spin_until(lambda: pub.get_subscription_count() >= n, timeout)
-
-    def close(self) -> None:
-        for node in self.nodes:
-            node.destroy_node()
-        self.exe.shutdown()
-        rclpy.shutdown(context=self.ctx)
-
-
-@pytest.fixture
-def harness(ros_domain):
-    h = Harness()
-    yield h
-    h.close()
-
-
-def sigma_msg(values, stamp_ns: int = 0, names=None) -> JointState:
-    """σ as the contract has it (JointState, σ in effort); stamp 0: a σ of no state, by
-    hand; ``names`` default: the synergy names for len(values)."""
-    msg = JointState(name=topics.sigma_names(len(values)) if names is None else names,
-                     effort=[float(v) for v in values])
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    return msg
-
-
-def state_msg(names, q, v, t_ns: int) -> JointState:
-    msg = JointState(name=list(names), position=[float(x) for x in q],
-                     velocity=[float(x) for x in v])
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-    msg.header.frame_id = 'base'
-    return msg
-
-
-def target_msg(x, frame='base', t_ns=0) -> PointStamped:
-    msg = PointStamped()
-    msg.header.frame_id = frame
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-    msg.point.x, msg.point.y, msg.point.z = (float(c) for c in x)
-    return msg
-
-
-# -- controller: bad input ----------------------------------------------------------------
 def test_after_discovery_waits_for_the_named_subscriber_and_gives_up(harness):
     """The start gate of controller and trajectory: called once 'listener' subscribes to
     both topics (not before), and after the timeout when a node never does."""

@@ -9,8 +9,8 @@ import pytest
 import rclpy
 from rclpy.node import Node
 
-from soft_arm_sim.core.params import ConfigError, config_dir, read_param_file
-from soft_arm_sim.core.param_files import experiment_files, has_own_section, load_param_files, \
+from soft_arm_sim.config.params import ConfigError, config_dir, read_param_file
+from soft_arm_sim.config.param_files import experiment_files, has_own_section, load_param_files, \
     section_matches, sections_for
 
 DATA = Path(__file__).resolve().parent / 'data'
@@ -138,14 +138,14 @@ def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():
 
 
 def test_addressed_nodes_are_the_node_names_of_the_sections():
-    from soft_arm_sim.core.param_files import addressed_nodes
+    from soft_arm_sim.config.param_files import addressed_nodes
     assert addressed_nodes(experiment_files('planar_circle')) == \
         ['controller', 'experiment', 'simulator', 'trajectory']
     assert addressed_nodes([{'**': {}, 'ns/ctl': {}, '*/x': {}, 'ns/**': {}}]) == ['ctl', 'x']
 
 
 def test_a_node_without_a_section_of_its_own_gets_a_warning():
-    from soft_arm_sim.core.param_files import no_own_section, params_files_in
+    from soft_arm_sim.config.param_files import no_own_section, params_files_in
     files = [str(f) for f in experiment_files('planar_step')]
     argv = ['simulator', '--ros-args', '-r', '__ns:=/arm1'] + \
         [a for f in files for a in ('--params-file', f)] + ['-p', 'x:=1']

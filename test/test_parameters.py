@@ -8,7 +8,6 @@ from rclpy.parameter import Parameter
 from soft_arm_control.ros.controller_node import ControllerNode
 from soft_arm_sim.ros.simulator_node import SimulatorNode
 
-from test_nodes import harness  # noqa: F401  (fixture)
 
 
 def set_one(node, name, value):

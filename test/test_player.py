@@ -15,7 +15,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_writer, bagio
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
 from soft_arm_sim.io.topics import CLOCK, DIAGNOSTICS, JOINT_STATES, ROBOT_DESCRIPTION, TIP, TYPES
 
@@ -46,7 +46,7 @@ def make_bag(path, clock_every: int = 0):
     if clock_every:
         types[CLOCK] = 'rosgraph_msgs/msg/Clock'
     written = []
-    with bagio.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
+    with bag_writer.SegmentedBagWriter(path, segment_s=1e9, topics=types) as w:
         def put(topic, t_ns, msg):
             raw = bagio.serialize(msg, types[topic])
             w.write(topic, t_ns, raw)
@@ -96,7 +96,7 @@ def play(bag, expect: dict, *params, last_clock: int = STAMPS[-1]):
     spinner = threading.Thread(target=spin)
     spinner.start()
     try:
-        cmd = [sys.executable, '-m', 'soft_arm_sim.ros.player_node', '--ros-args',
+        cmd = [sys.executable, '-m', 'soft_arm_sim.recording.player_node', '--ros-args',
                '-p', f'bag:={bag}', '-p', 'wait_for_subscribers:=1', '-p', 'start_delay_s:=0.5']
         for p in params:
             cmd += ['-p', p]

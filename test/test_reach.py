@@ -4,14 +4,14 @@ import csv
 import numpy as np
 import pytest
 
-from soft_arm_control.studies import experiment
 
 from soft_arm_control.studies import reach, reach_report
+from soft_arm_sim.config.experiments import load_experiment
 
 
 @pytest.fixture(scope='module')
 def params():
-    return experiment.load('planar_circle')
+    return load_experiment('planar_circle')
 
 
 CRIT = reach.Criterion(horizon=8.0, hold=0.5)
@@ -45,7 +45,7 @@ def test_tiny_study(params, tmp_path):
     lines = (tmp_path / 'reach.csv').read_text().splitlines()
     assert lines[0].startswith('#') and 'reached =' in lines[0]
     rows = list(csv.DictReader(line for line in lines if not line.startswith('#')))
-    assert len(rows) == 4 and set(rows[0]) >= set(reach.CSV_FIELDS)
+    assert len(rows) == 4 and set(rows[0]) >= set(reach_report.CSV_FIELDS)
     table = reach_report.fraction_table(outcomes)
     assert '| identity | 1 | 2 | 0.50 |' in table
     assert reach_report.read_csv(tmp_path / 'reach.csv') == outcomes

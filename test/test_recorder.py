@@ -13,7 +13,7 @@ from rclpy.duration import Duration
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_reader, bagio, provenance
 from soft_arm_sim.ros.qos import STATE_QOS
 from soft_arm_sim.io.topics import JOINT_STATES, TYPES
 
@@ -22,7 +22,7 @@ WAIT_S = 60.0            # bound of every wait for discovery / the recorder (loa
 
 
 def start_recorder(tmp_path, run, *params):
-    cmd = [sys.executable, '-m', 'soft_arm_sim.ros.recorder_node', '--ros-args',
+    cmd = [sys.executable, '-m', 'soft_arm_sim.recording.recorder_node', '--ros-args',
            '-p', f'bag_dir:={tmp_path}', '-p', f'run_name:={run}',
            '-p', f'topics:=[{JOINT_STATES}]']
     for p in params:
@@ -90,7 +90,7 @@ def test_signal_closes_bag_with_every_message(tmp_path, publisher, storage, sig)
         code, out = stop(proc, sig)
     assert code == 0, out
     bag = tmp_path / 'run'
-    got = [bagio.deserialize(raw, ty) for _, ty, _, raw in bagio.iter_raw(bag)]
+    got = [bagio.deserialize(raw, ty) for _, ty, _, raw in bag_reader.iter_raw(bag)]
     assert len(got) == N_MESSAGES, out
     np.testing.assert_array_equal([m.position[0] for m in got], np.arange(N_MESSAGES))
     assert [m.header.stamp.nanosec for m in got[:3]] == [0, 1_000_000, 2_000_000]
@@ -102,8 +102,8 @@ def test_signal_closes_bag_with_every_message(tmp_path, publisher, storage, sig)
     from rosbags.rosbag2 import Reader
     with Reader(bag) as reader:
         assert {c.topic for c in reader.connections} == {'/' + JOINT_STATES}
-    assert set(bagio.bag_info(bag)['topics']) == {JOINT_STATES}   # … our reader: contract names
-    assert bagio.read_metadata(bag)['recorder_params']['storage'] == storage
+    assert set(bag_reader.bag_info(bag)['topics']) == {JOINT_STATES}   # … our reader: contract names
+    assert provenance.read_metadata(bag)['recorder_params']['storage'] == storage
 
 
 def test_sigkill_loses_at_most_the_open_segment(tmp_path, publisher):
@@ -135,7 +135,7 @@ def test_sigkill_loses_at_most_the_open_segment(tmp_path, publisher):
     in_closed = sum(f['message_count'] for f in info['files'])
     assert len(info['files']) >= 2
     with pytest.warns(UserWarning, match='killed_'):      # the open segment is named
-        got = [bagio.deserialize(raw, ty).position[0] for _, ty, _, raw in bagio.iter_raw(bag)]
+        got = [bagio.deserialize(raw, ty).position[0] for _, ty, _, raw in bag_reader.iter_raw(bag)]
     assert len(got) == in_closed and in_closed < k
     np.testing.assert_array_equal(got, np.arange(in_closed))
 
@@ -165,7 +165,7 @@ def test_gaps_in_the_stamps_are_counted_and_reported(tmp_path, publisher):
         code, out = stop(proc, signal.SIGINT)
     assert code == 0, out
     assert seen['gaps_joint_states'] == '1' and seen['messages_written'] == '280'
-    status = bagio.read_recorder_status(tmp_path / 'gaps')
+    status = provenance.read_recorder_status(tmp_path / 'gaps')
     assert status['lost'] == {JOINT_STATES: 20} and status['messages_written'] == 280
     assert status['gaps'][JOINT_STATES]['longest_gap_s'] == pytest.approx(0.020)
     assert f'{tmp_path / "gaps"} (280 messages, 1 segments; missing in the stamps: ' \
@@ -227,7 +227,7 @@ def test_full_disk_closes_the_bag_and_exits_4(small_disk, publisher):
     assert len(failures) == 1 and 'disk full' in failures[0], out
     assert 'Traceback' not in out
     got = [bagio.deserialize(r, ty).position[0] for _, ty, _, r in
-           bagio.iter_raw(small_disk / 'full')]
+           bag_reader.iter_raw(small_disk / 'full')]
     info = yaml.safe_load((small_disk / 'full' / 'metadata.yaml').read_text())
     assert 0 < len(got) == info['rosbag2_bagfile_information']['message_count'] < k
     np.testing.assert_array_equal(got, np.arange(len(got)))
@@ -235,8 +235,8 @@ def test_full_disk_closes_the_bag_and_exits_4(small_disk, publisher):
 
 def test_provenance_takes_only_parameter_files(tmp_path):
     """config_files of a run: ROS parameter files only (their text goes into the bag)."""
-    from soft_arm_sim.core.params import ConfigError
-    from soft_arm_sim.ros.recorder_node import bag_path, run_config
+    from soft_arm_sim.config.params import ConfigError
+    from soft_arm_sim.recording.record_plan import bag_path, run_config
     good = tmp_path / 'run.yaml'
     good.write_text('/**:\n  ros__parameters:\n    sim:\n      step_s: 0.001\n')
     assert run_config([str(good)], [''])['files'] == {str(good): good.read_text()}

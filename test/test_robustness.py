@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from soft_arm_control.core.runlog import RunLog
-from soft_arm_control.studies import experiment, robustness, sweep
+from soft_arm_control.studies import robustness, sweep
+from soft_arm_sim.config.experiments import load_experiment
 
 
 @pytest.fixture(scope='module')
 def params():
-    return experiment.load('planar_circle')
+    return load_experiment('planar_circle')
 
 
 def test_cases_cover_each_kind_and_the_combination(params):

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from soft_arm_control.studies import scenarios
-from soft_arm_control.studies.experiment import closed_loop, load
+from soft_arm_control.studies.experiment import closed_loop
+from soft_arm_sim.config.experiments import load_experiment
 
 MODEL_ERRORS = [c for c in scenarios.CONDITIONS if not c.startswith('noise')]
 
@@ -26,8 +27,9 @@ def test_steps_through_the_lockstep_stack_behave_as_offline(tmp_path, ros_domain
     limit, the same σ as the offline runner (was: divergence at the first step)."""
     steps = {'trajectory.times': [0.0, 0.5, 1.0, 1.5]}
     condition = 'K+20% m+20%'
-    plant = scenarios.plant_of(load('planar_step'), condition)
-    from soft_arm_control.stack.bringup import STACK_TARGETS, launch
+    plant = scenarios.plant_of(load_experiment('planar_step'), condition)
+    from soft_arm_control.bringup.bringup import launch
+    from soft_arm_control.bringup.description import STACK_TARGETS
     from soft_arm_control.analysis.analyze import analyze_bag
     res = launch('planar_step', 2.0, lockstep=True, bag_dir=str(tmp_path), run_name='steps',
                  overrides={**steps, **{f'simulator:{k}': v for k, v in plant.items()}},
@@ -35,7 +37,7 @@ def test_steps_through_the_lockstep_stack_behave_as_offline(tmp_path, ros_domain
     assert res.code == 0, res.failed
     log, metrics = analyze_bag(res.bag)
     assert not metrics['diverged']
-    offline, _ = closed_loop({**load('planar_step', steps, plant), **STACK_TARGETS}, 2.0)
+    offline, _ = closed_loop({**load_experiment('planar_step', steps, plant), **STACK_TARGETS}, 2.0)
     n = min(len(log.t), len(offline.t))
     np.testing.assert_allclose(log.sigma[:n], offline.sigma[:n], rtol=0, atol=1e-9)
-    assert np.abs(log.sigma).max() <= load('planar_step')['limits.sigma_max']
+    assert np.abs(log.sigma).max() <= load_experiment('planar_step')['limits.sigma_max']

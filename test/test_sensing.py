@@ -1,4 +1,4 @@
-"""The plant's sensors (soft_arm_sim.core.sensing): the measurement of state k is a function
+"""The plant's sensors (soft_arm_sim.plant.sensing): the measurement of state k is a function
 of (seed, k) and the true states only; its statistics, quantisation, bias and delay; exact
 sensing is the true state; the offline runner feeds the law the measurement and logs the
 truth; the bag analysis takes the tip error from the ground truth."""
@@ -10,17 +10,18 @@ import numpy as np
 import pytest
 
 from soft_arm_control.analysis import analyze
+from soft_arm_control.analysis.runlog_bag import runlog_to_bag
 from soft_arm_control.analysis.runlog_bag import LOG_EPOCH_NS
-from soft_arm_control.studies.experiment import load, run
-from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
-from soft_arm_sim.core.params import ConfigError
-from soft_arm_sim.core.sensing import Sensors
-from soft_arm_sim.core.sim_loop import plant_loop
+from soft_arm_control.studies.experiment import run
+from soft_arm_sim.config.experiments import load_experiment
+from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel, plant_params
+from soft_arm_sim.config.params import ConfigError
+from soft_arm_sim.plant.sensing import Sensors
+from soft_arm_sim.plant.sim_loop import plant_loop
 from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.cdr import JointStateEncoder
+from bag_helpers import rewrite_bag
 
-from test_analyze_odd import _rewrite
-from test_nodes import harness  # noqa: F401  (fixture)
 
 N = 20
 NOISY = {'sensing.noise_q': 1e-3, 'sensing.noise_v': 1e-2, 'sensing.seed': 7}
@@ -127,7 +128,7 @@ def test_exact_sensing_is_the_true_state():
     got = s.measure(0, q, v)
     assert got[0] is q and got[1] is v
     assert not Sensors(N, {'sensing.delay': 1}).exact
-    loop = plant_loop(load('planar_circle'))
+    loop = plant_loop(load_experiment('planar_circle'))
     assert loop.sensors.exact and loop.measured()[0] is loop.plant.q
 
 
@@ -146,7 +147,7 @@ def test_bad_values_name_the_key():
 @pytest.fixture(scope='module')
 def noisy_offline():
     """0.6 s of the planar circle, the law on measured states (noise, bias, delay)."""
-    params = load('planar_circle', {'adaptation.enabled': False},
+    params = load_experiment('planar_circle', {'adaptation.enabled': False},
                   plant={**NOISY, 'sensing.noise_q': 1e-4, 'sensing.bias_q': [1e-4],
                          'sensing.delay': 1})
     return run(params, 0.6)
@@ -154,8 +155,8 @@ def noisy_offline():
 
 def test_offline_runner_feeds_the_measurement_and_logs_the_truth(noisy_offline):
     log = noisy_offline
-    exact = run(load('planar_circle', {'adaptation.enabled': False}), 0.6)
-    same = run(load('planar_circle', {'adaptation.enabled': False},
+    exact = run(load_experiment('planar_circle', {'adaptation.enabled': False}), 0.6)
+    same = run(load_experiment('planar_circle', {'adaptation.enabled': False},
                     plant={'sensing.seed': 9, 'sensing.bias_q': [0.0]}), 0.6)
     for name in ('q', 'x', 'sigma'):                         # exact sensing: bit for bit
         np.testing.assert_array_equal(getattr(same, name), getattr(exact, name))
@@ -189,9 +190,9 @@ def test_the_analysis_takes_the_tip_from_the_ground_truth(noisy_offline, tmp_pat
     arm = ArmModel(pp)
     measured = measure_all(pp, log.q, log.v)
     noisy = dataclasses.replace(log, q=measured[0], v=measured[1])
-    blind = analyze.runlog_to_bag(noisy, tmp_path / 'measured', tip=False)
+    blind = runlog_to_bag(noisy, tmp_path / 'measured', tip=False)
     truth = _ground_truth_messages(log, arm)
-    bag = _rewrite(blind, tmp_path / 'with_truth', extra=truth)
+    bag = rewrite_bag(blind, tmp_path / 'with_truth', extra=truth)
     rebuilt, metrics = analyze.analyze_bag(bag, log.params)
     np.testing.assert_allclose(rebuilt.x, log.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(rebuilt.q, log.q, rtol=0, atol=1e-15)
@@ -201,7 +202,7 @@ def test_the_analysis_takes_the_tip_from_the_ground_truth(noisy_offline, tmp_pat
     wrong, _ = analyze.analyze_bag(blind, log.params)          # the measured state's tip
     assert np.max(np.abs(wrong.x - log.x)) > 1e-4
     # a state whose ground truth is lost is left out, never measured in its place
-    gone = _rewrite(blind, tmp_path / 'one_lost', extra=truth[:100] + truth[101:])
+    gone = rewrite_bag(blind, tmp_path / 'one_lost', extra=truth[:100] + truth[101:])
     part, met = analyze.analyze_bag(gone, log.params)
     assert len(part) == len(log) - 1 and met['loop']['ground_truth_missing'] == 1
     keep = np.r_[0:100, 101:len(log)]
@@ -229,10 +230,10 @@ def test_a_non_finite_state_is_skipped_in_either_topic(noisy_offline, tmp_path):
     truth = _ground_truth_messages(log, arm)
     bad = dataclasses.replace(log, q=log.q.copy())
     bad.q[50, 3] = np.nan
-    bag = analyze.runlog_to_bag(bad, tmp_path / 'nan', tip=False)
+    bag = runlog_to_bag(bad, tmp_path / 'nan', tip=False)
     nan_truth = _ground_truth_messages(dataclasses.replace(log, q=np.where(
         np.arange(len(log))[:, None] == 70, np.nan, log.q)), arm)
-    bag = _rewrite(bag, tmp_path / 'nan_truth', extra=truth[:70] + nan_truth[70:71] + truth[71:])
+    bag = rewrite_bag(bag, tmp_path / 'nan_truth', extra=truth[:70] + nan_truth[70:71] + truth[71:])
     rebuilt, metrics = analyze.analyze_bag(bag, log.params)
     skipped = metrics['loop']['skipped']
     assert skipped[T.JOINT_STATES] == {'nonfinite': 1} and skipped[T.GROUND_TRUTH] == {'nonfinite': 1}
@@ -249,7 +250,7 @@ def test_the_simulator_publishes_the_measured_state_and_the_truth(harness):
     from sensor_msgs.msg import JointState
 
     from soft_arm_sim.ros.simulator_node import SimulatorNode
-    from test_nodes import sigma_msg
+    from ros_harness import sigma_msg
     params = {'sensing.noise_q': 1e-3, 'sensing.noise_v': 1e-2, 'sensing.seed': 4}
     states = harness.collect(JointState, T.JOINT_STATES)
     truth = harness.collect(JointState, T.GROUND_TRUTH)

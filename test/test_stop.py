@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from soft_arm_sim.core.params import find_config
+from soft_arm_sim.config.params import find_config
 
 FILES = ['--params-file', str(find_config('arm_planar')),
          '--params-file', str(find_config('planar_circle'))]
@@ -18,7 +18,7 @@ NODES = {   # module, extra arguments, a log line that says the node is up
     'simulator': ('soft_arm_sim.ros.simulator_node', [], 'real time'),
     'controller': ('soft_arm_control.ros.controller_node', [], 'sync_target'),
     'trajectory': ('soft_arm_control.ros.trajectory_node', [], 'trajectory'),
-    'recorder': ('soft_arm_sim.ros.recorder_node', ['-p', 'bag_dir:={tmp}'], 'recording'),
+    'recorder': ('soft_arm_sim.recording.recorder_node', ['-p', 'bag_dir:={tmp}'], 'recording'),
 }
 SIGNALS = {'sigint': [signal.SIGINT], 'sigint_twice': [signal.SIGINT, signal.SIGINT],
            'sigterm': [signal.SIGTERM]}

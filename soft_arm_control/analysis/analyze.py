@@ -35,36 +35,34 @@ states, σ and targets lost between the nodes and the bag are counted from the s
 A failed run says so: ``diverged`` (the simulator's /diagnostics) and ``failure`` (why:
 diverged, or stopped early — :func:`~.loop.run_failure`); summary.md then opens with
 ``FAILED``.
-:func:`runlog_to_bag` writes a RunLog as such a bag.
+:func:`~.runlog_bag.runlog_to_bag` writes a RunLog as such a bag; ``soft-arm-analyze`` is
+:func:`.report.main`.
 """
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import PLANT_KEY, PLANT_NAMESPACES, ArmModel, plant_params
-from soft_arm_sim.io import bagio
+from soft_arm_sim.arm.arm_model import PLANT_KEY, PLANT_NAMESPACES, ArmModel, plant_params
+from soft_arm_sim.io import provenance
 from soft_arm_sim.io import topics as T
 
-from soft_arm_control.analysis.bag_read import ANALYSED, read_bag, release_memory, \
-    with_ground_truth  # noqa: F401
+from soft_arm_control.analysis.bag_read import read_bag, release_memory, with_ground_truth
 from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics, \
     run_failure
-from soft_arm_control.analysis.runlog_bag import runlog_to_bag  # noqa: F401  (re-exported: tests, benchmarks)
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.target_sync import HOW, JUMP_M, targets_at
-from soft_arm_control.studies import experiment
+from soft_arm_sim.config.experiments import load_experiment
 
 
 def params_of(path) -> dict:
     """Merged run parameters from the bag's provenance: ``config.params`` (flat), or the
-    node sections of ``config.nodes`` merged like :func:`experiment.load`, else the
+    node sections of ``config.nodes`` merged like :func:`~soft_arm_sim.config.experiments.load_experiment`, else the
     experiment named in the provenance loaded from config/ with its overrides."""
-    prov = bagio.read_metadata(path)
+    prov = provenance.read_metadata(path)
     cfg = prov.get('config') or {}
     name = prov.get('experiment') or ''
     if cfg.get('params'):
@@ -81,7 +79,7 @@ def params_of(path) -> dict:
             merged[PLANT_KEY] = plant
         return merged
     if name:
-        return experiment.load(name, cfg.get('overrides') or {})
+        return load_experiment(name, cfg.get('overrides') or {})
     raise ValueError(f'{path}: the bag names no experiment and stores no configuration')
 
 
@@ -175,7 +173,7 @@ def bag_to_runlog(path, params: dict | None = None,
                   data: dict | None = None) -> tuple[RunLog, dict]:
     """(RunLog, loop metrics) of a bag; see the module docstring for every mapping.
     ``data``: columns of :func:`~.bag_read.read_bag` (else read here)."""
-    from soft_arm_sim.core.synergies import Synergy
+    from soft_arm_sim.arm.synergies import Synergy
     params = params_of(path) if params is None else params
     arm = ArmModel(plant_params(params))                 # the tip of the arm that moved
     reader = None
@@ -241,7 +239,7 @@ def bag_to_runlog(path, params: dict | None = None,
     loop['skipped'] = reader.skipped_counts() if reader else {}
     loop['skipped_total'] = sum(sum(c.values()) for c in loop['skipped'].values())
     loop['ground_truth_missing'] = missing           # None: no ground truth (exact sensing)
-    loop['recorder'] = bagio.read_recorder_status(path) if Path(path).exists() else {}
+    loop['recorder'] = provenance.read_recorder_status(path) if Path(path).exists() else {}
     log.identification = reader.identification if reader else []
     log.diverged, reason = run_failure(loop['diagnostics'].get('simulator', {}), stamps, period)
     log.message, log.failure = (reason, '') if log.diverged else ('', reason or '')
@@ -281,19 +279,3 @@ def analyze_bag(path, params: dict | None = None) -> tuple[RunLog, dict]:
                     'loop': loop, 'analysis_wall_s': time.perf_counter() - w0,
                     'analysis_cpu_s': time.process_time() - c0})
     return log, metrics
-
-
-def main(argv=None) -> int:
-    """``soft-arm-analyze`` (:func:`.report.main`)."""
-    from soft_arm_control.analysis.report import main as report_main
-    return report_main(argv)
-
-
-def report(*args, **kwargs):
-    """:func:`.report.report` (re-exported)."""
-    from soft_arm_control.analysis.report import report as _report
-    return _report(*args, **kwargs)
-
-
-if __name__ == '__main__':
-    sys.exit(main())

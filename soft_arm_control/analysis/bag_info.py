@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from soft_arm_control.analysis.loop import last_diagnostics, run_failure
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bagio, provenance
 from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.bag_scan import scan
 from soft_arm_sim.io.gaps import GapCounter
@@ -55,7 +55,7 @@ def summary(path) -> dict:
     diag, said = _last_statuses(topics[T.DIAGNOSTICS].raws if T.DIAGNOSTICS in topics else [])
     sim = diag.get('simulator', {})
     diverged, failure = run_failure(sim, np.unique(valid), gaps.period)
-    prov = bagio.read_metadata(path)
+    prov = provenance.read_metadata(path)
     return {
         'bag': str(path),
         'files': files,
@@ -125,7 +125,7 @@ def close_state(path: Path, found: list[str], warned: list[str]) -> dict:
                      'was stopped hard)' for f in found if f not in listed]
         problems += [f'segment {Path(f).name} listed in metadata.yaml is missing'
                      for f in sorted(listed) if not Path(f).exists()]
-    rec = bagio.read_recorder_status(path)
+    rec = provenance.read_recorder_status(path)
     if rec.get('write_failed'):
         problems.append(f'writing failed: {rec["write_failed"]} '
                         f'({rec.get("messages_dropped_after_failure", 0)} messages dropped)')

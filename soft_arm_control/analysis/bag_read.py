@@ -31,7 +31,7 @@ from collections import Counter
 
 import numpy as np
 
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_reader, bagio
 from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.cdr import decode_groups
 
@@ -205,7 +205,7 @@ class BagReader:
     def read(self, path) -> dict:
         """{topic: columns} of the topics present (see :class:`Topic`)."""
         pending: dict[tuple[str, str], tuple[list, list]] = {}
-        for topic, msgtype, log_ns, raw in bagio.iter_raw(path, ANALYSED):
+        for topic, msgtype, log_ns, raw in bag_reader.iter_raw(path, ANALYSED):
             self.seen[topic] += 1
             if msgtype != T.TYPES[topic] and msgtype not in LEGACY_TYPES.get(topic, ()):
                 self.skipped[topic]['type'] += 1
@@ -262,7 +262,7 @@ def read_bag(path, joint_names: list[str], m: int) -> tuple[dict, BagReader]:
     """(columns per topic, the reader with ``skipped`` counts and ``diagnostics``)."""
     with warnings.catch_warnings():        # iter_raw warns about a bad segment, once
         warnings.simplefilter('ignore')
-        counts = {t: c for t, (_, c) in bagio.bag_info(path)['topics'].items()}
+        counts = {t: c for t, (_, c) in bag_reader.bag_info(path)['topics'].items()}
     reader = BagReader(joint_names, m, counts)
     data = reader.read(path)
     release_memory()

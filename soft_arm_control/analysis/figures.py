@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
-from soft_arm_sim.core.arm_model import ArmModel  # noqa: E402
+from soft_arm_sim.arm.arm_model import ArmModel  # noqa: E402
 
 from soft_arm_control.core.metrics import (  # noqa: E402
     CONVERGENCE_TOL_M, error_norms, ideal_error, reachable_mask, target_jumps, tracking_metrics)

@@ -13,6 +13,7 @@ from soft_arm_control.analysis import analyze, identification
 from soft_arm_control.analysis.analyze import analyze_bag
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.studies import experiment
+from soft_arm_sim.config.experiments import load_experiment
 
 
 def write_series(log: RunLog, path) -> Path:
@@ -122,7 +123,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     try:
-        params = (experiment.load(args.experiment, experiment.parse_overrides(args.set))
+        params = (load_experiment(args.experiment, experiment.parse_overrides(args.set))
                   if args.experiment else None)
         results = report(args.bags, args.out, not args.no_figures, params)
     except (OSError, ValueError) as exc:

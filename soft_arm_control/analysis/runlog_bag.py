@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.io import bagio
+from soft_arm_sim.io import bag_writer, bagio, provenance
 from soft_arm_sim.io import topics as T
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.arm.arm_model import ArmModel
 
 from soft_arm_sim.io.cdr import cdr_layout, fill_template, multiarray_layout
 from soft_arm_control.core.runlog import RunLog
@@ -89,7 +89,7 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     tick[:, 2] = np.where(np.isfinite(log.cond), log.cond, -1.0)   # the controller's −1: ∞
     tick[:, 3], tick[:, len(T.TICK_FIELDS):-k], tick[:, -k:] = log.clamped, log.xd, log.sigma
     end = LOG_EPOCH_NS + int(stamp[-1]) + 500 * 1000
-    meta = bagio.provenance({'params': log.params})
+    meta = provenance.provenance({'params': log.params})
     meta['experiment'] = log.params.get('experiment.name', '')
     topics = (T.JOINT_STATES,) + ((T.TIP,) if tip else ()) + (T.TARGET, T.TARGET_VELOCITY,
                                                              T.SIGMA, T.TICK)
@@ -97,7 +97,7 @@ def runlog_to_bag(log: RunLog, path, storage: str = 'mcap', segment_s: float = 1
     types = {t: T.TYPES[t] for t in topics + (T.DIAGNOSTICS,)}
     if legacy_sigma:
         types[T.SIGMA] = T.SIGMA_LEGACY_TYPE
-    with bagio.SegmentedBagWriter(path, storage, segment_s, types, meta,
+    with bag_writer.SegmentedBagWriter(path, storage, segment_s, types, meta,
                                   clock=lambda: now[0] * 1e-9) as w:
         for i in range(0, N, BLOCK):                  # a block at a time: bounded memory
             rows = slice(i, min(i + BLOCK, N))

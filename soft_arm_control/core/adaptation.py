@@ -30,9 +30,9 @@ import math
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS
-from soft_arm_sim.core.params import ConfigError, resolve
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import SIM_PARAMS
+from soft_arm_sim.config.params import ConfigError, resolve
 
 from soft_arm_control.core.adaptation_params import ADAPTATION_PARAMS
 from soft_arm_control.core.applied_sigma import AppliedSigma

@@ -3,7 +3,7 @@ the schedule, the estimator and the gate (:mod:`~soft_arm_control.core.gate`); u
 each doc, design in docs/robustness.md."""
 from __future__ import annotations
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 from soft_arm_control.core.gate import GATE_PARAMS
 from soft_arm_control.core.identified_params import GROUPS

@@ -3,7 +3,7 @@
 Identification (:mod:`~soft_arm_control.core.adaptation`) pairs each period [t₀, t₁] with
 the σ held over it. In lockstep and offline that is the σ answered to the state at t₀; in
 real time a σ that misses its period leaves the previous one held (the simulator integrates
-each period under one σ, :class:`~soft_arm_sim.core.sim_loop.SimLoop`). The simulator
+each period under one σ, :class:`~soft_arm_sim.plant.sim_loop.SimLoop`). The simulator
 publishes, as the ``effort`` of the state at t₁, the torque it was commanded over the period
 through the synergy, τ = S σ (eq. (20), S without the plant's hidden actuation error): the
 σ held is the recent σ whose S σ equals it. No match (a watchdog zero, a hand σ, a reset, a

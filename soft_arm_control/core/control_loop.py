@@ -28,9 +28,9 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS
-from soft_arm_sim.core.params import resolve
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import SIM_PARAMS
+from soft_arm_sim.config.params import resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.controller import Command

@@ -48,11 +48,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS
-from soft_arm_sim.core.params import Param, check_spd, matrix_param, resolve
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import SIM_PARAMS
+from soft_arm_sim.config.params import Param, check_spd, matrix_param, resolve
 
-from soft_arm_sim.core.synergies import SYNERGY_PARAMS, Synergy
+from soft_arm_sim.arm.synergies import SYNERGY_PARAMS, Synergy
 
 from soft_arm_control.core.hold import HeldPeriod, check_hold
 from soft_arm_control.core.limits import LIMIT_PARAMS, Limits

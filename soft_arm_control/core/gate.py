@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 GATE_PARAMS = [
     Param('adaptation.max_step', 0.1, 'largest change of any estimate per applied refit, '

@@ -7,7 +7,7 @@ arm the internal modes (eig B⁻¹D up to ≈ 3.8·10⁵ s⁻¹) relax within a 
 sampled-data controller has to predict the held period and choose σ for it.
 
 :class:`HeldPeriod` predicts the state at the end of the hold with the plant's own step map
-(``sim.integrator``, ``sim.step_s`` steps per hold; :mod:`soft_arm_sim.core.integrator`)
+(``sim.integrator``, ``sim.step_s`` steps per hold; :mod:`soft_arm_sim.plant.integrator`)
 applied to eq. (1) with B, C q̇ + G frozen at the state of the tick (the stiff part, K
 and D, is linear and kept exact):
 
@@ -47,9 +47,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import blas, expm, lapack
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import ROS2_GAMMA, Divergence, Plant
-from soft_arm_sim.core.params import ConfigError
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import ROS2_GAMMA, Divergence, Plant
+from soft_arm_sim.config.params import ConfigError
 
 
 class HeldPeriod:

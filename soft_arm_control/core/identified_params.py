@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.arm.arm_model import ArmModel
 
 GROUPS = ('stiffness', 'damping', 'links', 'gain')
 

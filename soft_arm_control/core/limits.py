@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 LIMIT_PARAMS = [
     Param('limits.sigma_max', 0.0, '|σ_i| limit in σ units (N·m or N), by a common factor; '

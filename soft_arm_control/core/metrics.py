@@ -29,7 +29,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 CONVERGENCE_TOL_M = 0.01   # "acquired": |e| < 1 cm
 

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel, plant_params
-from soft_arm_sim.core.params import resolve
+from soft_arm_sim.arm.arm_model import ArmModel, plant_params
+from soft_arm_sim.config.params import resolve
 
 from soft_arm_control.core.controller import CONTROL_PARAMS, gain_matrix, reach_limits
 from soft_arm_control.core.metrics import METRICS_PARAMS, finite_or_none, tracking_metrics

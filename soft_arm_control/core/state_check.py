@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 #: Target frames the controller accepts ('' is taken as the base frame).
 FRAMES = ('', 'base')

@@ -43,7 +43,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 LEVELS = ('normal', 'frozen', 'nominal', 'hold')
 CONDITIONS = ('tracking', 'saturation', 'identification', 'bounds')

@@ -37,7 +37,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 #: How a target was formed, in the order of :data:`HOW`; the node counts each.
 HOW = ('exact', 'interpolated', 'extrapolated', 'stale', 'manual', 'none', 'step')

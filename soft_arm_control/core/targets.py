@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from soft_arm_sim.core.params import ConfigError, Param, resolve
+from soft_arm_sim.config.params import ConfigError, Param, resolve
 
 from soft_arm_control.core.target_sync import JUMP_M, between
 

@@ -20,10 +20,10 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS
-from soft_arm_sim.core.params import Param
-from soft_arm_sim.core.synergies import SYNERGY_PARAMS
+from soft_arm_sim.arm.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.plant.integrator import SIM_PARAMS
+from soft_arm_sim.config.params import Param
+from soft_arm_sim.arm.synergies import SYNERGY_PARAMS
 from soft_arm_sim.io import topics
 from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
 from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array

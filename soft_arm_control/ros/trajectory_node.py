@@ -38,8 +38,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from soft_arm_sim.io import topics
-from soft_arm_sim.core.arm_model import ARM_PARAMS
-from soft_arm_sim.core.params import ConfigError, Param
+from soft_arm_sim.arm.arm_model import ARM_PARAMS
+from soft_arm_sim.config.params import ConfigError, Param
 from soft_arm_sim.ros.node import SoftArmNode, after_discovery, run_node
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS

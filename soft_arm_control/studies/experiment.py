@@ -22,36 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import PLANT_KEY, ArmModel, plant_params
-from soft_arm_sim.core.integrator import Divergence
-from soft_arm_sim.core.sim_loop import plant_loop
-from soft_arm_sim.core.param_files import experiment_params
-from soft_arm_sim.core.params import ConfigError, Param, parse_overrides, resolve
+from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel, plant_params
+from soft_arm_sim.plant.integrator import Divergence
+from soft_arm_sim.plant.sim_loop import plant_loop
+from soft_arm_sim.config.experiments import EXPERIMENT_PARAMS, KINEMATIC_KEYS, load_experiment
+from soft_arm_sim.config.params import ConfigError, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
-
-EXPERIMENT_PARAMS = [Param('experiment.duration_s', 60.0, 'run length, s', lo=0.0, hi=1e6),
-                     Param('experiment.name', '', 'experiment name (set by the loader)')]
-
-
-KINEMATIC_KEYS = ('arm.type', 'arm.n_links', 'arm.link_length', 'arm.joint_order')
-
-
-def load(name: str, overrides: dict | None = None, plant: dict | None = None) -> dict:
-    """Merged, namespaced parameters of every component of experiment ``name``;
-    ``plant``: overrides of the simulated arm only (kept under ``params['plant']``)."""
-    merged: dict = {}
-    for node in ('experiment', 'trajectory', 'simulator', 'controller'):
-        merged.update(experiment_params(name, node, overrides))
-    merged['experiment.name'] = str(name)
-    if plant:
-        merged[PLANT_KEY] = dict(plant)
-        plant_params(merged)                       # an unknown namespace fails here
-    return merged
-
 
 def run(params: dict, duration: float | None = None, stop=None) -> RunLog:
     """Run the closed loop; a diverging plant or controller stops the run and says so.
@@ -143,7 +123,7 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
                    plant: dict | None = None) -> dict:
     """Run experiment ``name``, write metrics.json, run.npz, adaptation.csv and figures
     into ``out``."""
-    params = load(name, overrides, plant)
+    params = load_experiment(name, overrides, plant)
     t0 = time.perf_counter()
     log, law = closed_loop(params, duration)
     wall = time.perf_counter() - t0
@@ -193,7 +173,7 @@ def main(argv=None) -> int:
     try:
         if args.urdf:
             args.urdf.parent.mkdir(parents=True, exist_ok=True)
-            args.urdf.write_text(ArmModel(load(args.name, parse_overrides(args.set))).urdf)
+            args.urdf.write_text(ArmModel(load_experiment(args.name, parse_overrides(args.set))).urdf)
         metrics = run_and_report(args.name, args.out, parse_overrides(args.set), args.duration,
                                  not args.no_figures, parse_overrides(args.plant_set))
     except ConfigError as exc:

@@ -42,16 +42,16 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.params import ConfigError, parse_overrides
+from soft_arm_sim.config.params import ConfigError, parse_overrides
 
 from soft_arm_control.core.metrics import CONVERGENCE_TOL_M, error_norms
-from soft_arm_control.studies import experiment, sweep
+from soft_arm_control.studies import experiment, reach_report, sweep
+from soft_arm_control.studies.reach_report import Outcome
+from soft_arm_sim.config.experiments import load_experiment
 
 DEFAULT_SYNERGIES = ('identity', 'jacobian', 'ramp', 'cosine')
 SYNERGY_OVERRIDES = {'jacobian': {'synergy.q_bar': [math.pi / 40]}}  # q̄ = π/40 on every joint
 PATH_DT_S = 0.05          # tip paths are kept every 50 ms for the figure
-CSV_FIELDS = ('x', 'y', 'synergy', 'reached', 'time_to_1cm_s', 'final_error_m', 'diverged',
-              'max_abs_sigma', 'stalled')
 STALL_MOVE_M = 1e-6       # a tip moving less than this during the stall window is stalled
 
 
@@ -97,21 +97,6 @@ class EarlyStop:
         if self.crit.stall > 0 and t - self.still_since >= self.crit.stall - 1e-9:
             self.stalled = True
         return self.stalled or t >= self.crit.horizon
-
-
-@dataclass
-class Outcome:
-    """One target × synergy: positions m, times s, σ in its family's unit."""
-
-    x: float
-    y: float
-    synergy: str
-    reached: bool
-    time_to_1cm_s: float | None
-    final_error_m: float
-    diverged: bool
-    max_abs_sigma: float
-    stalled: bool = False
 
 
 def verdict(log, crit: Criterion) -> tuple[bool, float | None]:
@@ -195,16 +180,15 @@ def main(argv=None) -> int:
     ap.add_argument('--replot', action='store_true',
                     help='only redraw reach.png from the reach.csv / reach.npz in --out')
     args = ap.parse_args(argv)
-    from soft_arm_control.studies import reach_report as report
     if args.replot:
-        print(report.replot(args.out, args.radius))
+        print(reach_report.replot(args.out, args.radius))
         return 0
     if args.spacing <= 0 or args.horizon <= 0 or args.hold < 0 or args.jobs < 1:
         print('soft-arm-reach: --spacing, --horizon must be > 0, --hold >= 0, --jobs >= 1',
               file=sys.stderr)
         return 2
     try:
-        params = experiment.load(args.experiment, parse_overrides(args.set))
+        params = load_experiment(args.experiment, parse_overrides(args.set))
     except ConfigError as exc:
         print(f'soft-arm-reach: configuration error: {exc}', file=sys.stderr)
         return 2
@@ -221,10 +205,10 @@ def main(argv=None) -> int:
         return 2
     wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
-    report.write_csv(args.out / 'reach.csv', outcomes, crit, args.experiment)
+    reach_report.write_csv(args.out / 'reach.csv', outcomes, crit, args.experiment)
     np.savez_compressed(args.out / 'reach.npz', **{f'path_{i}': p for i, p in enumerate(paths)})
-    report.reach_figure(outcomes, paths, args.out / 'reach.png', args.radius)
-    table = report.fraction_table(outcomes)
+    reach_report.reach_figure(outcomes, paths, args.out / 'reach.png', args.radius)
+    table = reach_report.fraction_table(outcomes)
     (args.out / 'reach.md').write_text(f'{crit.describe()}\n\n{table}\n\nwall time {wall:.1f} s, '
                                        f'{args.jobs} jobs{", Ray " + args.ray if args.ray else ""}\n')
     print(table)

@@ -4,12 +4,28 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from soft_arm_control.studies.reach import CSV_FIELDS, Criterion, Outcome
+CSV_FIELDS = ('x', 'y', 'synergy', 'reached', 'time_to_1cm_s', 'final_error_m', 'diverged',
+              'max_abs_sigma', 'stalled')
+
+
+@dataclass
+class Outcome:
+    """One target × synergy: positions m, times s, σ in its family's unit."""
+
+    x: float
+    y: float
+    synergy: str
+    reached: bool
+    time_to_1cm_s: float | None
+    final_error_m: float
+    diverged: bool
+    max_abs_sigma: float
+    stalled: bool = False
 
 
 def fraction_table(outcomes: list[Outcome], baseline: str = 'identity') -> str:
@@ -32,7 +48,8 @@ def fraction_table(outcomes: list[Outcome], baseline: str = 'identity') -> str:
     return '\n'.join(rows)
 
 
-def write_csv(path: Path, outcomes: list[Outcome], crit: Criterion, experiment_name: str) -> None:
+def write_csv(path: Path, outcomes: list[Outcome], crit, experiment_name: str) -> None:
+    """``reach.csv``: one row per outcome, headed by the experiment and ``crit.describe()``."""
     with open(path, 'w', newline='') as f:
         f.write(f'# reachability study, experiment {experiment_name}; {crit.describe()}\n')
         f.write('# units: x, y, final_error_m in m; time_to_1cm_s in s (empty: never); '

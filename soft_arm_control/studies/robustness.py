@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import PLANT_KEY
-from soft_arm_sim.core.params import ConfigError, parse_overrides
+from soft_arm_sim.arm.arm_model import PLANT_KEY
+from soft_arm_sim.config.params import ConfigError, parse_overrides
 
 from soft_arm_control.studies import experiment, sweep
+from soft_arm_sim.config.experiments import load_experiment
 
 #: kind: (plant key, default largest relative error)
 KINDS = {'stiffness': ('arm.stiffness', 0.4), 'damping': ('arm.damping', 0.5),
@@ -256,7 +257,7 @@ def main(argv=None) -> int:
                 args.levels < 1 or args.jobs < 1 or args.duration <= 0:
             raise ConfigError(f'--kinds from {", ".join(KINDS)}, --laws from '
                               f'{", ".join(LAWS)}; --levels, --jobs >= 1, --duration > 0')
-        params = experiment.load(args.name, parse_overrides(args.set))
+        params = load_experiment(args.name, parse_overrides(args.set))
         case_list = cases(params, args.levels, parse_max(args.max), kinds, not args.no_combined)
     except ConfigError as exc:
         print(f'soft-arm-robustness: configuration error: {exc}', file=sys.stderr)

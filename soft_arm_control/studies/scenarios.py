@@ -8,7 +8,7 @@ the exact model; the plant's K and link mass both +20 % and both −20 % (a mode
 sensor noise on every joint (``sensing.noise_q`` 1e-4 rad, ``sensing.noise_v`` 1e-2 rad/s,
 white, seeded) — × each mode: ``offline`` (:func:`~soft_arm_control.studies.experiment.closed_loop`,
 on the sweep engine: local processes or Ray) and ``lockstep`` (the four ROS nodes,
-:func:`~soft_arm_control.stack.bringup.launch`, the bag analysed; one at a time). The
+:func:`~soft_arm_control.bringup.bringup.launch`, the bag analysed; one at a time). The
 controller is the shipped one (identification and supervisor on).
 
 Per run: diverged (and why), the steady median error (:meth:`RunLog.metrics`), for a
@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from soft_arm_sim.core.params import ConfigError
+from soft_arm_sim.config.params import ConfigError
 
 from soft_arm_control.studies import experiment, sweep
+from soft_arm_sim.config.experiments import load_experiment
 
 EXPERIMENTS = ('planar_circle', 'planar_step', 'spatial_circle', 'spatial_circle_fast')
 #: condition: relative plant errors {plant key: factor} and plant-side sensing settings
@@ -96,8 +97,8 @@ def summarise(name: str, condition: str, mode: str, params: dict, log, metrics: 
 def run_offline(duration: float, task) -> Outcome:
     """One offline case (a module-level function: the sweep pickles it)."""
     name, condition = task
-    params = experiment.load(name)
-    params = experiment.load(name, plant=plant_of(params, condition))
+    params = load_experiment(name)
+    params = load_experiment(name, plant=plant_of(params, condition))
     log, _ = experiment.closed_loop(params, duration)
     sv = log.supervisor
     return summarise(name, condition, 'offline', params, log, log.metrics(),
@@ -111,7 +112,7 @@ def run_noise_seed(duration: float, task) -> tuple:
     seed, law = task
     noise = {**CONDITIONS['noise'], 'sensing.seed': seed}
     over = {} if law == 'shipped' else {'adaptation.enabled': False, 'supervisor.enabled': False}
-    log, _ = experiment.closed_loop(experiment.load('planar_circle', over, noise), duration)
+    log, _ = experiment.closed_loop(load_experiment('planar_circle', over, noise), duration)
     return seed, law, bool(log.diverged), log.metrics().get('steady_error_median_m')
 
 
@@ -119,8 +120,8 @@ def run_lockstep(name: str, condition: str, duration: float, bag_dir: Path,
                  domain_id: int | None = None) -> Outcome:
     """One case through the lockstep stack (the bag analysed)."""
     from soft_arm_control.analysis.analyze import analyze_bag
-    from soft_arm_control.stack.bringup import launch
-    params = experiment.load(name)
+    from soft_arm_control.bringup.bringup import launch
+    params = load_experiment(name)
     overrides = {f'simulator:{k}': v for k, v in plant_of(params, condition).items()}
     run = f'{name}_{condition}'.replace(' ', '_').replace('%', 'pc').replace(',', '')
     Path(bag_dir).mkdir(parents=True, exist_ok=True)
@@ -164,7 +165,7 @@ def hand_target(duration: float, target=(0.5, 0.6), bag_dir: Path = Path('bags')
     from geometry_msgs.msg import PointStamped
 
     from soft_arm_control.analysis.analyze import analyze_bag
-    from soft_arm_control.stack.bringup import launch
+    from soft_arm_control.bringup.bringup import launch
     from soft_arm_sim.io import topics
     from soft_arm_sim.ros.qos import STATE_QOS
     result: dict = {}

@@ -1,5 +1,5 @@
-"""rosbag2 bags of the stack: the layout, the type store, and one import for writing
-(:mod:`.bag_writer`), reading (:mod:`.bag_reader`) and provenance (:mod:`.provenance`).
+"""rosbag2 bags of the stack: the layout and the message type store (CDR ↔ messages).
+Writing is :mod:`.bag_writer`, reading :mod:`.bag_reader`, provenance :mod:`.provenance`.
 
 Bag layout (the standard rosbag2 split layout, readable by ``rosbags`` and ``ros2 bag info``)::
 
@@ -23,11 +23,6 @@ from typing import Any
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, \
     QosTime
 from rosbags.typesys import Stores, get_typestore
-
-from soft_arm_sim.io.bag_reader import bag_info, iter_raw  # noqa: F401  (the bag API)
-from soft_arm_sim.io.bag_writer import STORAGES, SegmentedBagWriter  # noqa: F401
-from soft_arm_sim.io.provenance import PROVENANCE_FILE, PROVENANCE_KEY, RECORDER_KEY, \
-    provenance, read_metadata, read_recorder_status  # noqa: F401
 
 _typestore = None
 

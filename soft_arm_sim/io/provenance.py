@@ -5,7 +5,7 @@
   command line, host, start time; written once when the bag is created.
 * ``soft_arm.recorder`` — the recorder's own account, rewritten with every
   ``metadata.yaml``: messages per topic, gaps found in the stamps (lost messages), the
-  write failure that ended the recording (if any). See :mod:`soft_arm_sim.ros.recorder_node`.
+  write failure that ended the recording (if any). See :mod:`soft_arm_sim.recording.recorder_node`.
 """
 from __future__ import annotations
 

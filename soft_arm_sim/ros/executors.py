@@ -15,9 +15,11 @@ import rclpy.executors
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from soft_arm_sim.ros import rclpy_private
+
 def default_executor():
-    """rclpy's EventsExecutor (Jazzy, experimental; ≈ 2× less overhead per message than
-    the SingleThreadedExecutor in lockstep), else the SingleThreadedExecutor."""
+    """rclpy's EventsExecutor (Jazzy, experimental; less overhead per message than the
+    SingleThreadedExecutor, docs/realtime.md), else the SingleThreadedExecutor."""
     try:
         from rclpy.experimental import EventsExecutor
         return EventsExecutor
@@ -41,18 +43,16 @@ class OwnSubscription:
 
     Why: a real-time loop thread that applies σ itself answers a state the moment σ is
     in the DDS queue; a σ delivered by the executor thread first waits for the GIL, which
-    the loop thread holds while it integrates and publishes (measured: 4–5 % of states
-    late by a few tens of µs). The subscription is taken out of the node's list (rclpy
+    the loop thread holds while it integrates and publishes (docs/realtime.md). The subscription is taken out of the node's list (rclpy
     keeps no other record of it), so every executor, the EventsExecutor included, skips
     it; :meth:`destroy` (call before the node is destroyed) releases it. ``raw``: take the
     CDR ``bytes`` (the simulator decodes σ itself)."""
 
     def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile, raw: bool = False):
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         self.sub = node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
-        node._subscriptions.remove(self.sub)        # noqa: SLF001 - no executor serves it
+        rclpy_private.detach_from_executors(node, self.sub)
         self._node = node
-        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+        self._wait_set = rclpy_private.wait_set(node)
 
     def wait(self, timeout_s: float) -> bool:
         """Block (GIL released) until a message is queued or ``timeout_s`` has passed;
@@ -77,9 +77,8 @@ class PollingExecutor:
     each message; the node takes its queues with :func:`take_all` and runs its periodic
     work there (rclpy timers and callbacks of the node are not run).
 
-    Why: at 1 kHz a process pays its wake-up per message, not the take. Measured here
-    (2 cores, one 20-joint JointState per ms): 337 µs CPU per message with the
-    SingleThreadedExecutor, 86 with the EventsExecutor, 14 taken in batches. A node whose
+    Why: at 1 kHz a process pays its wake-up per message, not the take (the figures:
+    docs/realtime.md). A node whose
     output may lag by a period (a recorder, whose log time is the DDS receive time) should
     poll. The subscription queues must hold a period of messages.
     """

@@ -25,8 +25,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from soft_arm_sim.core.param_files import no_own_section, params_files_in
-from soft_arm_sim.core.params import ConfigError
+from soft_arm_sim.config.param_files import no_own_section, params_files_in
+from soft_arm_sim.config.params import ConfigError
 from soft_arm_sim.ros.executors import default_executor
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import steady_clock

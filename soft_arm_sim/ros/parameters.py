@@ -1,12 +1,12 @@
 """Parameter specs as ROS parameters: declared with their descriptors, validated, and
 either applied while the node runs or refused as read-only (rclpy).
 
-Every :class:`~soft_arm_sim.core.params.Param` spec becomes one ROS parameter whose
+Every :class:`~soft_arm_sim.config.params.Param` spec becomes one ROS parameter whose
 ``ParameterDescriptor`` carries the spec's documentation with its unit and allowed range,
 a ``floating_point_range`` / ``integer_range`` for bounded scalars and ``read_only`` unless
 the spec is ``dynamic``. ``ros2 param describe`` shows all of it; ``ros2 param set`` on a
 read-only parameter is refused by rclpy, on a dynamic one the new value is validated by
-the same :func:`~soft_arm_sim.core.params.resolve` as at start-up and by the node's own
+the same :func:`~soft_arm_sim.config.params.resolve` as at start-up and by the node's own
 check (e.g. a gain matrix must be positive definite), then applied — or refused with the
 reason.
 """
@@ -21,7 +21,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from soft_arm_sim.core.params import ConfigError, Param, resolve
+from soft_arm_sim.config.params import ConfigError, Param, resolve
 
 #: Parameters every node accepts and ignores (used by the offline loader).
 IGNORED_PARAMS = [Param('base_files', [''], 'parameter files an experiment file is layered on (loader only)')]

@@ -8,7 +8,7 @@ import struct
 
 from rclpy.node import Node
 
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.config.params import Param
 
 #: Every soft_arm node: its scheduling (applied by :func:`run_node`).
 SCHED_PARAMS = [Param('sched_priority', 0, 'SCHED_FIFO priority of every thread of the node '

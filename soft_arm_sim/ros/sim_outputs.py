@@ -15,8 +15,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import Param
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.params import Param
 from soft_arm_sim.io import topics
 from soft_arm_sim.io.cdr import JointStateEncoder
 from soft_arm_sim.ros.diagnostics import diagnostic_array, stamp_of
@@ -58,7 +58,7 @@ class SimOutputs:
         self.marker_arm: ArmModel | None = None      # own Pinocchio data, made when first drawn
 
     def publish_state(self, loop) -> None:
-        """State k of ``loop`` (a :class:`~soft_arm_sim.core.sim_loop.SimLoop`) stamped
+        """State k of ``loop`` (a :class:`~soft_arm_sim.plant.sim_loop.SimLoop`) stamped
         k·period: joint_states measured (effort = τ held), the ground truth unless sensing is
         exact, the true tip, /clock."""
         k, stamp, q, tau_held = loop.k, stamp_of(loop.stamp_ns()), loop.plant.q, loop.tau_held

@@ -1,7 +1,7 @@
 """simulator — integrates the soft arm, eq. (1), and publishes its state.
 
-The core :class:`~soft_arm_sim.core.sim_loop.SimLoop` owns the plant and applies τ = S σ
-(eq. (20)) with a zero-order hold; :class:`~soft_arm_sim.core.sigma_gate.SigmaGate`
+The core :class:`~soft_arm_sim.plant.sim_loop.SimLoop` owns the plant and applies τ = S σ
+(eq. (20)) with a zero-order hold; :class:`~soft_arm_sim.plant.sigma_gate.SigmaGate`
 decides which σ is applied; :class:`~soft_arm_sim.ros.sim_outputs.SimOutputs` publishes
 (every stamp is simulation time k·period). Real time (``lockstep: false``): a
 :class:`~soft_arm_sim.ros.pacing.DeadlineLoop` thread paces the loop on the steady clock,
@@ -19,11 +19,11 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from soft_arm_sim.core.integrator import Divergence
-from soft_arm_sim.core.loop_stats import RECENT, LoopStats
-from soft_arm_sim.core.params import Param
-from soft_arm_sim.core.sigma_gate import SIGMA_REASONS, SigmaGate
-from soft_arm_sim.core.sim_loop import PLANT_LOOP_PARAMS, plant_loop
+from soft_arm_sim.plant.integrator import Divergence
+from soft_arm_sim.plant.loop_stats import RECENT, LoopStats
+from soft_arm_sim.config.params import Param
+from soft_arm_sim.plant.sigma_gate import SIGMA_REASONS, SigmaGate
+from soft_arm_sim.plant.sim_loop import PLANT_LOOP_PARAMS, plant_loop
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN
 from soft_arm_sim.ros.executors import OwnSubscription

@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import ConfigError, Param, per_item, resolve
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.params import ConfigError, Param, per_item, resolve
 
 FAMILIES = ('identity', 'jacobian', 'ramp', 'cosine', 'matrix')
 

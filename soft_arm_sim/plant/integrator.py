@@ -19,8 +19,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import blas, lapack
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.params import Param, resolve
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.config.params import Param, resolve
 
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)      # γ of ROS2 (Verwer et al. 1999)
 
@@ -52,7 +52,7 @@ class Plant:
         self.max_v = p['sim.max_abs_v']
         q0 = np.asarray(p['sim.initial_q'], dtype=float)
         if q0.size not in (1, arm.n):
-            from soft_arm_sim.core.params import ConfigError
+            from soft_arm_sim.config.params import ConfigError
             raise ConfigError(f'sim.initial_q has {q0.size} values: must have 1 or {arm.n}')
         self.q0 = np.full(arm.n, q0[0]) if q0.size == 1 else q0
         self.gamma = ROS2_GAMMA if self.method == 'ros2' else 1.0

@@ -27,11 +27,12 @@ import numpy as np
 import pinocchio as pin
 from scipy.integrate import solve_ivp
 
-from soft_arm_sim.core.arm_model import ArmModel
-from soft_arm_sim.core.integrator import Plant
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.plant.integrator import Plant
 
 from soft_arm_control.core.controller import SynergyController
-from soft_arm_control.studies.experiment import load, run
+from soft_arm_control.studies.experiment import run
+from soft_arm_sim.config.experiments import load_experiment
 
 
 def median_us(fn, repeat: int) -> float:
@@ -47,7 +48,7 @@ def median_us(fn, repeat: int) -> float:
 
 
 def speed_rows(experiment: str, repeat: int) -> list[dict]:
-    params = load(experiment)
+    params = load_experiment(experiment)
     arm = ArmModel(params)
     ctrl = SynergyController(arm, params)
     plant = Plant(ArmModel(params), params)
@@ -99,7 +100,7 @@ def print_speed(repeat: int) -> list[dict]:
         print(f'{r["what"]:34s} {r["median_us"]:10.1f} {r["floor_us"]:9.1f} '
               f'{r["median_us"] / r["floor_us"]:7.2f} {r["target_us"]:10.0f}')
     t0, c0 = time.perf_counter(), time.process_time()
-    log = run(load('planar_circle'), 60.0)
+    log = run(load_experiment('planar_circle'), 60.0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     met = log.metrics()
     rows.append({'what': 'planar circle 60 s offline at 1 kHz', 'wall_s': wall, 'cpu_s': cpu,
@@ -149,7 +150,7 @@ def print_accuracy(T: float = 0.4, bend: float = 0.05) -> list[dict]:
     print(f'{"arm":8s} {"method":6s} ' + ' '.join(f'{"h=" + str(h):>10s}' for h in STEPS)
           + f' {"order":>6s} {"energy drift 1 s, h=1 ms":>25s}')
     for kind in ('planar', 'spatial'):
-        base = load(f'{kind}_circle')
+        base = load_experiment(f'{kind}_circle')
         arm = ArmModel(base)
         q0 = np.full(arm.n, bend)
         q_ref, _ = radau_reference(arm, q0, T)
@@ -179,7 +180,7 @@ def print_steady() -> list[dict]:
           f'{"max mm":>8s} {"t<1cm s":>8s}  target')
     rows = []
     for name, duration, med_target, max_target in STEADY_CASES:
-        m = run(load(name), duration).metrics()
+        m = run(load_experiment(name), duration).metrics()
         row = {'experiment': name, 'duration_s': duration, 'median_target_m': med_target,
                'max_target_m': max_target,
                **{k: m[k] for k in ('steady_start_s', 'steady_error_median_m',
@@ -212,7 +213,7 @@ def experiment_rows(duration: float | None) -> list[dict]:
     rows = []
     for name, label, overrides in cases:
         t0 = time.perf_counter()
-        m = run(load(name, overrides), duration).metrics()
+        m = run(load_experiment(name, overrides), duration).metrics()
         m.update(case=label, wall_time_s=time.perf_counter() - t0)
         rows.append(m)
         print(format_row(m), flush=True)

@@ -2,13 +2,13 @@
 
 One description, two consumers, so that they cannot drift:
 
-* ``soft-arm-launch`` (:mod:`~soft_arm_control.stack.bringup`): one OS process per node,
+* ``soft-arm-launch`` (:mod:`~soft_arm_control.bringup.bringup`): one OS process per node,
   ``python -m MODULE --ros-args --params-file F… -p NAME:KEY:=VALUE…``;
 * ``launch/soft_arm.launch.py``: ``launch_ros.actions.Node(package='soft_arm',
   executable=EXECUTABLE, name=NAME, namespace=…, parameters=[F…, PARAMS],
   additional_env=ENV)`` (launch_ros writes PARAMS under the node's own name, as ``-p NAME:``).
 
-Both give a node its experiment's files (:func:`~soft_arm_sim.core.params.experiment_files`:
+Both give a node its experiment's files (:func:`~soft_arm_sim.config.params.experiment_files`:
 the base files, then the experiment), then :attr:`NodeSpec.params` node-qualified, so that
 they beat every section of the files (rcl applies a section at its first appearance, and
 the node's own name appears last). :attr:`NodeSpec.params` holds, in rising precedence: the
@@ -25,11 +25,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Mapping
 
-from soft_arm_sim.core.params import ConfigError, config_dir
-from soft_arm_sim.core.param_files import experiment_files, load_param_files, node_overrides
+from soft_arm_sim.config.params import ConfigError, config_dir
+from soft_arm_sim.config.param_files import experiment_files, load_param_files, node_overrides
 
 NODES = {   # name → (console script of setup.py, module run with ``python -m``), start order
-    'recorder': ('recorder', 'soft_arm_sim.ros.recorder_node'),
+    'recorder': ('recorder', 'soft_arm_sim.recording.recorder_node'),
     'controller': ('controller', 'soft_arm_control.ros.controller_node'),
     'trajectory': ('trajectory', 'soft_arm_control.ros.trajectory_node'),
     'simulator': ('simulator', 'soft_arm_sim.ros.simulator_node'),
@@ -41,18 +41,15 @@ CONFIGURED = ('controller', 'trajectory', 'simulator')   # the nodes given the e
 STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # SCHED_FIFO priorities: the loop, then the trajectory, then the recorder (on the normal
 # scheduler its receive times, the bag's log times, lag behind the loop); a node that may
-# not use SCHED_FIFO warns and runs normally. Real time, 20-s runs: states answered
-# before the next one 98.1-98.9 % -> 99.8 % (PM QoS on; the p99 latency 1.1-1.7 -> 0.8 ms).
+# not use SCHED_FIFO warns and runs normally (measurements: docs/realtime.md).
 SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
-# In lockstep the loop never idles: a recorder below it starved and the publishers' history
-# (100 messages) overflowed — 228 of 1000 states in a bag with the identification on. There
-# the recorder, which sleeps between its 10-ms takes, runs above the loop.
+# In lockstep the loop never idles: a recorder below it starves and the publishers' history
+# overflows. There the recorder, which sleeps between its 10-ms takes, runs above the loop.
 LOCKSTEP_RECORDER_PRIORITY = 25
 # ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
-# (realtime.hold_cpu_latency): idle CPUs poll instead of halting. 20-s runs: 95-97 % ->
-# 99.6-99.7 % answered in time, state -> sigma latency median 0.67 -> 0.53 ms.
+# (realtime.hold_cpu_latency): idle CPUs poll instead of halting (docs/realtime.md).
 CPU_LATENCY_US = {'simulator': 0}
-DDS_PROFILE = 'fastdds_discovery.xml'   # config/: Fast DDS discovery in ≈ 1.5 s, not up to 5
+DDS_PROFILE = 'fastdds_discovery.xml'   # config/: faster discovery of processes started together
 DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'   # set to it unless set already
 # ... and with it: the profile alone decides where DDS listens (127.0.0.1 only). For the
 # LOCALHOST range rmw_fastrtps appends transports without an allowlist (0.0.0.0 and the
@@ -128,7 +125,7 @@ def dds_env(folder: Path, environ: Mapping[str, str]) -> dict[str, str]:
 
 #: One BLAS thread per node: the nodes' matrices are small (n ≤ 40), and a multi-threaded
 #: BLAS spins its worker threads, at the node's SCHED_FIFO priority, against the other
-#: real-time nodes (a lockstep spatial stack ran ≈ 30× slower than the offline runner).
+#: real-time nodes (docs/realtime.md).
 BLAS_ENV = {k: '1' for k in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS')}
 
 
@@ -149,7 +146,7 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     ``duration``: s of simulation time (None: the experiment's ``experiment.duration_s``;
     0: until stopped). ``run_name``: the bag folder in ``bag_dir`` (default
     ``<experiment>_<date>_<time>``). ``config``: the folder of the parameter files and
-    the DDS profile (default :func:`~soft_arm_sim.core.params.config_dir`). ``environ``:
+    the DDS profile (default :func:`~soft_arm_sim.config.params.config_dir`). ``environ``:
     the environment the stack starts from (default ``os.environ``). ``trajectory`` False:
     no trajectory node — the controller holds the tip until a target comes by hand.
     """

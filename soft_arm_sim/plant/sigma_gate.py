@@ -4,7 +4,7 @@
   does not decode, of the wrong length, with non-finite values or whose ``name`` is not
   the synergy names (:func:`~soft_arm_sim.io.topics.sigma_names`) is refused.
 * A σ *of a state* (``header.stamp`` > 0, or 0 while state 0 may still be answered:
-  :meth:`~soft_arm_sim.core.loop_stats.LoopStats.answers_state`) comes from a controller
+  :meth:`~soft_arm_sim.plant.loop_stats.LoopStats.answers_state`) comes from a controller
   answering the state of that stamp; a σ *of no state* (stamp 0 once state 0 is past: a
   σ by hand) is applied only while no controller's stream is active (no σ of a state
   after state 0 within ``max(command_timeout_s, 2 periods)``): stray or hostile σ cannot

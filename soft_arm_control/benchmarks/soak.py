@@ -25,11 +25,12 @@ import threading
 import time
 from pathlib import Path
 
-from soft_arm_control.stack.bringup import launch
-from soft_arm_control.stack.description import NODES
+from soft_arm_control.bringup.bringup import launch
+from soft_arm_control.bringup.description import NODES
+from soft_arm_sim.config.experiments import load_experiment
 
 ANALYSIS = ('import resource, sys, time\n'
-            'from soft_arm_control.analysis.analyze import main\n'
+            'from soft_arm_control.analysis.report import main\n'
             't = time.perf_counter()\n'
             'rc = main(sys.argv[1:])\n'
             'print("SOAK_ANALYSIS", rc, time.perf_counter() - t,'
@@ -112,7 +113,7 @@ def synthetic_bag(path: Path, duration: float) -> Path:
     from soft_arm_control.analysis.runlog_bag import runlog_to_bag
     from soft_arm_control.core.runlog import RunLog
     from soft_arm_control.studies import experiment
-    part = experiment.run(experiment.load('planar_circle'), 10.0)
+    part = experiment.run(load_experiment('planar_circle'), 10.0)
     reps = max(1, int(round(duration / 10.0)))
     arrays = {k: np.concatenate([getattr(part, k)] * reps) for k in
               ('q', 'v', 'x', 'xd', 'vd', 'sigma', 'tau', 'cond', 'clamped')}
@@ -151,7 +152,7 @@ def main(argv=None) -> int:
                  'launch_exit': res.code, 'wall_s': res.wall_s, 'bag': str(res.bag),
                  'rss': sampler.summary(after_s=60.0)}
     if res.bag is not None and (res.bag / 'metadata.yaml').exists():
-        from soft_arm_sim.io.bagio import read_recorder_status
+        from soft_arm_sim.io.provenance import read_recorder_status
         rec = read_recorder_status(res.bag)
         fig['recorder'] = {k: rec.get(k) for k in ('messages_written', 'lost', 'write_failed',
                                                     'messages_dropped_after_failure')}

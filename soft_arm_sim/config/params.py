@@ -6,7 +6,7 @@ unit, allowed range). The same specs are used
 
 * by the ROS nodes, which declare every spec as a ROS parameter, and
 * by the offline tools, which read the same ``config/*.yaml`` ROS parameter files with
-  :func:`~soft_arm_sim.core.param_files.load_param_files`: the sections that match the
+  :func:`~soft_arm_sim.config.param_files.load_param_files`: the sections that match the
   node's fully-qualified name (``/**``, ``/**/controller``, ``/ns/controller``,
   ``controller``; ``*`` one name token, ``**`` any number), merged as rcl does.
 

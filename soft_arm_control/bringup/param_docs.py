@@ -1,6 +1,6 @@
 """The parameter reference, generated from the specs every node declares.
 
-``python -m soft_arm_control.stack.param_docs > docs/parameters.md`` writes it; a test
+``python -m soft_arm_control.bringup.param_docs > docs/parameters.md`` writes it; a test
 checks that the committed file is what the specs say (one source, as
 generate_parameter_library has it).
 """
@@ -12,10 +12,11 @@ import sys
 def node_specs() -> dict:
     """{node: [Param, …]} of every node, as it declares them."""
     from soft_arm_control.ros import controller_node, trajectory_node
-    from soft_arm_sim.ros import player_node, recorder_node, simulator_node
+    from soft_arm_sim.recording import player_node, record_plan
+    from soft_arm_sim.ros import simulator_node
     from soft_arm_sim.ros.realtime import SCHED_PARAMS
     return {'simulator': simulator_node.SPECS, 'controller': controller_node.SPECS,
-            'trajectory': trajectory_node.SPECS, 'recorder': recorder_node.RECORDER_PARAMS,
+            'trajectory': trajectory_node.SPECS, 'recorder': record_plan.RECORDER_PARAMS,
             'player': player_node.PLAYER_PARAMS, 'every node': SCHED_PARAMS}
 
 
@@ -25,7 +26,7 @@ def _cell(text: str) -> str:
 
 def markdown() -> str:
     out = ['# Parameters', '',
-           'Generated from the parameter specs (`python -m soft_arm_control.stack.param_docs`);',
+           'Generated from the parameter specs (`python -m soft_arm_control.bringup.param_docs`);',
            '`ros2 param describe` shows the same text, range and read-only flag. **live**:',
            '`ros2 param set` changes the running node (validated, refused with the reason);',
            'the others are read-only once the node runs. Shared keys (`arm.*`, `synergy.*`,',

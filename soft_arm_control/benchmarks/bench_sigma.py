@@ -1,12 +1,12 @@
 """Micro-benchmark of σ on the hot path, as the nodes do it: the controller's σ message
 (built and published) and the simulator's intake of it (decoded and checked by the
-:class:`~soft_arm_sim.core.sigma_gate.SigmaGate`); rclpy, no subscriber, so ``publish`` is
+:class:`~soft_arm_sim.plant.sigma_gate.SigmaGate`); rclpy, no subscriber, so ``publish`` is
 the serialisation and the RMW write.
 
 It follows the contract of the tree it runs in, so the same command measures an older
 checkout too (run it from that tree, with ``PYTHONPATH`` = that tree)::
 
-    python -m soft_arm_control.stack.bench_sigma [--calls 10000] [--k 2] [--repeats 9]
+    python -m soft_arm_control.benchmarks.bench_sigma [--calls 10000] [--k 2] [--repeats 9]
 
 Prints, per operation, the least over ``repeats`` of the mean cost per call, µs (the
 least: on a shared machine the other repeats measure the other processes too).
@@ -36,7 +36,7 @@ def _paths(k: int, pub, cls):
     from rclpy.serialization import deserialize_message, serialize_message
 
     from soft_arm_control.ros import messages
-    from soft_arm_sim.core.sigma_gate import SigmaGate
+    from soft_arm_sim.plant.sigma_gate import SigmaGate
     gate = SigmaGate(k, 1e-3, 0.1, 1e4)
     if hasattr(messages, 'SigmaEncoder'):              # bytes of a JointState, raw intake
         enc = messages.SigmaEncoder(k)
@@ -63,7 +63,7 @@ def bench(calls: int = 10000, k: int = 2, repeats: int = 9) -> dict:
 
     from soft_arm_sim.io import topics
     from soft_arm_sim.ros.qos import STATE_QOS
-    from soft_arm_sim.ros.recorder_node import message_class
+    from soft_arm_sim.recording.record_plan import message_class
 
     cls = message_class(topics.TYPES[topics.SIGMA])
     rclpy.init()

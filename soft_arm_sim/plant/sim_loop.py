@@ -8,7 +8,7 @@ the service) go through a one-slot mailbox that only the loop's own thread empti
 
 Stamps are t_k = k·period from the integer k (never wall time); a reset puts the arm back
 to its initial pose at rest but k keeps counting, so stamps never go back. State k goes out
-as the sensors measure it (:meth:`SimLoop.measured`, :mod:`soft_arm_sim.core.sensing`);
+as the sensors measure it (:meth:`SimLoop.measured`, :mod:`soft_arm_sim.plant.sensing`);
 the plant keeps the true one.
 """
 from __future__ import annotations
@@ -17,11 +17,11 @@ from collections import deque
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ARM_PARAMS, ArmModel
-from soft_arm_sim.core.integrator import SIM_PARAMS, Divergence, Plant
-from soft_arm_sim.core.params import ConfigError, Param
-from soft_arm_sim.core.sensing import SENSING_PARAMS, Sensors
-from soft_arm_sim.core.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
+from soft_arm_sim.arm.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.plant.integrator import SIM_PARAMS, Divergence, Plant
+from soft_arm_sim.config.params import ConfigError, Param
+from soft_arm_sim.plant.sensing import SENSING_PARAMS, Sensors
+from soft_arm_sim.arm.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
     actuation_gain
 
 LOOP_PARAMS = [
@@ -102,7 +102,7 @@ class SimLoop:
     def integrate_period(self) -> None:
         """Integrate the period after state k under the held τ, once (a σ in early gets
         its period integrated at once, so the next state goes out at its deadline).
-        Raises :class:`~soft_arm_sim.core.integrator.Divergence`."""
+        Raises :class:`~soft_arm_sim.plant.integrator.Divergence`."""
         if self.period_done or self.requests:
             return
         for _ in range(self.substeps):

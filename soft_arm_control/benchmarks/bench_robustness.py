@@ -25,13 +25,14 @@ import time
 
 import numpy as np
 
-from soft_arm_sim.core.arm_model import ArmModel
+from soft_arm_sim.arm.arm_model import ArmModel
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.controller import SynergyController
 from soft_arm_control.core.targets import Trajectory
 from soft_arm_control.studies import experiment, robustness, sweep
 from soft_arm_control.studies.robustness import Case, plant_overrides
+from soft_arm_sim.config.experiments import load_experiment
 
 PLANAR = {'stiffness': 0.2, 'damping': 0.5, 'mass': 0.2, 'gain': 0.1}
 SPATIAL = {'stiffness': 0.2, 'mass': 0.2}
@@ -71,7 +72,7 @@ def verdicts(results, rms_check: bool) -> list[str]:
 def print_targets(jobs: int, engine: str | None) -> None:
     for name, largest, combined, rms_check in (('planar_circle', PLANAR, True, True),
                                                ('spatial_circle_fast', SPATIAL, False, False)):
-        params = experiment.load(name)
+        params = load_experiment(name)
         results = robustness.study(params, target_cases(params, largest, combined),
                                    duration=60.0, steady_from=20.0, jobs=jobs, engine=engine,
                                    label=f'{name} ')
@@ -86,7 +87,7 @@ def tick_times(name: str, duration: float, plant: dict) -> tuple[np.ndarray, np.
     of a compensated closed loop of ``duration`` s, timed alternately on each state (the
     same machine load for both). The compensated law sees the states and σ of the loop,
     so its identification and refits are the loop's own."""
-    params = experiment.load(name, {'adaptation.enabled': True}, plant)
+    params = load_experiment(name, {'adaptation.enabled': True}, plant)
     log = experiment.run(params, duration)
     plain = SynergyController(ArmModel(params), params)
     law = Adaptation(ArmModel(params), params)
@@ -124,7 +125,7 @@ def print_tick(duration: float) -> None:
 
 
 def print_throughput(runs: int, jobs: int) -> None:
-    params = experiment.load('planar_circle')
+    params = load_experiment('planar_circle')
     levels = max(2, int(np.ceil((runs / 2 - 1) / 5)))
     case_list = robustness.cases(params, levels)
     n = 2 * len(case_list)

@@ -15,7 +15,7 @@ import re
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from soft_arm_sim.core.params import ConfigError, find_config, flatten, read_param_file
+from soft_arm_sim.config.params import ConfigError, find_config, flatten, read_param_file
 
 _NAME_TOKEN = re.compile(r'[A-Za-z0-9_]+|\*\*?')     # a name, * or **, as rcl accepts
 

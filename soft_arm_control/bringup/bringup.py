@@ -1,7 +1,7 @@
 """``soft-arm-launch NAME``: the whole stack of experiment NAME as separate OS processes.
 
 What ``launch/soft_arm.launch.py`` does on a full ROS 2 install, for machines without the
-``launch`` package; both run the nodes of :func:`~soft_arm_control.stack.description.describe`::
+``launch`` package; both run the nodes of :func:`~soft_arm_control.bringup.description.describe`::
 
     soft-arm-launch planar_circle --duration 10            # real time, recorded
     soft-arm-launch planar_circle --duration 10 --lockstep # σ per state, as fast as it goes
@@ -35,7 +35,7 @@ writes ``BAG_DIR/RUN`` (provenance: the files, the overrides, the experiment nam
 Logs of the nodes are streamed with a ``[node]`` prefix. The nodes are stopped with
 SIGINT, then SIGTERM, then SIGKILL (``STOP_TIMEOUTS_S``). Exit status: 0; 1 if a node
 failed (a non-zero exit not caused by our SIGINT, or it had to be killed; the recorder
-too; :func:`~soft_arm_control.stack.exits.exit_meaning` words it), the analysis of the
+too; :func:`~soft_arm_control.bringup.exits.exit_meaning` words it), the analysis of the
 bag failed or says the run failed (diverged, stopped early; not after a Ctrl-C), with one
 line saying which; 2 for a configuration error (found here, or a node exited with 2). At
 the end the bag path and, if :mod:`soft_arm_control.analysis.analyze` is available, the
@@ -53,10 +53,10 @@ from pathlib import Path
 
 import yaml
 
-from soft_arm_sim.core.params import ConfigError, parse_overrides
-from soft_arm_control.stack.description import NodeSpec, STACK_TARGETS, describe  # noqa: F401 (re-export)
-from soft_arm_control.stack.exits import exit_meaning
-from soft_arm_control.stack.processes import CLEAN_EXIT, Stack, children_cpu
+from soft_arm_sim.config.params import ConfigError, parse_overrides
+from soft_arm_control.bringup.description import NodeSpec, describe
+from soft_arm_control.bringup.exits import exit_meaning
+from soft_arm_control.bringup.processes import CLEAN_EXIT, Stack, children_cpu
 
 STARTUP_MARGIN_S = 60.0             # wall time allowed on top of the run for start-up
 LOCKSTEP_SLOWDOWN = 20.0            # lockstep may run this many times slower than real time
@@ -116,7 +116,7 @@ def node_commands(name: str, duration: float | None = None, lockstep: bool = Fal
                   realtime: bool = True, trajectory: bool = True) -> dict[str, list[str]]:
     """``{node: argv}`` of the stack of experiment ``name`` in start order (ConfigError if
     it is broken): :func:`command` of each node of
-    :func:`~soft_arm_control.stack.description.describe`."""
+    :func:`~soft_arm_control.bringup.description.describe`."""
     return {spec.name: command(spec) for spec in describe(
         name, lockstep=lockstep, duration=duration, record=record, realtime=realtime,
         run_name=run_name, overrides=overrides, bag_dir=bag_dir, storage=storage,

@@ -33,10 +33,10 @@ import rclpy.executors
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 
-from soft_arm_sim.io.bagio import bag_info, iter_raw
+from soft_arm_sim.io.bag_reader import bag_info, iter_raw
 from soft_arm_sim.io.gaps import header_stamp_ns
-from soft_arm_sim.core.params import ConfigError, Param
-from soft_arm_sim.ros.recorder_node import LATCHED_TOPICS, message_class
+from soft_arm_sim.config.params import ConfigError, Param
+from soft_arm_sim.recording.record_plan import LATCHED_TOPICS, message_class
 from soft_arm_sim.ros.node import SoftArmNode, run_node
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS

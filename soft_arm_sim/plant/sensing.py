@@ -3,7 +3,7 @@
 Every figure of the paper assumes the law (22)/(28) reads q and q̇ exactly. A real arm
 measures them: encoders with a calibration offset and a finite resolution, a velocity
 estimate with noise, and a transport delay. ``sensing.*`` is plant-only, like
-``actuation.*`` (:data:`~soft_arm_sim.core.arm_model.PLANT_NAMESPACES`): the simulator and
+``actuation.*`` (:data:`~soft_arm_sim.arm.arm_model.PLANT_NAMESPACES`): the simulator and
 the offline runner measure the true state with it; the controller never knows it.
 
 The measurement of state k (stamp k·period) is, with d = ``sensing.delay`` and
@@ -26,7 +26,7 @@ from collections import deque
 
 import numpy as np
 
-from soft_arm_sim.core.params import Param, per_item, resolve
+from soft_arm_sim.config.params import Param, per_item, resolve
 
 SENSING_PARAMS = [
     Param('sensing.noise_q', 0.0, 'std of the white Gaussian noise on each measured joint '

@@ -5,7 +5,7 @@ Runs ``soft-arm-launch planar_circle`` in real time and in lockstep (recorder on
 next state and the state → σ latency (median / p99, ms) from the simulator's
 /diagnostics and from the bag's log times, the RMS tip error, and the CPU of the stack
 (user + sys of the node processes / wall: % of one core and of both cores). Then two
-bare-rclpy floors (:mod:`~soft_arm_control.stack.bench_floor`): the round-trip latency of a 40-joint
+bare-rclpy floors (:mod:`~soft_arm_control.benchmarks.bench_floor`): the round-trip latency of a 40-joint
 JointState between two processes, and the real-time loop without physics.
 Numbers measured on a shared, loaded machine are noisy.
 """
@@ -17,9 +17,10 @@ import sys
 import tempfile
 import time
 
-from soft_arm_control.stack.bench_floor import paced_floor, rclpy_floor
-from soft_arm_control.stack.bringup import launch
-from soft_arm_control.stack.description import STACK_TARGETS
+from soft_arm_control.benchmarks.bench_floor import paced_floor, rclpy_floor
+from soft_arm_control.bringup.bringup import launch
+from soft_arm_control.bringup.description import STACK_TARGETS
+from soft_arm_sim.config.experiments import load_experiment
 
 def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
     m = res.metrics or {}
@@ -32,7 +33,7 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
     print(f'{label}: exit {res.code}, {duration:g} s sim in {res.wall_s:.1f} s wall (start-up '
           f'included), bag {res.bag}')
     if res.bag is not None:
-        from soft_arm_sim.io.bagio import iter_raw
+        from soft_arm_sim.io.bag_reader import iter_raw
         logs = [t for *_, t, _ in iter_raw(res.bag, ['joint_states'])]
         if logs:
             print(f'  the loop: first → last state in {(max(logs) - min(logs)) * 1e-9:.1f} s wall '
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
     stamp = time.strftime('%Y%m%d_%H%M%S')
     code = 0
     from soft_arm_control.studies import experiment         # the same config offline
-    offline_rms = experiment.run({**experiment.load('planar_circle'), **STACK_TARGETS},
+    offline_rms = experiment.run({**load_experiment('planar_circle'), **STACK_TARGETS},
                                  a.duration).metrics()['rms_error_m']
     for label, lockstep in (('real time', False), ('lockstep', True)):
         res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,

@@ -1,6 +1,6 @@
 """Pseudo-rigid-body soft arm, eq. (1): B(q)q̈ + C(q,q̇)q̇ + G(q) + Kq + Dq̇ = τ.
 
-The arm is built from its ``arm.*`` parameters into a URDF (:mod:`soft_arm_sim.core.urdf`)
+The arm is built from its ``arm.*`` parameters into a URDF (:mod:`soft_arm_sim.arm.urdf`)
 and from that URDF into a Pinocchio model: one model for the simulator, the
 controller and ``robot_description``. The task is the tip position, eq. (2):
 x = h(q) ∈ R^m (m = 2 planar: x, y; m = 3 spatial: x, y, z), in the base frame, m.
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from soft_arm_sim.core.params import ConfigError, Param, check_spd, matrix_param, resolve
-from soft_arm_sim.core.urdf import arm_urdf, joint_names
+from soft_arm_sim.config.params import ConfigError, Param, check_spd, matrix_param, resolve
+from soft_arm_sim.arm.urdf import arm_urdf, joint_names
 
 ARM_PARAMS = [
     Param('arm.type', 'planar', 'planar (Sec. IV) or spatial (Sec. V)', choices=('planar', 'spatial')),
