@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from geometry_msgs.msg import PointStamped, Vector3Stamped
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -106,23 +107,38 @@ def test_controller_holds_tip_before_first_target(harness):
 
 def test_controller_batches_tick_rows(harness):
     """tick_batch = 3: states 0..3 give one message of 3 rows (dims tick × field) in state
-    order, and the fourth row goes out with the next /diagnostics."""
+    order; after a /diagnostics the rows not sent yet go with the next state's; the last
+    ones at stop."""
     ctrl = harness.add(ControllerNode, tick_batch=3, diagnostics_rate_hz=2.0)
     ticks = harness.collect(Float64MultiArray, topics.TICK)
     sigmas = harness.collect(JointState, topics.SIGMA)
+    diags = harness.collect(DiagnosticArray, topics.DIAGNOSTICS)
     pub_js = harness.publisher(JointState, topics.JOINT_STATES)
     harness.wait_matched(pub_js)
     q = np.full(ctrl.arm.n, 0.05)
+    state = lambda k: state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6)  # noqa: E731
     for k in range(4):
-        pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6))
-    assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 2, 5.0)
+        pub_js.publish(state(k))
+    assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 1, 5.0)
     w = len(topics.TICK_FIELDS) + 2 * ctrl.arm.m           # fields, target used, σ (k = m)
-    first, rest = ticks[0][1], ticks[1][1]
+    first = ticks[0][1]
     assert [(d.label, d.size, d.stride) for d in first.layout.dim] == \
         [('tick', 3, 3 * w), ('field', w, w)]
     rows = np.array(first.data).reshape(3, w)
     np.testing.assert_allclose(rows[:, 0], [0.0, 0.001, 0.002], atol=1e-15)   # stamp_s
-    assert rest.layout.dim[0].size == 1 and rest.data[0] == pytest.approx(0.003, abs=1e-15)
+    n_diag = len(diags)
+    assert harness.spin_until(lambda: len(diags) > n_diag, 5.0)
+    pub_js.publish(state(4))
+    assert harness.spin_until(lambda: len(ticks) == 2, 5.0)
+    rest = ticks[1][1]
+    assert rest.layout.dim[0].size == 2
+    np.testing.assert_allclose(np.array(rest.data).reshape(2, w)[:, 0], [0.003, 0.004],
+                               atol=1e-15)
+    pub_js.publish(state(5))
+    assert harness.spin_until(lambda: len(sigmas) == 6, 5.0)
+    ctrl.on_stop()                                         # the last row at stop
+    assert harness.spin_until(lambda: len(ticks) == 3, 5.0)
+    assert ticks[2][1].data[0] == pytest.approx(0.005, abs=1e-15)
 
 
 def test_controller_interpolates_and_extrapolates_target_samples(harness):

@@ -161,7 +161,7 @@ class ControllerLoop:
                 self.initial_tip = self.arm.tip(q)
                 self.log('info', f'no target yet: holding the tip at {self.initial_tip} m')
             xd = self.initial_tip
-        self._new_transient(stamp * 1e-9, xd, vd, ad)
+        self._new_transient(stamp * 1e-9, xd, vd, ad, self.targets.source)
         t0 = time.perf_counter()
         cmd = law.controller.command(q, v, xd, vd, ad)
         if sup.level == 3:                            # the passive hold replaces the law
@@ -183,13 +183,15 @@ class ControllerLoop:
         if entered is not None:
             self._degrade(entered, stamp)
 
-    def _new_transient(self, t: float, xd, vd, ad) -> None:
+    def _new_transient(self, t: float, xd, vd, ad, source) -> None:
         """Restart the supervisor's ideal (26) where the target jumps from the last state's
-        (:func:`~.target_sync.continuous`: a step, a new manual target, a stale stream)."""
+        (:func:`~.target_sync.continuous`: a step, a new manual target, a stale stream).
+        Two states whose targets come from one piece (``source``: one interpolated span,
+        one sample carried) are continuous by construction: not checked again."""
         z = self._zero if vd is None else vd, self._zero if ad is None else ad
-        last, self._last_target = self._last_target, (t, xd, *z)
-        if last is not None and not continuous(t - last[0], *last[1:], xd, *z,
-                                               self.targets.jump_m):
+        last, self._last_target = self._last_target, (t, xd, *z, source)
+        if last is not None and (source != last[4] or source[0] == 'exact') and \
+                not continuous(t - last[0], *last[1:4], xd, *z, self.targets.jump_m):
             self.supervisor.reset()
 
     def _count(self, cmd: Command) -> None:

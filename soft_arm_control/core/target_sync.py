@@ -88,17 +88,44 @@ def hermite5(t, t0, x0, v0, a0, t1, x1, v1, a1):
     (x, v, a) at t; exact for polynomials of degree ≤ 5 and C² at the samples.
     """
     h = t1 - t0
-    s = (t - t0) / h
-    d = x1 - x0
-    hv0, hv1, h2a0, h2a1 = h * v0, h * v1, h * h * a0, h * h * a1
-    c2 = 0.5 * h2a0
-    c3 = 10.0 * d - 6.0 * hv0 - 4.0 * hv1 - 1.5 * h2a0 + 0.5 * h2a1
-    c4 = -15.0 * d + 8.0 * hv0 + 7.0 * hv1 + 1.5 * h2a0 - h2a1
-    c5 = 6.0 * d - 3.0 * hv0 - 3.0 * hv1 - 0.5 * h2a0 + 0.5 * h2a1
-    x = x0 + s * (hv0 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
-    v = (hv0 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / h
-    a = (2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (h * h)
-    return x, v, a
+    xva = quintic_weights((t - t0) / h, h) @ quintic(h, x0, v0, a0, x1, v1, a1)
+    return xva[..., 0, :], xva[..., 1, :], xva[..., 2, :]
+
+
+def quintic(h, x0, v0, a0, x1, v1, a1) -> np.ndarray:
+    """The coefficients c₀ … c₅ (stacked on axis −2) of x(s) = Σ cᵢ sⁱ, s = (t − t0)/h, the
+    quintic through both samples' x, v, a (h s; vectors m, m/s, m/s², or rows of them with h
+    a column)."""
+    d, hv0, hv1, h2a0, h2a1 = x1 - x0, h * v0, h * v1, h * h * a0, h * h * a1
+    return np.stack([x0 + 0.0 * d, hv0, 0.5 * h2a0,
+                     10.0 * d - 6.0 * hv0 - 4.0 * hv1 - 1.5 * h2a0 + 0.5 * h2a1,
+                     -15.0 * d + 8.0 * hv0 + 7.0 * hv1 + 1.5 * h2a0 - h2a1,
+                     6.0 * d - 3.0 * hv0 - 3.0 * hv1 - 0.5 * h2a0 + 0.5 * h2a1], axis=-2)
+
+
+def quintic_weights(s, h) -> np.ndarray:
+    """The 3 × 6 weights (on the last two axes) that take :func:`quintic`'s coefficients to
+    (x, ẋ, ẍ) at s ∈ [0, 1] of a span of h s (scalars, or columns for many states)."""
+    if np.ndim(s) == 0 and np.ndim(h) == 0:         # one state (the controller): floats
+        s, h = float(s), float(h)
+        s2 = s * s
+        s3 = s2 * s
+        g, g2 = 1.0 / h, 1.0 / (h * h)
+        return np.array([[1.0, s, s2, s3, s3 * s, s3 * s2],
+                         [0.0, g, 2.0 * s * g, 3.0 * s2 * g, 4.0 * s3 * g, 5.0 * s3 * s * g],
+                         [0.0, 0.0, 2.0 * g2, 6.0 * s * g2, 12.0 * s2 * g2, 20.0 * s3 * g2]])
+    s, h = np.asarray(s, dtype=float), np.asarray(h, dtype=float)
+    s, h = np.broadcast_arrays(s, h)
+    one, zero = np.ones_like(s), np.zeros_like(s)
+    s2 = s * s
+    s3 = s2 * s
+    g, g2 = 1.0 / h, 1.0 / (h * h)
+    w = np.stack([np.stack([one, s, s2, s3, s3 * s, s3 * s2], axis=-1),
+                  np.stack([zero, g * one, 2.0 * s * g, 3.0 * s2 * g, 4.0 * s3 * g,
+                            5.0 * s3 * s * g], axis=-1),
+                  np.stack([zero, zero, 2.0 * g2 * one, 6.0 * s * g2, 12.0 * s2 * g2,
+                            20.0 * s3 * g2], axis=-1)], axis=-2)
+    return w.reshape(w.shape[:-3] + (3, 6)) if w.ndim > 2 else w
 
 
 def extrapolate(xd, vd, ad, dt):
@@ -109,6 +136,32 @@ def extrapolate(xd, vd, ad, dt):
     v = np.zeros_like(xd) if vd is None else vd
     a = np.zeros_like(xd) if ad is None else ad
     return xd + v * dt + 0.5 * a * dt * dt, v + a * dt, a
+
+
+class Segment:
+    """The target between two complete samples at ``lo`` < ``hi`` (ns), formed once for all
+    the states between them (:func:`between`'s rule): ``smooth`` (:func:`continuous`) —
+    the quintic of :func:`hermite5` as a coefficient matrix, x(s) = Σ cᵢ sⁱ with
+    s = (t − lo)/(hi − lo), evaluated with x, ẋ, ẍ in one product — or a ``step`` (the
+    earlier sample carried to t). ``key`` = (lo, hi, jump_m)."""
+
+    __slots__ = ('key', 'lo', 'h', 'smooth', 'C', 'first')
+
+    def __init__(self, lo: int, e0: dict, hi: int, e1: dict, jump_m: float):
+        self.key, self.lo = (lo, hi, jump_m), lo
+        h = self.h = hi * 1e-9 - lo * 1e-9            # as between() and targets_at form it
+        x0, v0, a0, x1, v1, a1 = e0['x'], e0['v'], e0['a'], e1['x'], e1['v'], e1['a']
+        self.first = (x0, v0, a0)
+        self.smooth = continuous(h, x0, v0, a0, x1, v1, a1, jump_m)
+        if self.smooth:
+            self.C = quintic(h, x0, v0, a0, x1, v1, a1)
+
+    def at(self, stamp: int):
+        """(x_d, ẋ_d, ẍ_d, how) at ``stamp`` ns, lo < stamp < hi."""
+        if not self.smooth:
+            return (*extrapolate(*self.first, (stamp - self.lo) * 1e-9), 'step')
+        x, v, a = quintic_weights((stamp * 1e-9 - self.lo * 1e-9) / self.h, self.h) @ self.C
+        return x, v, a, 'interpolated'
 
 
 class TargetStream:
@@ -137,6 +190,9 @@ class TargetStream:
         self.samples: OrderedDict[int, dict] = OrderedDict()   # stamp → {'x','v','a'}
         self.manual: np.ndarray | None = None
         self._newest_x: int | None = None
+        self._segment: Segment | None = None          # the pair of samples of the last state
+        #: what formed the last target (a key: equal for two states ⇒ one smooth piece)
+        self.source: tuple = ('none',)
 
     # -- input -------------------------------------------------------------------------
     def add(self, kind: str, stamp: int, vec: np.ndarray) -> None:
@@ -172,7 +228,11 @@ class TargetStream:
     def at(self, stamp: int):
         """(x_d, ẋ_d, ẍ_d, how) at ``stamp`` ns; ẋ_d, ẍ_d None when there is no
         feed-forward; x_d None when ``how`` is 'none'."""
+        return self._at(stamp)
+
+    def _at(self, stamp: int):
         if self.manual is not None:
+            self.source = ('manual', id(self.manual))
             return self.manual, None, None, 'manual'
         lo = hi = None
         for s, e in reversed(self.samples.items()):
@@ -184,19 +244,25 @@ class TargetStream:
                 lo = s
                 break
         if lo is None:
+            self.source = ('none',)
             return None, None, None, 'none'
         e0 = self.samples[lo]
         if lo == stamp:
             self._prune(lo)
+            self.source = ('exact', lo)
             return e0['x'], e0['v'], e0['a'], 'exact'
         if hi is not None and hi - lo <= self.max_gap_ns:
-            e1 = self.samples[hi]
+            seg = self._segment
+            if seg is None or seg.key != (lo, hi, self.jump_m):
+                seg = self._segment = Segment(lo, e0, hi, self.samples[hi], self.jump_m)
             self._prune(lo)
-            return between(stamp * 1e-9, lo * 1e-9, (e0['x'], e0['v'], e0['a']),
-                           hi * 1e-9, (e1['x'], e1['v'], e1['a']), self.jump_m)
+            self.source = seg.key
+            return seg.at(stamp)
         if stamp - lo <= self.extrapolation_ns:
             x, v, a = extrapolate(e0['x'], e0['v'], e0['a'], (stamp - lo) * 1e-9)
+            self.source = ('extrapolated', lo)
             return x, v, a, 'extrapolated'
+        self.source = ('stale', lo)
         return e0['x'], None, None, 'stale'
 
     def _prune(self, lo: int) -> None:

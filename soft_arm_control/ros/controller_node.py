@@ -3,8 +3,11 @@
 A shell around :class:`~soft_arm_control.core.control_loop.ControllerLoop` (validation,
 ordering, target sync, the law under the safety supervisor, the identification — the route
 the offline runner takes too): each ``joint_states`` message and each target vector is
-handed to it once; what it answers goes out as ``sigma`` (stamped with the state's stamp)
-and ``controller/tick`` rows; what it refuses is counted and warned about (throttled).
+handed to it once, by one input thread of the node
+(:class:`~soft_arm_sim.ros.input_thread.InputThread`: states and targets, no executor
+dispatch); what it answers goes out as ``sigma`` (stamped with the state's stamp) and
+``controller/tick`` rows; what it refuses is counted and warned about (throttled). The
+executor keeps the diagnostics timer and the parameters.
 ``sync_target: true`` (lockstep): a state waits until its target is settled. Live
 parameters: gains, singularity, reach, limits and the target rule; the model, synergy,
 identification and rates are read-only.
@@ -27,6 +30,7 @@ from soft_arm_sim.arm.synergies import SYNERGY_PARAMS
 from soft_arm_sim.io import topics
 from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
 from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array
+from soft_arm_sim.ros.input_thread import InputThread
 from soft_arm_sim.ros.node import Dropped, SoftArmNode, after_discovery, run_node
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
@@ -88,12 +92,15 @@ class ControllerNode(SoftArmNode):
         self.pub_sigma = self.create_publisher(JointState, topics.SIGMA, STATE_QOS)
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.inputs = InputThread(self, name='controller_inputs')
+        for kind in ('v', 'a', 'x'):           # as the trajectory publishes: x completes a sample
+            msg_type, topic, field = TARGET_TOPICS[kind]
+            self.inputs.add(msg_type, topic, STATE_QOS, self._target_cb(kind, topic, field))
         after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_nodes'], lambda:
-                        self.create_subscription(JointState, topics.JOINT_STATES,
-                                                 self.on_state_raw, STATE_QOS, raw=True))
-        for kind, (msg_type, topic, field) in TARGET_TOPICS.items():
-            self.create_subscription(msg_type, topic, self._target_cb(kind, topic, field),
-                                     STATE_QOS)
+                        self.inputs.add(JointState, topics.JOINT_STATES, STATE_QOS,
+                                        self.on_state_raw, raw=True))
+        self.flush_asked = False                            # mailbox: diagnostics → inputs
+        self.inputs.start()
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
                           clock=steady_clock())
         self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy '
@@ -156,7 +163,8 @@ class ControllerNode(SoftArmNode):
         cmd = answer.command
         self.pub_sigma.publish(self._sigma.encode(cmd.sigma, answer.stamp))
         self.tick_rows.append(tick_row(answer.stamp, cmd, answer.xd, answer.compute_s))
-        if len(self.tick_rows) >= self.tick_batch:
+        if len(self.tick_rows) >= self.tick_batch or self.flush_asked:
+            self.flush_asked = False
             self.flush_ticks()
         ms = answer.compute_s * 1e3
         self.compute_ms[self.loop.count['ticks'] % self.compute_ms.size] = ms
@@ -169,7 +177,12 @@ class ControllerNode(SoftArmNode):
             self.tick_rows = []
 
     def on_stop(self) -> None:
+        self.inputs.stop()
         self.flush_ticks()
+
+    def destroy_node(self):
+        self.inputs.destroy()
+        super().destroy_node()
 
     def values(self) -> dict:
         """Cumulative counters and timing figures (what /diagnostics reports)."""
@@ -183,8 +196,9 @@ class ControllerNode(SoftArmNode):
 
     def publish_diagnostics(self) -> None:
         """Counters at 1 Hz; ERROR while the supervisor degrades the law, WARN when σ was
-        non-finite or the state stream stopped."""
-        self.flush_ticks()
+        non-finite or the state stream stopped. The tick rows not sent yet go with the next
+        state's (the input thread owns them; the last ones at stop)."""
+        self.flush_asked = True
         vals, level, message = self.values(), OK, 'running'
         quiet = time.monotonic() - self.last_state_wall if self.last_state_wall else 0.0
         if vals['supervisor.level'] > 0:

@@ -5,9 +5,10 @@ The simulator's real-time loop: ``tick()`` runs every ``period`` s on the steady
 Between deadlines the thread waits on a subscription (an
 :class:`~soft_arm_sim.ros.executors.OwnSubscription`: ``wait(timeout_s)`` with the GIL
 released, ``take()``) and hands each message to ``on_message`` the moment it is queued —
-no executor thread, so no hand-off of the GIL between receiving σ and applying it. The
-last :attr:`DeadlineLoop.FINAL_SPIN_S` before a deadline it spins, taking as it goes: a
-timed wait overshoots by 50–150 µs on this machine (median / p99, SCHED_FIFO).
+no executor thread, so no hand-off of the GIL between receiving σ and applying it. It does
+not spin before a deadline (:attr:`DeadlineLoop.FINAL_SPIN_S` = 0): the timed wait
+overshoots the deadline a little, which only gives σ that much longer, while a spin at
+SCHED_FIFO takes a core from the controller (docs/realtime.md).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ class DeadlineLoop:
     in the thread once ``alive()`` is False (the ROS context shut down under it) ends the
     loop quietly."""
 
-    FINAL_SPIN_S = 2e-4
+    FINAL_SPIN_S = 0.0        # s spun (taking) before each deadline instead of waiting
 
     def __init__(self, period: float, tick: Callable[[], bool], sub,
                  on_message: Callable[[object], None], on_resync: Callable[[], None],

@@ -1,0 +1,100 @@
+"""A node's hot inputs taken by one thread of its own, outside every executor (rclpy).
+
+:class:`InputThread` holds subscriptions that no executor serves
+(:func:`~soft_arm_sim.ros.rclpy_private.detach_from_executors`). Its thread waits on them
+(GIL released) and, whenever one has something queued, hands every queued message to its
+handler, subscription by subscription in the order they were added (the controller adds
+its targets before its states, so a state is answered with every target sample that came
+with it). Everything the handlers touch is owned by this one thread; the node's executor
+keeps its timers, services and parameters.
+
+Why: the EventsExecutor dispatches each message through its own queue and a Python
+callback; a thread that takes what is queued when it wakes pays one wake-up for a state
+and the targets that came with it (docs/realtime.md).
+"""
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Callable
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from soft_arm_sim.ros import rclpy_private
+from soft_arm_sim.ros.executors import take_all
+
+
+class InputThread:
+    """Subscriptions served by one thread (see the module docstring).
+
+    ``add`` may be called from any thread before or after :meth:`start` (a subscription
+    made once a listener is discovered): it goes through a mailbox that the thread empties
+    when it wakes (at the latest every ``idle_s``). ``stop()`` ends the thread; ``destroy()``
+    releases the subscriptions (before the node is destroyed)."""
+
+    def __init__(self, node: Node, name: str = 'inputs', idle_s: float = 0.05):
+        self.node, self.idle_s = node, idle_s
+        self.subs: list = []
+        self.handlers: list[Callable] = []
+        self._new: deque = deque()                    # mailbox: (subscription, handler)
+        self._stop = threading.Event()
+        self._ws, self._ws_size = None, 0
+        self.thread = threading.Thread(target=self._run, daemon=True, name=name)
+
+    def add(self, msg_type, topic: str, qos: QoSProfile, handler: Callable,
+            raw: bool = False) -> None:
+        """Subscribe ``topic``; ``handler(message)`` (CDR bytes if ``raw``) on this thread."""
+        sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
+        rclpy_private.detach_from_executors(self.node, sub)
+        self._new.append((sub, handler))
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def _adopt(self) -> None:
+        while self._new:
+            sub, handler = self._new.popleft()
+            self.subs.append(sub)
+            self.handlers.append(handler)
+        if self._ws is None or self._ws_size != len(self.subs):
+            if self._ws is not None:
+                self._ws.destroy_when_not_in_use()
+            self._ws, self._ws_size = rclpy_private.wait_set(self.node, max(1, len(self.subs))), \
+                len(self.subs)
+
+    def _run(self) -> None:
+        timeout_ns = int(self.idle_s * 1e9)
+        try:
+            while not self._stop.is_set():
+                if self._new or self._ws is None:
+                    self._adopt()
+                ws = self._ws
+                ws.clear_entities()
+                for sub in self.subs:
+                    ws.add_subscription(sub.handle)
+                ws.wait(timeout_ns)
+                for sub, handler in zip(self.subs, self.handlers):
+                    for msg, _ in take_all(sub):
+                        handler(msg)
+        except Exception as exc:           # noqa: BLE001
+            if self._stop.is_set() or not self.node.context.ok():
+                return                     # the context shut down under us: the stop path
+            self.node.get_logger().error(f'{self.thread.name} thread failed: {exc!r}')
+            finish = getattr(self.node, 'finish', None)
+            if finish is not None:         # a node that cannot take input ends, exit 1
+                finish(1)
+            raise
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        """End the thread (it wakes at the latest after ``idle_s``) and wait for it."""
+        self._stop.set()
+        if self.thread.is_alive() and self.thread is not threading.current_thread():
+            self.thread.join(timeout=timeout_s)
+
+    def destroy(self) -> None:
+        self.stop()
+        if self._ws is not None:
+            self._ws.destroy_when_not_in_use()
+        for sub in self.subs + [s for s, _ in self._new]:
+            sub.destroy()
