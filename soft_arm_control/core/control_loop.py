@@ -79,7 +79,8 @@ class ControllerLoop:
         self.order = JointOrder(arm.joint_names)
         self.plausible = Plausibility.from_params(p)
         self.count = {'ticks': 0, 'nonfinite_sigma': 0, 'clamped': 0, 'limited': 0,
-                      'saturated': 0, 'states_overflow': 0, **{f'targets_{h}': 0 for h in HOW}}
+                      'saturated': 0, 'states_overflow': 0, 'late_periods_made_up': 0,
+                      **{f'targets_{h}': 0 for h in HOW}}
         self.last_stamp: int | None = None
         self.initial_tip: np.ndarray | None = None   # x_d before the first target
         self.pending: deque = deque()                # sync: states waiting for their target
@@ -87,6 +88,7 @@ class ControllerLoop:
         self._last_how = 'none'
         self._zero = np.zeros(arm.m)
         self._last_target = None                     # (t s, x_d, ẋ_d, ẍ_d) of the last state
+        self._sent: deque = deque(maxlen=8)          # S σ of the latest σ answered, N·m
 
     # -- inputs ----------------------------------------------------------------------
     def on_target(self, kind: str, stamp: int, frame: str, vec: np.ndarray, what: str,
@@ -163,6 +165,9 @@ class ControllerLoop:
             xd = self.initial_tip
         self._new_transient(stamp * 1e-9, xd, vd, ad, self.targets.source)
         t0 = time.perf_counter()
+        missed = self._missed(q, effort)
+        if missed is not None:                        # the last period held an older σ
+            ad = missed if ad is None else ad + missed
         cmd = law.controller.command(q, v, xd, vd, ad)
         if sup.level == 3:                            # the passive hold replaces the law
             sigma = sup.hold_sigma(v)
@@ -173,6 +178,9 @@ class ControllerLoop:
             if not cmd.finite:
                 cmd = dataclasses.replace(cmd, sigma=np.zeros_like(sigma))
         compute = time.perf_counter() - t0
+        syn = law.controller.synergy
+        if not syn.state_dependent:                   # S σ as the simulator reports it
+            self._sent.append((syn.nominal(None) @ cmd.sigma).tobytes())
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
         refits = law.refits
@@ -182,6 +190,24 @@ class ControllerLoop:
                             law.refits > refits)
         if entered is not None:
             self._degrade(entered, stamp)
+
+    def _missed(self, q: np.ndarray, effort: np.ndarray | None) -> np.ndarray | None:
+        """The tip acceleration the last period missed, m/s², when it held an older σ than
+        the one answered (a σ that came late: the plant keeps the previous one, and the
+        state's ``effort`` says which): J B⁻¹ (S σ_answered − effort) at the state, added
+        to the next period's commanded acceleration so that the tip's velocity is made up
+        in one period instead of decaying along (26). None when the period held the σ
+        answered, or a τ that none of the recent σ gave (a watchdog zero, a reset, a σ by
+        hand: nothing to make up; a state-dependent S is not followed)."""
+        sent = self._sent
+        if effort is None or not sent:
+            return None
+        raw = effort.tobytes()
+        if raw == sent[-1] or raw not in list(sent)[:-1]:
+            return None
+        self.count['late_periods_made_up'] += 1
+        dtau = np.frombuffer(sent[-1]) - effort          # S σ without the column gains
+        return self.arm.jacobian(q) @ np.linalg.solve(self.arm.mass_matrix(q), dtau)
 
     def _new_transient(self, t: float, xd, vd, ad, source) -> None:
         """Restart the supervisor's ideal (26) where the target jumps from the last state's

@@ -100,6 +100,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     run_log = RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
                      diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
     run_log.supervisor = loop.supervisor.values()
+    run_log.counts = {**loop.count, 'plant_late_periods': sim.late.count}
     return run_log, loop.law
 
 

@@ -43,6 +43,11 @@ SYNERGY_PARAMS = [
 ACTUATION_PARAMS = [
     Param('actuation.gain', [1.0], 'gain g_j of synergy column j actually delivered, '
           'τ = S diag(g) σ (plant only): 1 value (all columns) or k', lo=0.0, hi=10.0),
+    Param('actuation.late_fraction', 0.0, 'fraction of the control periods whose σ arrives '
+          'after the deadline, on purpose (plant only): the previous σ is held over the '
+          'period (soft_arm_sim/plant/late_sigma.py)', lo=0.0, hi=1.0),
+    Param('actuation.late_seed', 0, 'seed of which periods are late (depends on (seed, k) '
+          'only)', lo=0, hi=2 ** 63 - 1),
 ]
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from soft_arm_sim.arm.arm_model import ARM_PARAMS, ArmModel
 from soft_arm_sim.plant.integrator import SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.config.params import ConfigError, Param
+from soft_arm_sim.plant.late_sigma import LateSigma
 from soft_arm_sim.plant.sensing import SENSING_PARAMS, Sensors
 from soft_arm_sim.arm.synergies import ACTUATION_PARAMS, SYNERGY_PARAMS, Synergy, \
     actuation_gain
@@ -63,9 +64,12 @@ class SimLoop:
     """
 
     def __init__(self, plant: Plant, synergy: Synergy, max_steps: int = 0,
-                 duration_s: float = 0.0, sensors: Sensors | None = None):
+                 duration_s: float = 0.0, sensors: Sensors | None = None,
+                 late: LateSigma | None = None):
         self.plant, self.synergy, self.arm = plant, synergy, plant.arm
         self.sensors = sensors or Sensors(self.arm.n)
+        self.late = late or LateSigma()
+        self._late_sigma: np.ndarray | None = None   # σ of a late period: from the next one
         self.period = 1.0 / plant.publish_rate_hz
         self.substeps = substeps_of(self.period, plant.h)
         self.max_steps = max_steps or int(round(duration_s / self.period))   # 0: forever
@@ -88,7 +92,15 @@ class SimLoop:
         return self.sensors.measure(self.k, self.plant.q, self.plant.v)
 
     def command(self, sigma: np.ndarray) -> None:
-        """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``)."""
+        """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``);
+        in a period made late on purpose (:mod:`.late_sigma`) only from the next period on."""
+        if self._late_sigma is None and not self.period_done and self.late.late(self.k):
+            self._late_sigma = sigma
+            self.late.count += 1
+            return
+        self._apply(sigma)
+
+    def _apply(self, sigma: np.ndarray) -> None:
         self.sigma = sigma
         J = self.arm.jacobian(self.plant.q) if self.synergy.state_dependent else None
         self.tau = self.synergy.matrix(J) @ sigma
@@ -116,11 +128,15 @@ class SimLoop:
         if self.requests and self.requests.popleft() == 'reset':
             self.plant.reset()
             self.zero()
+            self._late_sigma = None
             self.tau_held = self.tau_cmd.copy()
         else:
             self.integrate_period()
         self.period_done = False
         self.k += 1
+        if self._late_sigma is not None:              # the late σ arrives in this period
+            self._apply(self._late_sigma)
+            self._late_sigma = None
         return not (self.max_steps and self.published >= self.max_steps)
 
     def mark_published(self) -> None:
@@ -138,7 +154,7 @@ def plant_loop(params: dict) -> SimLoop:
     synergy = Synergy(arm, params)
     synergy.set_gain(actuation_gain(params, arm.m))
     return SimLoop(Plant(arm, params), synergy, params.get('max_steps', 0),
-                   params.get('duration_s', 0.0), Sensors(arm.n, params))
+                   params.get('duration_s', 0.0), Sensors(arm.n, params), LateSigma(params))
 
 
 __all__ = ['Divergence', 'LOOP_PARAMS', 'PLANT_LOOP_PARAMS', 'SimLoop', 'plant_loop',
