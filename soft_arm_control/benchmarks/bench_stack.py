@@ -1,6 +1,6 @@
 """``soft-arm-bench-stack``: figures of the process stack (prints, asserts nothing).
 
-Runs ``soft-arm-launch planar_circle`` in real time and in lockstep (recorder on) for
+Runs ``soft-arm-launch planar_circle`` (``--experiment``) in real time and in lockstep (recorder on) for
 ``--duration`` s and prints per run: the fraction of states answered by a σ before the
 next state and the state → σ latency (median / p99, ms) from the simulator's
 /diagnostics and from the bag's log times, the RMS tip error, and the CPU of the stack
@@ -21,6 +21,7 @@ from soft_arm_control.benchmarks.bench_floor import paced_floor, rclpy_floor
 from soft_arm_control.bringup.bringup import launch
 from soft_arm_control.bringup.description import STACK_TARGETS
 from soft_arm_sim.config.experiments import load_experiment
+
 
 def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
     m = res.metrics or {}
@@ -51,6 +52,21 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
              if offline_rms and m.get('rms_error_m') is not None else '') + ')')
     print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores; '
           'per node (s): ' + ', '.join(f'{n} {c:.1f}' for n, c in res.node_cpu_s.items()))
+    ratios(m, res, states)
+
+
+def ratios(m: dict, res, states: int) -> None:
+    """The figures issue "Real-time headroom" sets targets for, measured in this run."""
+    ctrl = ((m.get('loop') or {}).get('diagnostics') or {}).get('controller') or {}
+    law_ms = ctrl.get('median_compute_ms')
+    cpu_ms = 1e3 * res.node_cpu_s.get('controller', float('nan')) / max(states, 1)
+    stack = sum(res.node_cpu_s.values()) / max(m.get('duration_s') or res.wall_s, 1e-9)
+    print(f'  controller CPU per state (start-up included) {cpu_ms:.3f} ms, the law\'s median compute '
+          f'{law_ms if law_ms is None else round(law_ms, 3)} ms: ratio '
+          + (f'{cpu_ms / law_ms:.2f} (target ≤ 1.5)' if law_ms else 'n/a'))
+    print(f'  the stack: {100 * stack:.0f} % of one core per second of simulation (target ≤ 70 %); '
+          f'steady median / p95 {m.get("steady_error_median_m")} / '
+          f'{m.get("steady_error_p95_m")} m')
 
 
 def main(argv=None) -> int:
@@ -61,6 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument('--floor-compute-us', type=float, default=150.0,
                     help="busy work of the real-time floor's responder, µs (the controller's "
                     'median tick)')
+    ap.add_argument('--experiment', default='planar_circle',
+                    help='experiment to run (e.g. spatial_circle_fast, n = 40)')
     ap.add_argument('--no-realtime', action='store_true',
                     help='the stack without SCHED_FIFO priorities (soft-arm-launch --no-realtime)')
     a = ap.parse_args(argv)
@@ -68,10 +86,10 @@ def main(argv=None) -> int:
     stamp = time.strftime('%Y%m%d_%H%M%S')
     code = 0
     from soft_arm_control.studies import experiment         # the same config offline
-    offline_rms = experiment.run({**load_experiment('planar_circle'), **STACK_TARGETS},
+    offline_rms = experiment.run({**load_experiment(a.experiment), **STACK_TARGETS},
                                  a.duration).metrics()['rms_error_m']
     for label, lockstep in (('real time', False), ('lockstep', True)):
-        res = launch('planar_circle', a.duration, lockstep=lockstep, bag_dir=bag_dir,
+        res = launch(a.experiment, a.duration, lockstep=lockstep, bag_dir=bag_dir,
                      realtime=not a.no_realtime,
                      run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',
                      out=open(os.devnull, 'w'))
