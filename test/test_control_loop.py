@@ -138,3 +138,30 @@ def test_the_supervisor_stays_quiet_on_the_rehearsed_runs(name):
         v for k, v in sv.items() if k.endswith('_conditions')), sv
     assert sv['supervisor.max_deviation_m'] < 0.5 * load_experiment(name).get(
         'supervisor.error_margin_m', 0.05)
+
+
+def test_a_loop_that_is_behind_holds_statically_and_says_so():
+    """Real time, every state answered late (``busy``): within ~0.35 s (the mean of the late
+    flags over supervisor.late_time_s passes supervisor.late_fraction) the supervisor holds
+    with σ = σ_s, constant — no damping fed stale velocities. On time: never."""
+    p = planar()
+    for behind in (False, True):
+        arm = ArmModel(p)
+        sim = SimLoop(Plant(ArmModel(p), p), Synergy(ArmModel(p), p))
+        loop = ControllerLoop(arm, p)
+        names, sigmas = tuple(arm.joint_names), []
+        for k in range(600):
+            got = []
+            assert loop.on_state(names, sim.plant.q.copy(), sim.plant.v.copy(), sim.stamp_ns(),
+                                 sim.tau_held, got.append, lambda stamp: behind) is None
+            sigmas.append(got[0].command.sigma)
+            sim.command(sigmas[-1])
+            sim.next_state()
+        sv = loop.supervisor.values()
+        if not behind:
+            assert sv['supervisor.level'] == 0 and sv['supervisor.late_conditions'] == 0
+            continue
+        assert sv['supervisor.state'] == 'hold' and sv['supervisor.reason'] == 'late'
+        assert sv['supervisor.late_conditions'] == 1
+        held = np.array(sigmas[450:])
+        assert np.ptp(held, axis=0).max() == 0.0               # static: σ = σ_s throughout

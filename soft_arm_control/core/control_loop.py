@@ -183,11 +183,10 @@ class ControllerLoop:
             self._sent.append((syn.nominal(None) @ cmd.sigma).tobytes())
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
-        refits = law.refits
-        law.observe(stamp * 1e-9, q, v, cmd.sigma, effort,
-                    bool(busy(stamp)) if busy is not None else False)
+        refits, late = law.refits, bool(busy(stamp)) if busy is not None else False
+        law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, late)
         entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'],
-                            law.refits > refits)
+                            law.refits > refits, late)
         if entered is not None:
             self._degrade(entered, stamp)
 

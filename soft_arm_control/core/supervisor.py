@@ -15,6 +15,10 @@ a late period must never drive the arm away. Each state, after the law's command
 * ``identification`` — the identification reports an alarm (its ``health()``: the model in
   force explains new data far worse than the nominal one) while the loop is off (26) by
   more than the margin (an alarm that does not hurt the tracking changes nothing);
+* ``late`` — real time: the states are answered late (the controller is behind, its
+  ``busy`` flag) for more than ``supervisor.late_fraction`` of the states, averaged over
+  ``supervisor.late_time_s``: a law fed stale states, and a damping fed stale velocities,
+  can drive the arm away; at once to ``hold`` without its damping (below);
 * ``bounds`` — a joint beyond ``supervisor.bounds_fraction`` of the simulator's divergence
   bounds (``sim.max_abs_q``, ``sim.max_abs_v``) or faster than
   ``supervisor.max_joint_speed_rad_s``, or a non-finite σ: at once to the last level.
@@ -32,7 +36,8 @@ The levels, each entered once at most per episode and counted:
    (the energy ½q̇ᵀBq̇ + ½qᵀKq + U_g − qᵀSσ_s only decreases): this cannot diverge, whatever
    the model's error. Once the tip moved slower than ``supervisor.calm_speed_m_s`` for
    ``supervisor.recover_s``, the supervisor returns to ``nominal`` and the targets apply
-   again (at most ``supervisor.max_recoveries`` times; then the hold stays).
+   again (at most ``supervisor.max_recoveries`` times; then the hold stays). Entered for
+   ``late``, the hold is static (c = 0: σ = σ_s), which no delay can destabilise.
 
 Without identification, levels 1 and 2 are skipped. Pure: no rclpy.
 """
@@ -46,7 +51,7 @@ from scipy.linalg import expm
 from soft_arm_sim.config.params import Param
 
 LEVELS = ('normal', 'frozen', 'nominal', 'hold')
-CONDITIONS = ('tracking', 'saturation', 'identification', 'bounds')
+CONDITIONS = ('tracking', 'saturation', 'identification', 'late', 'bounds')
 
 SUPERVISOR_PARAMS = [
     Param('supervisor.enabled', True, 'watch the loop and degrade in steps (frozen '
@@ -68,6 +73,10 @@ SUPERVISOR_PARAMS = [
           lo=0.0, hi=100.0),
     Param('supervisor.max_recoveries', 3, 'hold: returns to nominal at most this many times',
           lo=0, hi=1000000),
+    Param('supervisor.late_fraction', 0.5, 'late: more than this fraction of the states '
+          'answered late (real time) ...', lo=0.0, hi=1.0),
+    Param('supervisor.late_time_s', 0.5, 'late: ... averaged over this time, s', lo=1e-3,
+          hi=60.0),
     Param('supervisor.hold_damping', 10.0, 'hold: damping c of the synergy directions, '
           'relative to the model\'s mean joint damping', lo=0.0, hi=1e6),
 ]
@@ -85,6 +94,9 @@ class Supervisor:
         self.margin, self.err_time = p['supervisor.error_margin_m'], p['supervisor.error_time_s']
         self.growth = p['supervisor.error_growth']
         self.sat_time, self.recover = p['supervisor.saturated_time_s'], p['supervisor.recover_s']
+        self.late_fraction = p['supervisor.late_fraction']
+        self.late_rate = (1.0 / p['sim.publish_rate_hz']) / p['supervisor.late_time_s']
+        self.late_mean = 0.0                         # moving mean of the late flags
         f = p['supervisor.bounds_fraction']
         self.max_q = f * p['sim.max_abs_q']
         self.max_v = min(f * p['sim.max_abs_v'], p['supervisor.max_joint_speed_rad_s'])
@@ -130,14 +142,15 @@ class Supervisor:
         if self._hold is None:
             return np.zeros(len(self.hold_x)) if self.hold_x is not None else np.zeros(0)
         sigma_s, damp = self._hold
-        return sigma_s - damp @ v
+        return sigma_s if self.reason == 'late' else sigma_s - damp @ v
 
     def check(self, t: float, q: np.ndarray, v: np.ndarray, cmd, alarm: bool = False,
-              correcting: bool = False) -> int | None:
+              correcting: bool = False, late: bool = False) -> int | None:
         """One state (t s, q rad, q̇ rad/s) and the law's command for it (``alarm``: the
         identification's; ``correcting``: it applied a validated estimate since the last
         state, so a deviation growing meanwhile is the model error it is removing, not a
-        runaway: the tracking window starts again). Returns the level entered now (None:
+        runaway: the tracking window starts again; ``late``: the state was answered late, real
+        time). Returns the level entered now (None:
         unchanged); the caller applies it (:class:`~soft_arm_control.core.control_loop.ControllerLoop`)."""
         if correcting:
             self._since['tracking'] = None
@@ -155,6 +168,10 @@ class Supervisor:
                 self.max_deviation = dev
         if not cmd.finite or np.abs(q).max() > self.max_q or np.abs(v).max() > self.max_v:
             return self._go(3, 'bounds', cmd.x, q) if self.level < 3 else None
+        self.late_mean += (float(late) - self.late_mean) * self.late_rate
+        if self.late_mean > self.late_fraction and self.level < 3:
+            self.late_mean = 0.0
+            return self._go(3, 'late', cmd.x, q)
         found = self._growing(dev, t) or \
             self._timed('saturation', cmd.saturated, t, self.sat_time) or \
             ('identification' if alarm and dev > self.margin and self.level == 0 else None)
