@@ -35,7 +35,7 @@ from soft_arm_sim.config.params import resolve
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.controller import Command
 from soft_arm_control.core.state_check import JointOrder, Plausibility, check_state, \
-    check_vector
+    check_vector, stamp_order
 from soft_arm_control.core.supervisor import LEVELS, SUPERVISOR_PARAMS, Supervisor
 from soft_arm_control.core.target_sync import HOW, TARGET_PARAMS, TargetStream, continuous
 
@@ -120,7 +120,7 @@ class ControllerLoop:
         bad = self.plausible.check(stamp, q, v)
         if bad is not None:
             return bad
-        if self.last_stamp is not None and stamp < self.last_stamp:
+        if stamp_order(stamp, self.last_stamp) == 'back':
             self.log('warning', 'state stamps started again: following the new time line')
             self.targets = TargetStream(self.targets.extrapolation_ns, buffer=self.buffer,
                                         jump_m=self.targets.jump_m)

@@ -45,6 +45,16 @@ class JointOrder:
         return self._perm[tuple(names)]
 
 
+def stamp_order(stamp: int, last_stamp: int | None) -> str:
+    """The one rule of state stamps (ns) against the last accepted one: ``first``, ``next``
+    (later), ``repeated`` (the same: a republished state, dropped) or ``back`` (earlier: a
+    restarted simulator, whose new time line is followed once :class:`Plausibility`
+    accepts it)."""
+    if last_stamp is None:
+        return 'first'
+    return 'next' if stamp > last_stamp else 'repeated' if stamp == last_stamp else 'back'
+
+
 def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | None):
     """None, or why the state (joint names, q rad, q̇ rad/s, stamp ns) is rejected:
     other joints, wrong lengths, non-finite values, the stamp of the last one again (a
@@ -58,7 +68,7 @@ def check_state(order: JointOrder, names, q, v, stamp: int, last_stamp: int | No
                 f'expected {n}')
     if not math.isfinite(q.sum() + v.sum()):          # NaN or ±inf anywhere
         return ('states_rejected_nonfinite', 'non-finite position or velocity')
-    if last_stamp is not None and stamp == last_stamp:
+    if stamp_order(stamp, last_stamp) == 'repeated':
         return ('states_duplicate', f'stamp {stamp} ns repeated (received already)')
     return None
 
@@ -124,7 +134,7 @@ class Plausibility:
             self.last, self.candidate = state, None
             return None
         self.candidate = state
-        if stamp <= self.last[0]:
+        if stamp_order(stamp, self.last[0]) != 'next':
             return ('states_rejected_stamp', f'stamp {stamp} ns is not after the last '
                     f'state\'s {self.last[0]} ns')
         return ('states_rejected_jump', f'positions jumped by more than {self.jump:g} rad '
