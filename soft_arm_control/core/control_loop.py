@@ -30,7 +30,7 @@ import numpy as np
 
 from soft_arm_sim.arm.arm_model import ArmModel
 from soft_arm_sim.plant.integrator import SIM_PARAMS
-from soft_arm_sim.config.params import resolve
+from soft_arm_sim.config.params import Param, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.controller import Command
@@ -40,7 +40,11 @@ from soft_arm_control.core.supervisor import LEVELS, SUPERVISOR_PARAMS, Supervis
 from soft_arm_control.core.target_sync import HOW, TARGET_PARAMS, TargetStream, continuous
 
 #: The loop's own parameters (besides the law's, the identification's and the model's).
-LOOP_PARAMS = TARGET_PARAMS + Plausibility.PARAMS + SUPERVISOR_PARAMS
+LOOP_PARAMS = TARGET_PARAMS + Plausibility.PARAMS + SUPERVISOR_PARAMS + [
+    Param('identify_late_s', 5e-4, 'real time: a state answered this much later than usual '
+          '(wall, s) gets no identification work (it waits for a later state), so that the '
+          'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
+]
 
 
 class Answer(NamedTuple):
@@ -71,6 +75,7 @@ class ControllerLoop:
                  log: Callable[[str, str], None] = _quiet):
         p = {**params, **resolve(LOOP_PARAMS + SIM_PARAMS, params)}
         self.arm, self.sync, self.buffer, self.log = arm, sync, buffer, log
+        self.identify_late_s = p['identify_late_s'] if p['identify_late_s'] > 0 else float('inf')
         self.law = Adaptation(arm, p)
         ctrl = self.law.controller
         self.supervisor = Supervisor(p, ctrl.Kp, ctrl.Kd, self.law.enabled)
@@ -92,7 +97,7 @@ class ControllerLoop:
 
     # -- inputs ----------------------------------------------------------------------
     def on_target(self, kind: str, stamp: int, frame: str, vec: np.ndarray, what: str,
-                  emit, busy=None):
+                  emit, lag=None):
         """One target vector (``kind`` 'x', 'v' or 'a'; ``stamp`` ns; 3 values, m, m/s,
         m/s²); None or why it is refused. In sync mode, states it settles are answered."""
         bad = check_vector(frame, vec, what)
@@ -100,16 +105,17 @@ class ControllerLoop:
             return bad
         self.targets.add(kind, stamp, vec[:self.arm.m])
         if self.sync:
-            self._drain(emit, busy)
+            self._drain(emit, lag)
         return None
 
     def on_state(self, names, q: np.ndarray, v: np.ndarray, stamp: int,
-                 effort: np.ndarray | None, emit, busy=None):
+                 effort: np.ndarray | None, emit, lag=None):
         """One state (joint ``names``, q rad, q̇ rad/s, ``stamp`` ns, ``effort`` = S σ held
         over the period that ended at it, N·m, or None); None or why it is refused.
         Answered at once (or, in sync mode, once its target is settled): ``emit(Answer)``,
-        then the identification's work; ``busy(stamp) -> bool`` (real time: the state is
-        late) puts that work off."""
+        then the identification's work; ``lag(stamp) -> s`` (real time: how much later than
+        usual the state is answered) puts that work off beyond ``identify_late_s``, and
+        tells the supervisor the controller is behind beyond ``supervisor.late_s``."""
         bad = check_state(self.order, names, q, v, stamp, self.last_stamp)
         if bad is not None:
             return bad
@@ -132,7 +138,7 @@ class ControllerLoop:
         if len(self.pending) > self.buffer:
             self.pending.popleft()
             self.count['states_overflow'] += 1
-        self._drain(emit, busy)
+        self._drain(emit, lag)
         return None
 
     def set_params(self, values: dict) -> None:
@@ -142,11 +148,11 @@ class ControllerLoop:
         self.targets.jump_m = values['target_jump_m']
 
     # -- the step --------------------------------------------------------------------
-    def _drain(self, emit, busy) -> None:
+    def _drain(self, emit, lag) -> None:
         while self.pending and (not self.sync or self.targets.settled(self.pending[0][0])):
-            self._answer(*self.pending.popleft(), emit, busy)
+            self._answer(*self.pending.popleft(), emit, lag)
 
-    def _answer(self, stamp: int, q, v, effort, emit, busy) -> None:
+    def _answer(self, stamp: int, q, v, effort, emit, lag) -> None:
         law, sup = self.law, self.supervisor
         if self.new_params is not None:
             law.params.update(self.new_params)
@@ -183,8 +189,9 @@ class ControllerLoop:
             self._sent.append((syn.nominal(None) @ cmd.sigma).tobytes())
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
-        refits, late = law.refits, bool(busy(stamp)) if busy is not None else False
-        law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, late)
+        behind = float(lag(stamp)) if lag is not None else 0.0
+        refits, late = law.refits, behind > sup.late_s
+        law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, behind > self.identify_late_s)
         entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'],
                             law.refits > refits, late)
         if entered is not None:

@@ -15,8 +15,9 @@ a late period must never drive the arm away. Each state, after the law's command
 * ``identification`` — the identification reports an alarm (its ``health()``: the model in
   force explains new data far worse than the nominal one) while the loop is off (26) by
   more than the margin (an alarm that does not hurt the tracking changes nothing);
-* ``late`` — real time: the states are answered late (the controller is behind, its
-  ``busy`` flag) for more than ``supervisor.late_fraction`` of the states, averaged over
+* ``late`` — real time: the states are answered more than ``supervisor.late_s`` behind
+  the usual delay (the controller is behind by several periods) for more than
+  ``supervisor.late_fraction`` of the states, averaged over
   ``supervisor.late_time_s``: a law fed stale states, and a damping fed stale velocities,
   can drive the arm away; at once to ``hold`` without its damping (below);
 * ``bounds`` — a joint beyond ``supervisor.bounds_fraction`` of the simulator's divergence
@@ -73,8 +74,10 @@ SUPERVISOR_PARAMS = [
           lo=0.0, hi=100.0),
     Param('supervisor.max_recoveries', 3, 'hold: returns to nominal at most this many times',
           lo=0, hi=1000000),
-    Param('supervisor.late_fraction', 0.5, 'late: more than this fraction of the states '
-          'answered late (real time) ...', lo=0.0, hi=1.0),
+    Param('supervisor.late_s', 0.005, 'late: a state answered more than this behind the '
+          'usual delay (real time), s ...', lo=0.0, hi=10.0),
+    Param('supervisor.late_fraction', 0.5, 'late: ... for more than this fraction of the '
+          'states ...', lo=0.0, hi=1.0),
     Param('supervisor.late_time_s', 0.5, 'late: ... averaged over this time, s', lo=1e-3,
           hi=60.0),
     Param('supervisor.hold_damping', 10.0, 'hold: damping c of the synergy directions, '
@@ -94,7 +97,7 @@ class Supervisor:
         self.margin, self.err_time = p['supervisor.error_margin_m'], p['supervisor.error_time_s']
         self.growth = p['supervisor.error_growth']
         self.sat_time, self.recover = p['supervisor.saturated_time_s'], p['supervisor.recover_s']
-        self.late_fraction = p['supervisor.late_fraction']
+        self.late_s, self.late_fraction = p['supervisor.late_s'], p['supervisor.late_fraction']
         self.late_rate = (1.0 / p['sim.publish_rate_hz']) / p['supervisor.late_time_s']
         self.late_mean = 0.0                         # moving mean of the late flags
         f = p['supervisor.bounds_fraction']

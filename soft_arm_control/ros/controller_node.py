@@ -52,9 +52,6 @@ NODE_PARAMS = [
           "published before they listen (at most 10 s); [''] = at once"),
     Param('tick_batch', 10, 'controller/tick rows per message (also sent with /diagnostics '
           'and at stop)', lo=1, hi=10000),
-    Param('identify_late_s', 5e-4, 'real time: a state answered this much later than usual '
-          '(wall, s) gets no identification work (it waits for a later state), so that the '
-          'next σ are not late too; 0: never wait. Lockstep always identifies', lo=0.0, hi=1.0),
 ]
 #: What ros2 param set may change while running: the law's gains and limits, the target rule.
 LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_')
@@ -79,8 +76,7 @@ class ControllerNode(SoftArmNode):
         self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
                                    buffer=p['sync_buffer'], log=self.log)
         self.tick_batch = p['tick_batch']
-        self.lateness = None if p['sync_target'] or p['identify_late_s'] <= 0 else Lateness()
-        self.late_s = p['identify_late_s']
+        self.lateness = None if p['sync_target'] else Lateness()
         self.decoder = JointStateDecoder()
         # lockstep: the simulator republishes a state it had no σ for (protocol, not fault)
         self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync_target'] else ())
@@ -137,7 +133,7 @@ class ControllerNode(SoftArmNode):
         except ValueError as exc:
             self.dropped.drop('states_rejected_malformed', str(exc))
             return
-        bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.busy)
+        bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag)
         if bad is not None:
             self.dropped.drop(*bad)
         else:
@@ -148,15 +144,14 @@ class ControllerNode(SoftArmNode):
             p = getattr(msg, field)
             bad = self.loop.on_target(kind, msg.header.stamp.sec * 1_000_000_000 +
                                       msg.header.stamp.nanosec, msg.header.frame_id,
-                                      np.array([p.x, p.y, p.z]), topic, self.emit, self.busy)
+                                      np.array([p.x, p.y, p.z]), topic, self.emit, self.lag)
             if bad is not None:
                 self.dropped.drop(*bad)
         return callback
 
-    def busy(self, stamp: int) -> bool:
-        """Real time: this state is answered late, its identification work waits."""
-        return self.lateness is not None and \
-            self.lateness.late(stamp, time.monotonic_ns()) > self.late_s
+    def lag(self, stamp: int) -> float:
+        """Real time: how much later than usual this state is answered, s (0 in lockstep)."""
+        return 0.0 if self.lateness is None else self.lateness.late(stamp, time.monotonic_ns())
 
     def emit(self, answer) -> None:
         """Publish the σ of one answered state; its tick row and statistics after it."""
