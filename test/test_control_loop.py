@@ -141,9 +141,10 @@ def test_the_supervisor_stays_quiet_on_the_rehearsed_runs(name):
 
 
 def test_a_loop_that_is_behind_holds_statically_and_says_so():
-    """Real time, every state answered late (``busy``): within ~0.35 s (the mean of the late
-    flags over supervisor.late_time_s passes supervisor.late_fraction) the supervisor holds
-    with σ = σ_s, constant — no damping fed stale velocities. On time: never."""
+    """Real time, the controller behind at every state (older states skipped to answer the
+    newest): within ~0.35 s (the mean of the flags over supervisor.late_time_s passes
+    supervisor.late_fraction) the supervisor holds with σ = σ_s, constant — no damping fed
+    stale velocities. Keeping up: never."""
     p = planar()
     for behind in (False, True):
         arm = ArmModel(p)
@@ -153,7 +154,7 @@ def test_a_loop_that_is_behind_holds_statically_and_says_so():
         for k in range(600):
             got = []
             assert loop.on_state(names, sim.plant.q.copy(), sim.plant.v.copy(), sim.stamp_ns(),
-                                 sim.tau_held, got.append, lambda stamp: behind) is None
+                                 sim.tau_held, got.append, None, int(behind)) is None
             sigmas.append(got[0].command.sigma)
             sim.command(sigmas[-1])
             sim.next_state()

@@ -117,9 +117,10 @@ def test_controller_batches_tick_rows(harness):
     harness.wait_matched(pub_js)
     q = np.full(ctrl.arm.n, 0.05)
     state = lambda k: state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6)  # noqa: E731
-    for k in range(4):
+    for k in range(4):                 # one at a time: behind, the node answers the newest only
         pub_js.publish(state(k))
-    assert harness.spin_until(lambda: len(sigmas) == 4 and len(ticks) == 1, 5.0)
+        assert harness.spin_until(lambda: len(sigmas) == k + 1, 5.0)
+    assert harness.spin_until(lambda: len(ticks) == 1, 5.0)
     w = len(topics.TICK_FIELDS) + 2 * ctrl.arm.m           # fields, target used, σ (k = m)
     first = ticks[0][1]
     assert [(d.label, d.size, d.stride) for d in first.layout.dim] == \
@@ -129,7 +130,7 @@ def test_controller_batches_tick_rows(harness):
     n_diag = len(diags)
     assert harness.spin_until(lambda: len(diags) > n_diag, 5.0)
     pub_js.publish(state(4))
-    assert harness.spin_until(lambda: len(ticks) == 2, 5.0)
+    assert harness.spin_until(lambda: len(sigmas) == 5 and len(ticks) == 2, 5.0)
     rest = ticks[1][1]
     assert rest.layout.dim[0].size == 2
     np.testing.assert_allclose(np.array(rest.data).reshape(2, w)[:, 0], [0.003, 0.004],
@@ -239,3 +240,26 @@ def test_controller_logs_the_loops_messages_at_every_severity(harness):
     ctrl = harness.add(ControllerNode)
     for severity in ('info', 'warning', 'error', 'info', 'warning'):
         ctrl.log(severity, f'a {severity} message')
+
+
+def test_a_controller_behind_answers_the_newest_state_and_counts_the_skipped(harness):
+    """Real time: states queued faster than the node answers them are not answered as a
+    backlog; the newest is, the older ones are counted as states_skipped_behind."""
+    ctrl = harness.add(ControllerNode)
+    sigmas = harness.collect(JointState, topics.SIGMA)
+    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
+    harness.wait_matched(pub_js)
+    q = np.full(ctrl.arm.n, 0.05)
+    ctrl.inputs.stop()                                   # the node busy: states queue up
+    for k in range(5):
+        pub_js.publish(state_msg(ctrl.arm.joint_names, q, np.zeros(ctrl.arm.n), k * 10**6))
+    assert harness.spin_until(lambda: ctrl.inputs.subs and
+                              ctrl.inputs.subs[-1].handle is not None, 1.0)
+    ctrl.inputs._stop.clear()                            # … and free again
+    import threading
+    ctrl.inputs.thread = threading.Thread(target=ctrl.inputs._run, daemon=True)
+    ctrl.inputs.start()
+    assert harness.spin_until(lambda: len(sigmas) >= 1 and
+                              len(sigmas) + ctrl.dropped['states_skipped_behind'] == 5, 5.0)
+    assert ctrl.dropped['states_skipped_behind'] >= 1
+    assert sigmas[-1][1].header.stamp.nanosec == 4_000_000    # the newest was answered

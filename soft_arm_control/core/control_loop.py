@@ -94,6 +94,7 @@ class ControllerLoop:
         self._zero = np.zeros(arm.m)
         self._last_target = None                     # (t s, x_d, ẋ_d, ẍ_d) of the last state
         self._sent: deque = deque(maxlen=8)          # S σ of the latest σ answered, N·m
+        self.behind = False                          # the caller skipped states before this one
 
     # -- inputs ----------------------------------------------------------------------
     def on_target(self, kind: str, stamp: int, frame: str, vec: np.ndarray, what: str,
@@ -109,13 +110,14 @@ class ControllerLoop:
         return None
 
     def on_state(self, names, q: np.ndarray, v: np.ndarray, stamp: int,
-                 effort: np.ndarray | None, emit, lag=None):
+                 effort: np.ndarray | None, emit, lag=None, skipped: int = 0):
         """One state (joint ``names``, q rad, q̇ rad/s, ``stamp`` ns, ``effort`` = S σ held
         over the period that ended at it, N·m, or None); None or why it is refused.
         Answered at once (or, in sync mode, once its target is settled): ``emit(Answer)``,
         then the identification's work; ``lag(stamp) -> s`` (real time: how much later than
-        usual the state is answered) puts that work off beyond ``identify_late_s``, and
-        tells the supervisor the controller is behind beyond ``supervisor.late_s``."""
+        usual the state is answered) puts that work off beyond ``identify_late_s``;
+        ``skipped``: older states the caller left unanswered to answer this newest one (a
+        loop behind in real time: the supervisor holds one that stays behind)."""
         bad = check_state(self.order, names, q, v, stamp, self.last_stamp)
         if bad is not None:
             return bad
@@ -134,6 +136,7 @@ class ControllerLoop:
         self.last_stamp = stamp
         if effort is not None and effort.size != q.size:
             effort = None                            # no τ: the previous σ is taken as held
+        self.behind = skipped > 0
         self.pending.append((stamp, q, v, effort))
         if len(self.pending) > self.buffer:
             self.pending.popleft()
@@ -190,7 +193,7 @@ class ControllerLoop:
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
         behind = float(lag(stamp)) if lag is not None else 0.0
-        refits, late = law.refits, behind > sup.late_s
+        refits, late = law.refits, self.behind
         law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, behind > self.identify_late_s)
         entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'],
                             law.refits > refits, late)

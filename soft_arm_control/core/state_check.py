@@ -17,7 +17,7 @@ FRAMES = ('', 'base')
 #: Every reason a check below can give (the counters on /diagnostics).
 REASONS = ('states_rejected_names', 'states_rejected_length', 'states_rejected_nonfinite',
            'states_rejected_malformed', 'states_duplicate', 'states_rejected_stamp',
-           'states_rejected_bounds', 'states_rejected_jump',
+           'states_rejected_bounds', 'states_rejected_jump', 'states_skipped_behind',
            'targets_rejected_frame', 'targets_rejected_nonfinite')
 
 

@@ -15,8 +15,8 @@ a late period must never drive the arm away. Each state, after the law's command
 * ``identification`` — the identification reports an alarm (its ``health()``: the model in
   force explains new data far worse than the nominal one) while the loop is off (26) by
   more than the margin (an alarm that does not hurt the tracking changes nothing);
-* ``late`` — real time: the states are answered more than ``supervisor.late_s`` behind
-  the usual delay (the controller is behind by several periods) for more than
+* ``late`` — real time: the controller is behind (states came faster than it answers:
+  it skips the older ones queued and answers the newest) at more than
   ``supervisor.late_fraction`` of the states, averaged over
   ``supervisor.late_time_s``: a law fed stale states, and a damping fed stale velocities,
   can drive the arm away; at once to ``hold`` without its damping (below);
@@ -74,9 +74,8 @@ SUPERVISOR_PARAMS = [
           lo=0.0, hi=100.0),
     Param('supervisor.max_recoveries', 3, 'hold: returns to nominal at most this many times',
           lo=0, hi=1000000),
-    Param('supervisor.late_s', 0.005, 'late: a state answered more than this behind the '
-          'usual delay (real time), s ...', lo=0.0, hi=10.0),
-    Param('supervisor.late_fraction', 0.5, 'late: ... for more than this fraction of the '
+    Param('supervisor.late_fraction', 0.5, 'late: the controller behind (older states '
+          'skipped to answer the newest, real time) at more than this fraction of the '
           'states ...', lo=0.0, hi=1.0),
     Param('supervisor.late_time_s', 0.5, 'late: ... averaged over this time, s', lo=1e-3,
           hi=60.0),
@@ -97,7 +96,7 @@ class Supervisor:
         self.margin, self.err_time = p['supervisor.error_margin_m'], p['supervisor.error_time_s']
         self.growth = p['supervisor.error_growth']
         self.sat_time, self.recover = p['supervisor.saturated_time_s'], p['supervisor.recover_s']
-        self.late_s, self.late_fraction = p['supervisor.late_s'], p['supervisor.late_fraction']
+        self.late_fraction = p['supervisor.late_fraction']
         self.late_rate = (1.0 / p['sim.publish_rate_hz']) / p['supervisor.late_time_s']
         self.late_mean = 0.0                         # moving mean of the late flags
         f = p['supervisor.bounds_fraction']
@@ -152,8 +151,8 @@ class Supervisor:
         """One state (t s, q rad, q̇ rad/s) and the law's command for it (``alarm``: the
         identification's; ``correcting``: it applied a validated estimate since the last
         state, so a deviation growing meanwhile is the model error it is removing, not a
-        runaway: the tracking window starts again; ``late``: the state was answered late, real
-        time). Returns the level entered now (None:
+        runaway: the tracking window starts again; ``late``: the controller skipped older
+        states to answer this one, real time). Returns the level entered now (None:
         unchanged); the caller applies it (:class:`~soft_arm_control.core.control_loop.ControllerLoop`)."""
         if correcting:
             self._since['tracking'] = None

@@ -94,7 +94,8 @@ class ControllerNode(SoftArmNode):
             self.inputs.add(msg_type, topic, STATE_QOS, self._target_cb(kind, topic, field))
         after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_nodes'], lambda:
                         self.inputs.add(JointState, topics.JOINT_STATES, STATE_QOS,
-                                        self.on_state_raw, raw=True))
+                                        self.on_state_raw, raw=True,
+                                        newest_only=not p['sync_target']))
         self.flush_asked = False                            # mailbox: diagnostics → inputs
         self.inputs.start()
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
@@ -125,15 +126,20 @@ class ControllerNode(SoftArmNode):
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{k} = {values[k]}' for k in sorted(changed)))
 
-    def on_state_raw(self, raw: bytes) -> None:
+    def on_state_raw(self, raw: bytes, skipped: int = 0) -> None:
         """A serialized JointState, decoded in place (:class:`JointStateDecoder`), handed
-        to the loop once."""
+        to the loop once; real time: the newest of the states queued, ``skipped`` older ones
+        left unanswered (counted; the supervisor holds a loop that stays behind)."""
+        if skipped:
+            self.dropped.drop('states_skipped_behind', f'controller behind: answered the '
+                              f'newest state, {skipped} older ones skipped')
+            self.dropped.counts['states_skipped_behind'] += skipped - 1
         try:
             names, q, v, stamp, effort = self.decoder.decode(raw)
         except ValueError as exc:
             self.dropped.drop('states_rejected_malformed', str(exc))
             return
-        bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag)
+        bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag, skipped)
         if bad is not None:
             self.dropped.drop(*bad)
         else:

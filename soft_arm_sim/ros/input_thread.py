@@ -36,27 +36,30 @@ class InputThread:
     def __init__(self, node: Node, name: str = 'inputs', idle_s: float = 0.05):
         self.node, self.idle_s = node, idle_s
         self.subs: list = []
-        self.handlers: list[Callable] = []
-        self._new: deque = deque()                    # mailbox: (subscription, handler)
+        self.handlers: list[tuple[Callable, bool]] = []
+        self._new: deque = deque()                    # mailbox: (subscription, handler, newest_only)
         self._stop = threading.Event()
         self._ws, self._ws_size = None, 0
         self.thread = threading.Thread(target=self._run, daemon=True, name=name)
 
     def add(self, msg_type, topic: str, qos: QoSProfile, handler: Callable,
-            raw: bool = False) -> None:
-        """Subscribe ``topic``; ``handler(message)`` (CDR bytes if ``raw``) on this thread."""
+            raw: bool = False, newest_only: bool = False) -> None:
+        """Subscribe ``topic``; ``handler(message)`` (CDR bytes if ``raw``) on this thread.
+        ``newest_only``: of the messages queued at a wake-up only the newest is handled,
+        ``handler(message, skipped)`` with the number of older ones left unhandled (a
+        controller behind answers the current state, not a backlog of stale ones)."""
         sub = self.node.create_subscription(msg_type, topic, lambda _m: None, qos, raw=raw)
         rclpy_private.detach_from_executors(self.node, sub)
-        self._new.append((sub, handler))
+        self._new.append((sub, handler, newest_only))
 
     def start(self) -> None:
         self.thread.start()
 
     def _adopt(self) -> None:
         while self._new:
-            sub, handler = self._new.popleft()
+            sub, handler, newest_only = self._new.popleft()
             self.subs.append(sub)
-            self.handlers.append(handler)
+            self.handlers.append((handler, newest_only))
         if self._ws is None or self._ws_size != len(self.subs):
             if self._ws is not None:
                 self._ws.destroy_when_not_in_use()
@@ -74,7 +77,12 @@ class InputThread:
                 for sub in self.subs:
                     ws.add_subscription(sub.handle)
                 ws.wait(timeout_ns)
-                for sub, handler in zip(self.subs, self.handlers):
+                for sub, (handler, newest_only) in zip(self.subs, self.handlers):
+                    if newest_only:
+                        msgs = [msg for msg, _ in take_all(sub)]
+                        if msgs:
+                            handler(msgs[-1], len(msgs) - 1)
+                        continue
                     for msg, _ in take_all(sub):
                         handler(msg)
         except Exception as exc:           # noqa: BLE001
@@ -96,5 +104,5 @@ class InputThread:
         self.stop()
         if self._ws is not None:
             self._ws.destroy_when_not_in_use()
-        for sub in self.subs + [s for s, _ in self._new]:
+        for sub in self.subs + [s for s, *_ in self._new]:
             sub.destroy()
