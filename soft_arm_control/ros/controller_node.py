@@ -78,8 +78,11 @@ class ControllerNode(SoftArmNode):
         self.tick_batch = p['tick_batch']
         self.lateness = None if p['sync_target'] else Lateness()
         self.decoder = JointStateDecoder()
-        # lockstep: the simulator republishes a state it had no σ for (protocol, not fault)
-        self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync_target'] else ())
+        # lockstep: the simulator republishes a state it had no σ for (protocol, not fault);
+        # real time: a state skipped to answer a newer one is counted, not warned about (the
+        # supervisor acts on a loop that stays behind, and says so)
+        self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync_target'] else
+                               ('states_skipped_behind',))
         self.compute_ms = np.zeros(10000)                   # ring of the latest law times
         self.max_compute_ms, self.last_cond, self.last_state_wall = 0.0, float('nan'), None
         self._sigma = SigmaEncoder(self.arm.m)              # refilled for every σ
