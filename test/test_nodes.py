@@ -199,3 +199,25 @@ def test_real_time_sigma_pairs_by_stamp_and_integrates_its_own_period(harness):
 def test_configuration_error_exits_2(ros_domain):
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.step_s:=1.0']) == 2
     assert simulator_main(['simulator', '--ros-args', '-p', 'sim.stepp_s:=0.001']) == 2
+
+
+def test_a_node_started_by_hand_uses_one_blas_thread():
+    """ros2 run starts a node without the launchers' BLAS variables: run_node limits the
+    process's BLAS to one thread itself (a multi-threaded BLAS spins against the loop),
+    unless the user set a count."""
+    import subprocess
+    import sys
+    code = ('import os\n'
+            'for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):\n'
+            '    os.environ.pop(k, None)\n'
+            'import numpy, threadpoolctl\n'
+            'from soft_arm_sim.ros.realtime import one_blas_thread\n'
+            'assert one_blas_thread()\n'
+            'print(max(i["num_threads"] for i in threadpoolctl.threadpool_info()'
+            ' if i["user_api"] == "blas"))\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == '1'
+    from soft_arm_sim.ros.realtime import one_blas_thread
+    assert one_blas_thread({'OPENBLAS_NUM_THREADS': '4'}) is False      # the user's choice

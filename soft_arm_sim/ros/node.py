@@ -31,7 +31,7 @@ from soft_arm_sim.ros.executors import default_executor
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import steady_clock
 from soft_arm_sim.ros.realtime import SCHED_PARAMS, freeze_startup_objects, hold_cpu_latency, \
-    set_fifo_priority
+    one_blas_thread, set_fifo_priority
 
 
 class Dropped:
@@ -159,6 +159,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         files = params_files_in(sys.argv if args is None else args)
         if (warning := no_own_section(files, node.get_fully_qualified_name())) is not None:
             node.get_logger().warning(warning)
+        one_blas_thread()
         freeze_startup_objects()
         executor = (executor_cls or default_executor())()
         executor.add_node(node)

@@ -1,5 +1,6 @@
 """Real-time set-up of a node process: SCHED_FIFO and the PM QoS CPU wake-up latency
-request (``sched_priority``, ``cpu_latency_us``), and freezing the start-up objects."""
+request (``sched_priority``, ``cpu_latency_us``), one BLAS thread, and freezing the
+start-up objects."""
 from __future__ import annotations
 
 import gc
@@ -79,3 +80,20 @@ def freeze_startup_objects() -> None:
     scans only what the loop itself keeps."""
     gc.collect()
     gc.freeze()
+
+
+#: The variables that set the BLAS thread count when the user sets them.
+BLAS_VARIABLES = ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS')
+
+
+def one_blas_thread(environ=os.environ) -> bool:
+    """One BLAS thread in this process, unless the environment sets a count itself: the
+    nodes' matrices are small (n ≤ 40) and a multi-threaded BLAS spins its workers, at the
+    node's SCHED_FIFO priority, against the other real-time nodes (docs/realtime.md). The
+    launchers also set the variables (``BLAS_ENV``); this covers a node started by hand
+    (``ros2 run``), whose numpy is loaded already. True if a limit was applied."""
+    if any(k in environ for k in BLAS_VARIABLES):
+        return False
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=1, user_api='blas')
+    return True
