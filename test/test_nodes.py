@@ -212,7 +212,7 @@ def test_a_node_started_by_hand_uses_one_blas_thread():
             '    os.environ.pop(k, None)\n'
             'import numpy, threadpoolctl\n'
             'from soft_arm_sim.ros.realtime import one_blas_thread\n'
-            'assert one_blas_thread()\n'
+            'assert one_blas_thread() is None\n'
             'print(max(i["num_threads"] for i in threadpoolctl.threadpool_info()'
             ' if i["user_api"] == "blas"))\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -220,4 +220,4 @@ def test_a_node_started_by_hand_uses_one_blas_thread():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == '1'
     from soft_arm_sim.ros.realtime import one_blas_thread
-    assert one_blas_thread({'OPENBLAS_NUM_THREADS': '4'}) is False      # the user's choice
+    assert one_blas_thread({'OPENBLAS_NUM_THREADS': '4'}) is None       # the user's choice

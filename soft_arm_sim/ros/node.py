@@ -159,7 +159,8 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         files = params_files_in(sys.argv if args is None else args)
         if (warning := no_own_section(files, node.get_fully_qualified_name())) is not None:
             node.get_logger().warning(warning)
-        one_blas_thread()
+        if (why := one_blas_thread()) is not None:
+            node.get_logger().warning(why)
         freeze_startup_objects()
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
