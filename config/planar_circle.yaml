@@ -20,3 +20,6 @@
   ros__parameters:
     experiment:
       duration_s: 60.0          # s
+/**/recorder:
+  ros__parameters:
+    experiment: planar_circle        # stored in the bag's provenance: soft-arm-analyze finds the experiment of a recorder started by hand

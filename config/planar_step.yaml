@@ -19,3 +19,6 @@
   ros__parameters:
     experiment:
       duration_s: 40.0          # s
+/**/recorder:
+  ros__parameters:
+    experiment: planar_step        # stored in the bag's provenance: soft-arm-analyze finds the experiment of a recorder started by hand

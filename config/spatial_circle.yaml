@@ -22,3 +22,6 @@
   ros__parameters:
     experiment:
       duration_s: 60.0          # s
+/**/recorder:
+  ros__parameters:
+    experiment: spatial_circle        # stored in the bag's provenance: soft-arm-analyze finds the experiment of a recorder started by hand

@@ -80,7 +80,8 @@ def params_of(path) -> dict:
         return merged
     if name:
         return load_experiment(name, cfg.get('overrides') or {})
-    raise ValueError(f'{path}: the bag names no experiment and stores no configuration')
+    raise ValueError(f'{path}: the bag names no experiment and stores no configuration '
+                     '(a recorder started by hand): give it, --experiment NAME')
 
 
 def _match(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
