@@ -37,8 +37,8 @@ from soft_arm_sim.io.cdr import decode_groups
 
 CHUNK = 8192        # messages per topic decoded at once
 STATE_TOPICS = (T.JOINT_STATES, T.GROUND_TRUTH)      # JointState: measured, true
-ANALYSED = (T.JOINT_STATES, T.GROUND_TRUTH, T.TIP, T.TARGET, T.TARGET_VELOCITY,
-            T.TARGET_ACCELERATION, T.SIGMA, T.TICK, T.DIAGNOSTICS)
+POINTS = (T.TIP, T.TIP_TRUTH, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION)  # xyz
+ANALYSED = (T.JOINT_STATES, T.GROUND_TRUTH, *POINTS, T.SIGMA, T.TICK, T.DIAGNOSTICS)
 FRAMES = ('', T.BASE_FRAME)
 #: types a topic may also have in older bags
 LEGACY_TYPES = {T.SIGMA: (T.SIGMA_LEGACY_TYPE,)}
@@ -96,8 +96,7 @@ class BagReader:
         self.topics = {
             T.JOINT_STATES: Topic({'position': n, 'effort': n}, cap[T.JOINT_STATES]),
             T.GROUND_TRUTH: Topic({'position': n}, cap[T.GROUND_TRUTH]),
-            **{t: Topic({'xyz': 3}, cap[t]) for t in (T.TIP, T.TARGET, T.TARGET_VELOCITY,
-                                                       T.TARGET_ACCELERATION)},
+            **{t: Topic({'xyz': 3}, cap[t]) for t in POINTS},
             T.SIGMA: Topic({'data': m}, cap[T.SIGMA]),
             # one row per σ: stamp_s, cond, clamped, σ (a batch carries several)
             T.TICK: Topic({'row': len(TICK_KEPT) + m}, cap[T.TICK] * 10),

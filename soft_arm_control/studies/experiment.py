@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel, plant_params
+from soft_arm_sim.plant.engines import without_engine
 from soft_arm_sim.plant.integrator import Divergence
 from soft_arm_sim.plant.sim_loop import plant_loop
 from soft_arm_sim.config.experiments import EXPERIMENT_PARAMS, KINEMATIC_KEYS, load_experiment
@@ -54,8 +55,9 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     pp = plant_params(params)
     sim = plant_loop({k: v for k, v in pp.items() if k not in ('max_steps', 'duration_s')})
     plant, arm = sim.plant, sim.arm                     # the plant's arm, τ = S diag(g) σ
-    loop = ControllerLoop(ArmModel(params), params)
-    own_tip = not sim.sensors.exact or any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
+    loop = ControllerLoop(ArmModel(params), without_engine(params))   # the engine: plant-side
+    own_tip = plant.own_tip or not sim.sensors.exact or \
+        any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
@@ -82,7 +84,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
                 tick_s.append(ans.compute_s)
             if not cmd.finite:
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
-            x = arm.tip(q) if own_tip else cmd.x
+            x = sim.tip() if own_tip else cmd.x                    # the plant's own tip
             sim.command(cmd.sigma)
             log['q'][i], log['v'][i], log['x'][i] = q, v, x
             log['xd'][i], log['sigma'][i], log['tau'][i] = ans.xd, cmd.sigma, sim.tau
@@ -130,6 +132,7 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     metrics = log.metrics()
     metrics.update({'experiment': str(name), 'wall_time_s': wall,
                     'integrator': params.get('sim.integrator', 'ros2'),
+                    'engine': plant_params(params).get('sim.engine', 'prb'),
                     'plant_set': params.get(PLANT_KEY, {}), 'adaptation': law.estimates(),
                     'supervisor': log.supervisor})
     out.mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,7 @@ t_k = k × control period, exactly (from integer step counts).
 | ``joint_states`` | sensor_msgs/JointState: name, position q (rad), velocity q̇ (rad/s) as the sensors measure them (``sensing.*``; exact by default), effort = τ (N·m) held since the previous state (zeros at k = 0) | control rate | simulator → controller, recorder (the trajectory if it syncs to joint_states) |
 | ``joint_states/ground_truth`` | sensor_msgs/JointState: the true q, q̇ of the same state, same stamp and effort; published only when sensing is not exact | control rate | simulator → recorder (the analysis's tip error) |
 | ``tip`` | geometry_msgs/PointStamped: true tip h(q) (z = 0 planar), stamp of the state | control rate | simulator → viewers (recorded on request) |
+| ``tip/ground_truth`` | geometry_msgs/PointStamped: the plant's own tip where it is not h(q) of the published state (``sim.engine: elastica``: the rod's end), stamp of the state; published only then | control rate | simulator → recorder (the analysis's tip error) |
 | ``target`` | geometry_msgs/PointStamped x_d (planar: z ignored but must be finite) | trajectory rate | trajectory or a user → controller |
 | ``target/velocity``, ``target/acceleration`` | geometry_msgs/Vector3Stamped ẋ_d, ẍ_d, same stamp as ``target``; absent ⇒ 0 | trajectory rate | trajectory → controller |
 | ``sigma`` | sensor_msgs/JointState: ``header.stamp`` = the stamp of the state it answers, ``frame_id`` '', ``name`` = :func:`sigma_names` (``sigma_0`` … ``sigma_{k-1}``), ``effort`` = σ (N·m or N, k values), position and velocity empty (ignored). Stamp 0 after state 0: a σ of no state (by hand), see :func:`~soft_arm_sim.plant.sigma_gate.SigmaGate`. Old bags: :data:`SIGMA_LEGACY_TYPE` | one per state | controller → simulator |
@@ -27,6 +28,7 @@ BASE_FRAME = 'base'
 JOINT_STATES = 'joint_states'
 GROUND_TRUTH = 'joint_states/ground_truth'
 TIP = 'tip'
+TIP_TRUTH = 'tip/ground_truth'
 TARGET = 'target'
 TARGET_VELOCITY = 'target/velocity'
 TARGET_ACCELERATION = 'target/acceleration'
@@ -47,6 +49,7 @@ TYPES = {
     JOINT_STATES: 'sensor_msgs/msg/JointState',
     GROUND_TRUTH: 'sensor_msgs/msg/JointState',
     TIP: 'geometry_msgs/msg/PointStamped',
+    TIP_TRUTH: 'geometry_msgs/msg/PointStamped',
     TARGET: 'geometry_msgs/msg/PointStamped',
     TARGET_VELOCITY: 'geometry_msgs/msg/Vector3Stamped',
     TARGET_ACCELERATION: 'geometry_msgs/msg/Vector3Stamped',

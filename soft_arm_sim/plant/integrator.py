@@ -42,6 +42,9 @@ class Divergence(RuntimeError):
 class Plant:
     """Integrates eq. (1) with a fixed step; ``step(tau)`` advances by ``h`` seconds."""
 
+    #: the tip is not h(q) of the PRB-equivalent q (a rod's end): log and publish :meth:`tip`
+    own_tip = False
+
     def __init__(self, arm: ArmModel, params: dict | None = None):
         p = resolve(SIM_PARAMS, params)
         self.arm = arm
@@ -74,6 +77,10 @@ class Plant:
         self.v = np.zeros(self.arm.n) if v is None else np.asarray(v, dtype=float).copy()
         self.t = 0.0
         self.steps = 0
+
+    def tip(self) -> np.ndarray:
+        """The plant's tip now, m: h(q), eq. (2) (an engine with a tip of its own says so)."""
+        return self.arm.tip(self.q)
 
     def _elastic(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.arm.elastic(q, v)

@@ -18,6 +18,7 @@ from collections import deque
 import numpy as np
 
 from soft_arm_sim.arm.arm_model import ARM_PARAMS, ArmModel
+from soft_arm_sim.plant.engines import ENGINE_PARAMS, make_plant
 from soft_arm_sim.plant.integrator import SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.config.params import ConfigError, Param
 from soft_arm_sim.plant.sensing import SENSING_PARAMS, Sensors
@@ -30,8 +31,8 @@ LOOP_PARAMS = [
           'forever', lo=0.0),
 ]
 #: every parameter of :func:`plant_loop`: the simulated arm, its actuation and sensors, the run
-PLANT_LOOP_PARAMS = ARM_PARAMS + SIM_PARAMS + SYNERGY_PARAMS + ACTUATION_PARAMS + \
-    SENSING_PARAMS + LOOP_PARAMS
+PLANT_LOOP_PARAMS = ARM_PARAMS + SIM_PARAMS + ENGINE_PARAMS + SYNERGY_PARAMS + \
+    ACTUATION_PARAMS + SENSING_PARAMS + LOOP_PARAMS
 
 
 def substeps_of(period_s: float, step_s: float) -> int:
@@ -77,6 +78,10 @@ class SimLoop:
         self.tau_held = np.zeros(self.arm.n)
         self.period_done = False     # the period after state k is integrated already
         self.requests: deque = deque(maxlen=1)      # mailbox: 'reset' from another thread
+
+    def tip(self) -> np.ndarray:
+        """The true tip of state k, m: the plant's own (h(q) of a PRB chain, a rod's end)."""
+        return self.plant.tip()
 
     def stamp_ns(self, k: int | None = None) -> int:
         """Stamp of state k (default: the current one), ns, rounded from k·period."""
@@ -132,12 +137,13 @@ class SimLoop:
 
 
 def plant_loop(params: dict) -> SimLoop:
-    """The simulated arm of ``params`` (:data:`PLANT_LOOP_PARAMS`): its model, τ = S diag(g) σ
-    with the actuation error g (eq. (20)), its sensors, the run length."""
+    """The simulated arm of ``params`` (:data:`PLANT_LOOP_PARAMS`): its model integrated by
+    ``sim.engine`` (:mod:`soft_arm_sim.plant.engines`), τ = S diag(g) σ with the actuation
+    error g (eq. (20)), its sensors, the run length."""
     arm = ArmModel(params)
     synergy = Synergy(arm, params)
     synergy.set_gain(actuation_gain(params, arm.m))
-    return SimLoop(Plant(arm, params), synergy, params.get('max_steps', 0),
+    return SimLoop(make_plant(arm, params), synergy, params.get('max_steps', 0),
                    params.get('duration_s', 0.0), Sensors(arm.n, params))
 
 

@@ -3,7 +3,7 @@
 ``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path):
 the state as the sensors measure it; when they are not exact, the true state goes out on
 ``joint_states/ground_truth`` too (same stamp and effort). ``tip`` (the true tip) only when
-someone listens; ``/clock`` every ``clock_every`` states; markers are
+someone listens; ``tip/ground_truth`` every state when the plant's tip is not h(q) (a rod); ``/clock`` every ``clock_every`` states; markers are
 drawn from a snapshot with their own Pinocchio data, so the loop never waits for them.
 """
 from __future__ import annotations
@@ -48,6 +48,8 @@ class SimOutputs:
         self.truth = (None if node.loop.sensors.exact else
                       node.create_publisher(JointState, topics.GROUND_TRUTH, STATE_QOS))
         self.tip = node.create_publisher(PointStamped, topics.TIP, STATE_QOS)
+        self.tip_truth = (node.create_publisher(PointStamped, topics.TIP_TRUTH, STATE_QOS)
+                          if node.loop.plant.own_tip else None)
         self.clock = (node.create_publisher(Clock, topics.CLOCK, STATE_QOS)
                       if p['clock_rate_hz'] > 0 else None)
         self.clock_every = max(1, round(1.0 / (period * (p['clock_rate_hz'] or 1.0))))
@@ -67,13 +69,14 @@ class SimOutputs:
         if self.truth is not None:
             self.truth.publish(self._js.encode(stamp.sec, stamp.nanosec, q, loop.plant.v,
                                                tau_held))
-        if self.tip.get_subscription_count():
-            x = self.arm.tip(q)
-            tip = PointStamped()
-            tip.header.stamp, tip.header.frame_id = stamp, topics.BASE_FRAME
-            tip.point.x, tip.point.y = float(x[0]), float(x[1])
-            tip.point.z = float(x[2]) if x.size > 2 else 0.0
-            self.tip.publish(tip)
+        for pub in (self.tip, self.tip_truth):
+            if pub is not None and (pub is self.tip_truth or pub.get_subscription_count()):
+                x = loop.tip()
+                tip = PointStamped()
+                tip.header.stamp, tip.header.frame_id = stamp, topics.BASE_FRAME
+                tip.point.x, tip.point.y = float(x[0]), float(x[1])
+                tip.point.z = float(x[2]) if x.size > 2 else 0.0
+                pub.publish(tip)
         if self.clock is not None and k % self.clock_every == 0:
             self.clock.publish(Clock(clock=stamp))
 
