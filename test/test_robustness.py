@@ -30,6 +30,19 @@ def test_cases_cover_each_kind_and_the_combination(params):
     assert [round(c.error, 6) for c in small] == [0.0, -0.1, 0.1]
 
 
+def test_engine_axis_repeats_every_case_on_each_plant_engine(params, tmp_path):
+    cs = robustness.cases(params, 2, {'stiffness': 0.1}, ['stiffness'], combined=False,
+                          engines=('prb', 'mujoco'))
+    assert [(c.engine, round(c.error, 6)) for c in cs] == \
+        [('prb', 0.0), ('prb', -0.1), ('prb', 0.1), ('mujoco', 0.0), ('mujoco', -0.1),
+         ('mujoco', 0.1)]
+    assert cs[0].plant == {} and cs[3].plant == {'sim.engine': 'mujoco'}
+    assert cs[5].plant == {'arm.stiffness': [pytest.approx(0.055)], 'sim.engine': 'mujoco'}
+    r = robustness.run_case((params, 0.05, 0.0), (cs[4], 'plain'))
+    assert r.engine == 'mujoco' and not r.diverged and r.end_s > 0.04
+    assert robustness.main(['planar_circle', '--out', str(tmp_path), '--engines', 'ode']) == 2
+
+
 def test_steady_error_uses_the_reachable_late_samples():
     t = np.arange(0, 30, 0.01)
     xd = np.column_stack([np.where(t < 25, 0.5, 1.2), np.zeros_like(t)])  # out of reach late

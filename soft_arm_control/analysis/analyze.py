@@ -6,7 +6,8 @@ logs, and measured by the same code (:meth:`RunLog.metrics`, :mod:`.figures`):
 
 * t — ``joint_states`` header stamps (simulation time, s); q mapped by joint name; q̇ of
   the first state only (``RunLog.v`` is 1 × n: the metrics need ẋ(0) only);
-* x — ``tip/ground_truth`` (a plant whose tip is not h(q): the rod), else ``tip``, with the state's stamp (forward kinematics of the state if absent); the
+* x — ``tip/ground_truth`` (a plant whose tip is not h(q): the rod), else ``tip``, with
+  the state's stamp (forward kinematics of the state if absent); the
   state is the true one: ``joint_states/ground_truth`` when the bag has it (sensors not
   exact: ``joint_states`` is what the controller measured), the states without their
   ground truth left out (``loop.ground_truth_missing``);
@@ -203,7 +204,8 @@ def bag_to_runlog(path, params: dict | None = None,
     target_stamps = np.unique(tgt['stamp_ns']) if tgt else None
     own = reader is not None                     # columns read here: free them when used
     if own:
-        for t in (T.GROUND_TRUTH, T.TIP, T.TIP_TRUTH, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION):
+        for t in (T.GROUND_TRUTH, T.TIP, T.TIP_TRUTH, T.TARGET, T.TARGET_VELOCITY,
+                  T.TARGET_ACCELERATION):
             data.pop(t, None)
         tgt = tvel = tacc = None
     tick = data.get(T.TICK)

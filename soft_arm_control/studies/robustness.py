@@ -7,8 +7,9 @@ as ``soft-arm-experiment --plant-set``) by one kind of error at a time — stiff
 damping D (every joint, relative), link mass, synergy column gains g = (1+e, 1−e, 1+e, …)
 (an actuation calibration error, τ = S diag(g) σ) — at ``--levels`` levels spread
 symmetrically over ±``--max`` of each kind, then all four together at the same fractions,
-and the exact model. Every case runs with the plain law (``adaptation.enabled: false``)
-and the compensated one (online identification,
+and the exact model, on every plant engine of ``--engines`` (``sim.engine``: the PRB
+integrator, MuJoCo, the PyElastica rod; default ``prb``). Every case runs with the plain
+law (``adaptation.enabled: false``) and the compensated one (online identification,
 :mod:`soft_arm_control.core.adaptation`), in parallel through
 :mod:`soft_arm_control.studies.sweep` (``--jobs`` local processes, or Ray).
 
@@ -31,6 +32,7 @@ import numpy as np
 
 from soft_arm_sim.arm.arm_model import PLANT_KEY
 from soft_arm_sim.config.params import ConfigError, parse_overrides
+from soft_arm_sim.plant.engines import ENGINES
 
 from soft_arm_control.studies import experiment, sweep
 from soft_arm_sim.config.experiments import load_experiment
@@ -81,12 +83,14 @@ class Case:
     kind: str
     error: float
     plant: dict
+    engine: str = 'prb'
 
 
 def cases(params: dict, levels: int, maxima: dict | None = None, kinds=tuple(KINDS),
-          combined: bool = True) -> list[Case]:
+          combined: bool = True, engines=('prb',)) -> list[Case]:
     """Exact model, then ``levels`` errors per kind: ±(1/h, 2/h, …, 1) × its largest
-    error (h = levels/2; ``maxima`` overrides :data:`KINDS`' defaults)."""
+    error (h = levels/2; ``maxima`` overrides :data:`KINDS`' defaults); the whole list
+    once per plant engine of ``engines`` (``sim.engine`` among the plant overrides)."""
     half = max(levels // 2, 1)
     fr = sorted([s * (i + 1) / half for i in range(half) for s in (-1.0, 1.0)][:levels])
     out = [Case('exact', 0.0, {})]
@@ -96,7 +100,8 @@ def cases(params: dict, levels: int, maxima: dict | None = None, kinds=tuple(KIN
                 for f in fr]
     if combined:
         out += [Case('combined', f, plant_overrides(params, 'combined', f, maxima)) for f in fr]
-    return out
+    return [Case(c.kind, c.error, c.plant if e == 'prb' else {**c.plant, 'sim.engine': e}, e)
+            for e in engines for c in out]
 
 
 @dataclass
@@ -115,6 +120,7 @@ class Result:
     stiffness_rel: float = 1.0      # mean identified K / nominal (compensated)
     link_scale: float = 1.0         # mean identified link density scale
     message: str = ''
+    engine: str = 'prb'             # sim.engine of the plant
 
 
 def run_case(shared, task) -> Result:
@@ -130,7 +136,7 @@ def run_case(shared, task) -> Result:
     return Result(case.kind, case.error, law, bool(log.diverged), float(log.t[-1]), med, mx,
                   float(np.sqrt(np.mean(np.sum((log.xd - log.x) ** 2, axis=1)))),
                   time.perf_counter() - t0, float(np.mean(est['stiffness'] / adapt.k0)),
-                  float(np.mean(est['link_scale'])), log.message)
+                  float(np.mean(est['link_scale'])), log.message, case.engine)
 
 
 def study(params: dict, case_list: list[Case], laws=LAWS, duration: float = 60.0,
@@ -150,23 +156,26 @@ def table(results: list[Result]) -> str:
     """Markdown: one row per case, steady median / max, RMS (and its ratio to the exact
     model's run of the same law), divergence, for each law."""
     laws = list(dict.fromkeys(r.law for r in results))
-    exact = {r.law: r.rms_m for r in results if r.kind == 'exact'}
+    exact = {(r.engine, r.law): r.rms_m for r in results if r.kind == 'exact'}
+    several = len({r.engine for r in results}) > 1
     head = '| model error | ' + ' | '.join(
         f'{law}: steady median mm | max mm | RMS mm (/exact) | diverged' for law in laws) + ' |'
     rows = [head, '|---|' + '---|---|---|---|' * len(laws)]
-    keyed = {(r.kind, round(r.error, 9), r.law): r for r in results}
-    for kind, err in dict.fromkeys((r.kind, round(r.error, 9)) for r in results):
+    keyed = {(r.engine, r.kind, round(r.error, 9), r.law): r for r in results}
+    for engine, kind, err in dict.fromkeys((r.engine, r.kind, round(r.error, 9))
+                                           for r in results):
         cells = []
         for law in laws:
-            r = keyed.get((kind, err, law))
+            r = keyed.get((engine, kind, err, law))
             if r is None:
                 cells.append('| | | ')
                 continue
-            ratio = f' ({r.rms_m / exact[law]:.3f})' if exact.get(law) else ''
+            ratio = f' ({r.rms_m / exact[engine, law]:.3f})' if exact.get((engine, law)) else ''
             div = f'at {r.end_s:.1f} s' if r.diverged else 'no'
             cells.append(f'{fmt_mm(r.steady_median_m)} | {fmt_mm(r.steady_max_m)} | '
                          f'{1e3 * r.rms_m:.4g}{ratio} | {div}')
-        label = 'exact' if kind == 'exact' else f'{kind} {100 * err:+.0f} %'
+        label = ('exact' if kind == 'exact' else f'{kind} {100 * err:+.0f} %')
+        label = f'{engine}: {label}' if several else label
         rows.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(rows)
 
@@ -189,19 +198,21 @@ def figure(results: list[Result], path: Path) -> Path:
     kinds = [k for k in dict.fromkeys(r.kind for r in results) if k != 'exact']
     fig, axs = plt.subplots(1, max(len(kinds), 1), figsize=(3.4 * max(len(kinds), 1), 3.4),
                             squeeze=False, sharey=True)
-    exact = [r for r in results if r.kind == 'exact']
+    engines = list(dict.fromkeys(r.engine for r in results))
+    lines = [(e, law, colour, style) for e, style in zip(engines, ('o-', 's--', '^:'))
+             for law, colour in zip(LAWS, ('tab:red', 'tab:blue'))]
     for ax, kind in zip(axs.flat, kinds):
-        for law, colour in zip(LAWS, ('tab:red', 'tab:blue')):
-            rs = sorted([r for r in results if r.law == law and r.kind in (kind,)]
-                        + [r for r in exact if r.law == law], key=lambda r: r.error)
+        for engine, law, colour, style in lines:
+            rs = sorted([r for r in results if r.law == law and r.kind in (kind, 'exact')
+                         and r.engine == engine], key=lambda r: r.error)
+            name = f'{engine} {law}' if len(engines) > 1 else law
             ok = [(100 * r.error, 1e3 * r.steady_median_m) for r in rs
                   if r.steady_median_m is not None]
             if ok:
-                ax.semilogy(*zip(*ok), 'o-', color=colour, ms=4, label=law)
+                ax.semilogy(*zip(*ok), style, color=colour, ms=4, label=name)
             bad = [100 * r.error for r in rs if r.steady_median_m is None]
             if bad:
-                ax.plot(bad, [2e3] * len(bad), 'x', color=colour, ms=7,
-                        label=f'{law}: diverged')
+                ax.plot(bad, [2e3] * len(bad), 'x', color=colour, ms=7, label=f'{name}: diverged')
         ax.axhline(1.0, color='0.5', lw=0.8, ls='--')
         ax.set_xlabel(f'{kind} error (%)' if kind != 'combined'
                       else 'combined (% of each largest)')
@@ -242,6 +253,8 @@ def main(argv=None) -> int:
                     help='largest relative error per kind (default ' + ', '.join(
                         f'{k} {v[1]:g}' for k, v in KINDS.items()) + ')')
     ap.add_argument('--laws', default=','.join(LAWS), help='plain and/or compensated')
+    ap.add_argument('--engines', default='prb', help='plant engines (sim.engine), comma-separated: '
+                    + ', '.join(ENGINES))
     ap.add_argument('--jobs', type=int, default=2, help='worker processes (Ray local: CPUs)')
     ap.add_argument('--ray', metavar='ADDRESS', help="run on Ray: 'local', 'auto' or a "
                     'cluster address')
@@ -250,19 +263,24 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     kinds = [k.strip() for k in args.kinds.split(',') if k.strip()]
     laws = [x.strip() for x in args.laws.split(',') if x.strip()]
+    engines = [x.strip() for x in args.engines.split(',') if x.strip()]
     steady_from = args.steady_from if args.steady_from is not None else \
         min(20.0, 0.5 * args.duration)
     try:
         if any(k not in KINDS for k in kinds) or any(x not in LAWS for x in laws) or \
-                args.levels < 1 or args.jobs < 1 or args.duration <= 0:
+                args.levels < 1 or args.jobs < 1 or args.duration <= 0 or not engines or \
+                any(e not in ENGINES for e in engines):
             raise ConfigError(f'--kinds from {", ".join(KINDS)}, --laws from '
-                              f'{", ".join(LAWS)}; --levels, --jobs >= 1, --duration > 0')
+                              f'{", ".join(LAWS)}, --engines from {", ".join(ENGINES)}; '
+                              '--levels, --jobs >= 1, --duration > 0')
         params = load_experiment(args.name, parse_overrides(args.set))
-        case_list = cases(params, args.levels, parse_max(args.max), kinds, not args.no_combined)
+        case_list = cases(params, args.levels, parse_max(args.max), kinds, not args.no_combined,
+                          engines)
     except ConfigError as exc:
         print(f'soft-arm-robustness: configuration error: {exc}', file=sys.stderr)
         return 2
-    header = (f'robustness of {args.name}: {len(case_list)} plants x {len(laws)} laws, '
+    header = (f'robustness of {args.name} on {"/".join(engines)}: {len(case_list)} plants x '
+              f'{len(laws)} laws, '
               f'{args.duration:g}-s runs; steady = median |x_d - x| where |x_d| <= '
               f'{STEADY_RADIUS_M} m, t >= {steady_from:g} s')
     print(f'soft-arm-robustness: {header}; {args.jobs} jobs'

@@ -13,7 +13,7 @@ controller does not (its model is the PRB's whatever integrates the plant).
 from __future__ import annotations
 
 from soft_arm_sim.arm.arm_model import ArmModel
-from soft_arm_sim.config.params import Param, resolve
+from soft_arm_sim.config.params import ConfigError, Param, resolve
 from soft_arm_sim.plant.elastica_plant import ELASTICA_PARAMS, ElasticaPlant
 from soft_arm_sim.plant.integrator import SIM_PARAMS, Plant
 from soft_arm_sim.plant.mujoco_plant import MUJOCO_PARAMS, MujocoPlant
@@ -29,14 +29,16 @@ ENGINE_KEYS = frozenset(s.key for s in ENGINE_PARAMS)
 NOT_REAL_TIME = ('elastica',)
 
 
+def check_real_time(engine: str, lockstep: bool) -> None:
+    """ConfigError (one line) for an engine slower than real time outside lockstep."""
+    if engine in NOT_REAL_TIME and not lockstep:
+        raise ConfigError(f'sim.engine: {engine} runs slower than real time: use lockstep: '
+                          'true (or the offline runner)')
+
+
 def without_engine(params: dict) -> dict:
     """``params`` without the plant-engine keys (what the controller and the PRB read)."""
     return {k: v for k, v in params.items() if k not in ENGINE_KEYS}
-
-
-def engine_of(params: dict) -> str:
-    """The validated ``sim.engine`` of ``params`` (every ``sim.*`` key checked)."""
-    return resolve(SIM_PARAMS + ENGINE_PARAMS, params)['sim.engine']
 
 
 def make_plant(arm: ArmModel, params: dict) -> Plant:
@@ -48,5 +50,5 @@ def make_plant(arm: ArmModel, params: dict) -> Plant:
     return cls(arm, sim, {k: p[k] for k in ENGINE_KEYS})
 
 
-__all__ = ['ENGINES', 'ENGINE_KEYS', 'ENGINE_PARAMS', 'NOT_REAL_TIME', 'engine_of', 'make_plant',
-           'without_engine']
+__all__ = ['ENGINES', 'ENGINE_KEYS', 'ENGINE_PARAMS', 'NOT_REAL_TIME', 'check_real_time',
+           'make_plant', 'without_engine']

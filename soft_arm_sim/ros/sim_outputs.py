@@ -3,8 +3,9 @@
 ``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path):
 the state as the sensors measure it; when they are not exact, the true state goes out on
 ``joint_states/ground_truth`` too (same stamp and effort). ``tip`` (the true tip) only when
-someone listens; ``tip/ground_truth`` every state when the plant's tip is not h(q) (a rod); ``/clock`` every ``clock_every`` states; markers are
-drawn from a snapshot with their own Pinocchio data, so the loop never waits for them.
+someone listens; ``tip/ground_truth`` every state when the plant's tip is not h(q) (a rod);
+``/clock`` every ``clock_every`` states; markers are drawn from a snapshot with their own
+Pinocchio data, so the loop never waits for them.
 """
 from __future__ import annotations
 

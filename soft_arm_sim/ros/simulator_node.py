@@ -21,8 +21,8 @@ from std_srvs.srv import Trigger
 
 from soft_arm_sim.plant.integrator import Divergence
 from soft_arm_sim.plant.loop_stats import RECENT, LoopStats
-from soft_arm_sim.config.params import ConfigError, Param
-from soft_arm_sim.plant.engines import NOT_REAL_TIME
+from soft_arm_sim.config.params import Param
+from soft_arm_sim.plant.engines import check_real_time
 from soft_arm_sim.plant.sigma_gate import SIGMA_REASONS, SigmaGate
 from soft_arm_sim.plant.sim_loop import PLANT_LOOP_PARAMS, plant_loop
 from soft_arm_sim.io import topics
@@ -56,9 +56,7 @@ class SimulatorNode(SoftArmNode):
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         p = self.p = declare_params(self, SPECS, on_change=self.on_params)
-        if p['sim.engine'] in NOT_REAL_TIME and not p['lockstep']:
-            raise ConfigError(f'sim.engine: {p["sim.engine"]} runs slower than real time: '
-                              'use lockstep: true (or the offline runner)')
+        check_real_time(p['sim.engine'], p['lockstep'])      # the rod: lockstep only
         self.loop = plant_loop(p)            # τ = S diag(g) σ; joint_states: measured
         self.arm, self.synergy = self.loop.arm, self.loop.synergy
         self.period = self.loop.period
