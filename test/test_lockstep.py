@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 
 from soft_arm_control.ros.controller_node import ControllerNode
 from soft_arm_control.studies.experiment import run
 from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_control.ros.trajectory_node import TrajectoryNode
-from soft_arm_sim.arm.arm_model import plant_params
+from soft_arm_sim.arm.arm_model import ArmModel, plant_params
 from soft_arm_sim.plant.sensing import Sensors
 from soft_arm_sim.io import topics
 from soft_arm_control.bringup.description import STACK_TARGETS
@@ -27,17 +28,19 @@ CLOCK = {'sync_topic': topics.CLOCK, **STACK_TARGETS}
 
 
 def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
-                 simulator: dict | None = None, controller: dict | None = None
-                 ) -> tuple[np.ndarray, ...]:
+                 simulator: dict | None = None, controller: dict | None = None,
+                 tips: list | None = None) -> tuple[np.ndarray, ...]:
     """(σ k×2, q k×n of joint_states, stamps s, q k×n of the ground truth — 0×n when
     none came) of a lockstep run of planar_circle, one executor; the trajectory synced to
     joint_states unless ``trajectory`` (its parameters) says otherwise; ``simulator``:
-    parameters of the simulator only (its sensors), ``controller`` of the controller."""
+    parameters of the simulator only (its sensors, its engine), ``controller`` of the
+    controller; ``tips``, if given, receives the ``tip/ground_truth`` messages."""
     h = Harness()
     try:
         sigmas = h.collect(JointState, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         truth = h.collect(JointState, topics.GROUND_TRUTH)
+        tip_truth = h.collect(PointStamped, topics.TIP_TRUTH)
         h.add(ControllerNode, sync_target=True, **(controller or {}))
         h.add(TrajectoryNode, **{'sync_topic': topics.JOINT_STATES, **(trajectory or {})})
         on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
@@ -50,6 +53,9 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
         exact = sim.loop.sensors.exact
         assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states and
                             (exact or len(truth) >= n_states), 5.0)
+        if tips is not None:
+            assert h.spin_until(lambda: len(tip_truth) >= n_states, 5.0)
+            tips.extend(m for _, m in tip_truth)
         sigma = np.array([m.effort for _, m in sigmas])
         q = np.array([m.position for _, m in states])
         stamps = np.array([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
@@ -127,3 +133,30 @@ def test_lockstep_with_noisy_sensors_equals_offline_runner(ros_domain):
     assert 0.5e-4 < np.std(q - true_q) < 2e-4                  # joint_states is the noisy one
     exact = run({**params, 'plant': {}}, N_NOISY * 1e-3)
     assert np.max(np.abs(exact.sigma - offline.sigma)) > 1e-6 * scale   # noise reached σ
+
+
+@pytest.mark.parametrize('engine', ['mujoco', 'elastica'])
+def test_lockstep_on_another_engine_equals_offline_runner(ros_domain, offline, engine):
+    """``--set simulator:sim.engine=…``: the stack's plant is MuJoCo or the rod, the
+    controller's model the PRB's; σ and q equal the offline runner's with
+    ``--plant-set sim.engine=…`` to rounding, the rod's own tip (``tip/ground_truth``)
+    the offline log's to 1e-9 m; and the engine really changed the plant."""
+    params = load_experiment('planar_circle', None, {'sim.engine': engine})
+    other = run(params, N_STATES * 1e-3)
+    tips: list = []
+    got = lockstep_run(N_STATES, simulator={'sim.engine': engine},
+                       tips=tips if engine == 'elastica' else None)
+    check_equal(got, other)
+    assert np.max(np.abs(other.q - offline.q)) > 1e-7        # rad: not the PRB integrator
+    if engine == 'elastica':
+        x = np.array([[m.point.x, m.point.y] for m in tips[:N_STATES]])
+        np.testing.assert_allclose(x, other.x, rtol=0, atol=1e-9)
+        assert np.max(np.abs(x - np.array([ArmModel(plant_params(params)).tip(q)
+                                           for q in other.q]))) > 1e-9   # the rod's own
+
+
+def test_elastica_refuses_real_time(ros_domain, capfd):
+    from soft_arm_sim.ros.simulator_node import main as simulator_main
+    assert simulator_main(['simulator', '--ros-args', '-p', 'sim.engine:=elastica']) == 2
+    err = [line for line in capfd.readouterr().err.splitlines() if "sim.engine" in line]
+    assert len(err) == 1 and 'lockstep' in err[0]

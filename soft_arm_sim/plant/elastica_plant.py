@@ -220,6 +220,7 @@ class ElasticaPlant(Plant):
     def energy(self) -> float:
         """Kinetic + elastic (bending, shear, stretch) energy of the rod, J."""
         r = self.rod
+        r.compute_internal_forces_and_torques(self.time)       # the strains of this state
         return float(r.compute_translational_energy() + r.compute_rotational_energy() +
                      r.compute_bending_energy() + r.compute_shear_energy())
 
