@@ -30,6 +30,7 @@ from soft_arm_sim.config.params import ConfigError, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
+from soft_arm_control.core.estimator import estimation_errors, estimator_for
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
 
@@ -55,6 +56,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     sim = plant_loop({k: v for k, v in pp.items() if k not in ('max_steps', 'duration_s')})
     plant, arm = sim.plant, sim.arm                     # the plant's arm, τ = S diag(g) σ
     loop = ControllerLoop(ArmModel(params), params)
+    est = estimator_for(loop.arm, params, pp)           # None: the law reads the sensors
     own_tip = not sim.sensors.exact or any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
     if duration is None:
@@ -62,7 +64,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     N = int(round(duration / sim.period))
     n, m = arm.n, arm.m
     log = {k: np.zeros((N, d)) for k, d in (('q', n), ('v', n), ('x', m), ('xd', m), ('vd', m),
-                                            ('sigma', m), ('tau', n))}
+                                            ('sigma', m), ('tau', n), ('qe', n), ('ve', n))}
     cond, clamped, t = np.zeros(N), np.zeros(N, dtype=bool), np.arange(N) * sim.period
     diverged, message, i = False, '', 0
     names, fed = tuple(arm.joint_names), -1             # the newest target sample fed, ns
@@ -72,7 +74,13 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
             stamp = sim.stamp_ns(i)
             fed = feed_targets(loop, traj, stamp, fed)
             q, v = plant.q.copy(), plant.v.copy()                  # true, logged
-            qm, vm = sim.measured()                                # what the law reads
+            if est is None:
+                qm, vm = sim.measured()                            # what the law reads
+            else:
+                for reading in sim.readings():
+                    est.add(reading)
+                qm, vm = est.step(stamp, sim.tau_held)             # ... or the estimate
+                log['qe'][i], log['ve'][i] = qm, vm
             bad = loop.on_state(names, qm.copy(), vm.copy(), stamp, sim.tau_held, got.append)
             if bad is not None:
                 raise Divergence(f'controller refused the state at t = {t[i]:.4f} s: {bad[1]}')
@@ -97,9 +105,13 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     except Divergence as exc:
         diverged, message = True, str(exc)
     keep = slice(0, max(i, 1))
+    estimate = {k: log.pop(k)[keep] for k in ('qe', 've')}
     run_log = RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
                      diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
     run_log.supervisor = loop.supervisor.values()
+    run_log.estimation = None if est is None else {
+        **estimation_errors(run_log, estimate['qe'], estimate['ve'], loop.arm),
+        **est.values()}
     return run_log, loop.law
 
 
@@ -131,7 +143,7 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     metrics.update({'experiment': str(name), 'wall_time_s': wall,
                     'integrator': params.get('sim.integrator', 'ros2'),
                     'plant_set': params.get(PLANT_KEY, {}), 'adaptation': law.estimates(),
-                    'supervisor': log.supervisor})
+                    'supervisor': log.supervisor, 'estimation': log.estimation})
     out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     log.save(out / 'run.npz')

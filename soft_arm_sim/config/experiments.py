@@ -22,7 +22,7 @@ def load_experiment(name: str, overrides: dict | None = None, plant: dict | None
     """Merged, namespaced parameters of every component of experiment ``name``;
     ``plant``: overrides of the simulated arm only (kept under ``params['plant']``)."""
     merged: dict = {}
-    for node in ('experiment', 'trajectory', 'simulator', 'controller'):
+    for node in ('experiment', 'trajectory', 'simulator', 'controller', 'estimator'):
         merged.update(experiment_params(name, node, overrides))
     merged['experiment.name'] = str(name)
     if plant:

@@ -19,6 +19,11 @@ the lockstep stack all measure the same numbers, whatever asked how often. ν an
 from one draw of 2n normals (ν first), so switching one of them on or off leaves the other
 unchanged. With every ``sensing.*`` at zero the measurement is the true state itself (the
 same arrays, no arithmetic).
+
+``sensing.velocity: none`` reads the angles only; ``sensing.suite: tip_imu`` no joint at
+all, a tip tracker and IMUs instead (:mod:`.sparse_sensing`). :meth:`Sensors.readings`
+gives every sample of a state as :class:`~.sparse_sensing.Reading` (what a state
+estimator fuses); :attr:`Sensors.exact` is exact full state (the controller may read it).
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ from collections import deque
 import numpy as np
 
 from soft_arm_sim.config.params import Param, per_item, resolve
+from soft_arm_sim.plant.sparse_sensing import SPARSE_PARAMS, Reading, SparseSensors
 
 SENSING_PARAMS = [
     Param('sensing.noise_q', 0.0, 'std of the white Gaussian noise on each measured joint '
@@ -41,7 +47,7 @@ SENSING_PARAMS = [
           'periods (plant only)', lo=0, hi=1000),
     Param('sensing.seed', 0, 'seed of the measurement noise (the noise of state k depends '
           'on (seed, k) only)', lo=0, hi=2 ** 63 - 1),
-]
+] + SPARSE_PARAMS
 
 
 def sensing_bias(params: dict | None, n: int) -> np.ndarray:
@@ -58,18 +64,28 @@ class Sensors:
     Attributes
     ----------
     exact : bool
-        Every ``sensing.*`` is zero: :meth:`measure` returns its arguments.
+        Exact full state: every ``sensing.*`` is zero, the joints suite with velocities;
+        :meth:`measure` returns its arguments.
+    joints : bool
+        The suite reads the joint angles (``sensing.suite: joints``).
+
+    ``arm`` and ``period`` (s) are needed for ``sensing.suite: tip_imu`` only.
     """
 
-    def __init__(self, n: int, params: dict | None = None):
+    def __init__(self, n: int, params: dict | None = None, arm=None, period: float = 1e-3):
         p = resolve(SENSING_PARAMS, params)
         self.n = n
+        self.joints = p['sensing.suite'] == 'joints'
+        self.velocity = p['sensing.velocity'] == 'measured'
+        self.sparse = None if self.joints else SparseSensors(arm, p, period)
+        self.period_ns = period * 1e9
         self.noise_q, self.noise_v = p['sensing.noise_q'], p['sensing.noise_v']
         self.bias = sensing_bias(params, n)
         self.quantum, self.delay, self.seed = p['sensing.quantum_q'], p['sensing.delay'], \
             p['sensing.seed']
         self.noisy = self.noise_q > 0 or self.noise_v > 0
-        self.exact = not (self.noisy or self.quantum > 0 or self.delay or np.any(self.bias))
+        self.exact = self.joints and self.velocity and not (
+            self.noisy or self.quantum > 0 or self.delay or np.any(self.bias))
         self.history: deque = deque(maxlen=self.delay + 1)   # (k, q, q̇) true, k ascending
         self._bits = np.random.Philox(key=self.seed)
         self._gen = np.random.Generator(self._bits)
@@ -99,9 +115,13 @@ class Sensors:
         raise AssertionError('unreachable: the history holds state k')
 
     def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(q̃_k rad, ṽ_k rad/s): the measurement of state k whose true state is (q, q̇)."""
+        """(q̃_k rad, ṽ_k rad/s): the joints' measurement of state k whose true state is
+        (q, q̇); ṽ_k is None with ``sensing.velocity: none``, both are None for the
+        ``tip_imu`` suite."""
         if self.exact:
             return q, v
+        if not self.joints:
+            return None, None
         j, qj, vj = self._sampled(k, q, v)
         qm = qj + self.bias
         vm = vj
@@ -110,7 +130,15 @@ class Sensors:
             qm, vm = qm + nu, vj + mu
         if self.quantum > 0:
             qm = self.quantum * np.round(qm / self.quantum)
-        return qm, vm
+        return qm, (vm if self.velocity else None)
+
+    def readings(self, k: int, q: np.ndarray, v: np.ndarray) -> list[Reading]:
+        """Every sample delivered at state k (true state (q, q̇)): the joints' (stamped k),
+        or the tip tracker's and the IMUs' (:class:`~.sparse_sensing.SparseSensors`)."""
+        if self.sparse is not None:
+            return self.sparse.readings(k, q, v)
+        qm, vm = self.measure(k, q, v)
+        return [Reading('joints', k, int(round(k * self.period_ns)), qm, vm)]
 
 
-__all__ = ['SENSING_PARAMS', 'Sensors', 'sensing_bias']
+__all__ = ['Reading', 'SENSING_PARAMS', 'Sensors', 'sensing_bias']

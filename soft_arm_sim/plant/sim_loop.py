@@ -87,6 +87,10 @@ class SimLoop:
         asked (a republished state); the true state itself when sensing is exact."""
         return self.sensors.measure(self.k, self.plant.q, self.plant.v)
 
+    def readings(self) -> list:
+        """Every sensor sample delivered at state k (:meth:`Sensors.readings`)."""
+        return self.sensors.readings(self.k, self.plant.q, self.plant.v)
+
     def command(self, sigma: np.ndarray) -> None:
         """Apply σ from now on: τ = S σ (S = J(q)ᵀ at the current state for ``identity``)."""
         self.sigma = sigma
@@ -137,8 +141,9 @@ def plant_loop(params: dict) -> SimLoop:
     arm = ArmModel(params)
     synergy = Synergy(arm, params)
     synergy.set_gain(actuation_gain(params, arm.m))
-    return SimLoop(Plant(arm, params), synergy, params.get('max_steps', 0),
-                   params.get('duration_s', 0.0), Sensors(arm.n, params))
+    plant = Plant(arm, params)
+    return SimLoop(plant, synergy, params.get('max_steps', 0), params.get('duration_s', 0.0),
+                   Sensors(arm.n, params, arm, 1.0 / plant.publish_rate_hz))
 
 
 __all__ = ['Divergence', 'LOOP_PARAMS', 'PLANT_LOOP_PARAMS', 'SimLoop', 'plant_loop',

@@ -1,0 +1,301 @@
+"""State estimator: an extended Kalman filter on the PRB model eq. (1) (no rclpy).
+
+The controller's law (22)/(28) needs q and q̇; a real arm measures them with noise, or not
+at all (a tip tracker and IMUs, :mod:`soft_arm_sim.plant.sparse_sensing`). This filter
+fuses every sensor sample with the model and the σ the plant held:
+
+* **prediction** over each control period with the plant's own step map (the
+  :class:`~soft_arm_sim.plant.integrator.Plant` integrator, ``sim.integrator``) on the
+  controller's :class:`~soft_arm_sim.arm.arm_model.ArmModel` (the one object the
+  identification updates: one model, seen at once), under τ = S σ held over the period —
+  the ``effort`` of the state that ends it (:mod:`.applied_sigma`);
+* **covariance** P ← F P Fᵀ + Q, F = R(hA) the step map's stability function (ROS2,
+  L-stable) at A = ∂(q̇, q̈)/∂(q, q̇) of eq. (1) (Pinocchio's ABA derivatives minus
+  B⁻¹K, B⁻¹D), refreshed every ``estimator.jacobian_every`` periods; Q the white joint
+  acceleration the model misses (``estimator.accel_noise``, rad s⁻²/√Hz);
+* **update** with every sample stamped at the state (:mod:`.observation`), stacked.
+  Samples stamped later wait for their state; samples stamped earlier (a late tip) are
+  put at their own state, and the filter re-runs from there (the last
+  ``estimator.history`` states are kept); older ones are dropped and counted.
+
+Why an EKF (docs/estimation.md has the numbers): the model is known and exact up to the
+identified constants, the measurement models are smooth, and the state is small (2n = 40
+or 80): one linearisation per period costs less than a UKF's 4n + 1 sigma points (each a
+plant step) and gives the covariance /diagnostics asks for.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import lapack
+
+from soft_arm_sim.config.params import ConfigError, Param, resolve
+from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Plant
+from soft_arm_sim.plant.sensing import SENSING_PARAMS
+from soft_arm_sim.plant.sim_loop import substeps_of
+
+from soft_arm_control.core.observation import Observations
+
+ESTIMATOR_PARAMS = [
+    Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
+          'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
+    Param('estimator.accel_noise', 0.03, 'process noise: white joint acceleration the model '
+          'misses, rad/s²/√Hz (per joint)', lo=0.0, hi=1e4),
+    Param('estimator.initial_std_q', 0.01, 'std of the initial joint angles (at rest, '
+          'sim.initial_q of the model), rad', lo=1e-9, hi=10.0),
+    Param('estimator.initial_std_v', 0.01, 'std of the initial joint velocities, rad/s',
+          lo=1e-9, hi=100.0),
+    Param('estimator.jacobian_every', 10, 'relinearise F every this many control periods',
+          lo=1, hi=100000),
+    Param('estimator.history', 50, 'states kept to apply late samples at their stamps',
+          lo=1, hi=100000),
+]
+
+
+def wants_estimator(params: dict, sensing: dict) -> bool:
+    """Whether the controller reads the estimate: ``estimator.enabled`` (a YAML bool is
+    taken as 'true' / 'false'), 'auto': the plant's ``sensing`` is not exact full state.
+    ConfigError when the sensing gives no q̇ and the estimator is off."""
+    value = params.get('estimator.enabled', 'auto')
+    value = {True: 'true', False: 'false'}.get(value, value) if isinstance(value, bool) else value
+    p = resolve(ESTIMATOR_PARAMS, {**params, 'estimator.enabled': value})
+    s = resolve(SENSING_PARAMS, sensing)
+    full = s['sensing.suite'] == 'joints' and s['sensing.velocity'] == 'measured'
+    exact = full and not (s['sensing.noise_q'] or s['sensing.noise_v'] or s['sensing.delay']
+                          or s['sensing.quantum_q'] or any(s['sensing.bias_q']))
+    if p['estimator.enabled'] == 'false' and not full:
+        raise ConfigError('estimator.enabled = false: the sensing (sensing.suite / '
+                          'sensing.velocity) gives no full state; the law needs the estimator')
+    return p['estimator.enabled'] == 'true' or (p['estimator.enabled'] == 'auto' and not exact)
+
+
+def estimator_for(arm, params: dict, plant: dict) -> 'StateEstimator | None':
+    """The estimator the offline runner puts before the law (None: the law reads the
+    sensors): on the controller's ``arm`` and ``params``, the plant's ``sensing.*`` as its
+    datasheet (``plant``: the plant's parameters)."""
+    sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
+    return StateEstimator(arm, params, sensing) if wants_estimator(params, sensing) else None
+
+
+def estimation_errors(log, q_hat: np.ndarray, v_hat: np.ndarray, arm, after_s: float = 5.0
+                      ) -> dict:
+    """RMS of q̂ − q (rad) and q̂̇ − q̇ (rad/s) against the logged truth, over the whole
+    run and from ``after_s`` on, and of the estimated tip h(q̂) − x (m) from then on."""
+    late = log.t >= after_s
+    out = {}
+    for name, e in (('q', q_hat - log.q), ('v', v_hat - log.v)):
+        out[f'{name}_rms'] = float(np.sqrt(np.mean(e ** 2)))
+        out[f'{name}_rms_after_{after_s:g}s'] = float(np.sqrt(np.mean(e[late] ** 2))) \
+            if late.any() else None
+    if late.any():
+        tips = np.array([arm.tip(q) for q in q_hat[late][::10]])
+        err = np.linalg.norm(tips - log.x[late][::10], axis=1)
+        out[f'tip_rms_after_{after_s:g}s_m'] = float(np.sqrt(np.mean(err ** 2)))
+    return out
+
+
+class SharedModel:
+    """The controller's arm as the :class:`Plant` integrator sees it, with Pinocchio data
+    of its own (the controller's data keeps its factorisation): K, D and the inertias are
+    the arm's, read live."""
+
+    def __init__(self, arm):
+        self.arm, self.model, self.n = arm, arm.model, arm.n
+        self.data = arm.model.createData()
+
+    K = property(lambda self: self.arm.K)
+    D = property(lambda self: self.arm.D)
+
+    def elastic(self, q, v):
+        return self.arm.elastic(q, v)
+
+
+class StateEstimator:
+    """See the module docstring. ``arm``: the controller's model; ``params``: the
+    estimator's and ``sim.*`` parameters; ``sensing``: the sensors' datasheet
+    (``sensing.*``); ``x0``: the initial estimate (2n), default the rest pose
+    ``sim.initial_q``."""
+
+    def __init__(self, arm, params: dict, sensing: dict, x0: np.ndarray | None = None):
+        p = resolve(ESTIMATOR_PARAMS, {k: v for k, v in params.items()
+                                       if k != 'estimator.enabled'})
+        sim = resolve(SIM_PARAMS, params)
+        self.arm, self.n = arm, arm.n
+        self.view = SharedModel(arm)
+        self.plant = Plant(self.view, params)                  # the step map, own data
+        period = 1.0 / sim['sim.publish_rate_hz']
+        self.period_ns, self.substeps = period * 1e9, substeps_of(period, sim['sim.step_s'])
+        self.h = self.plant.h
+        self.obs = Observations(arm, self.view.model, self.view.data, resolve(SENSING_PARAMS, sensing))
+        self.qa2 = p['estimator.accel_noise'] ** 2
+        self.every = p['estimator.jacobian_every']
+        n = self.n
+        self.x = np.concatenate([self.plant.q0, np.zeros(n)]) if x0 is None else \
+            np.asarray(x0, dtype=float).copy()
+        self.P = np.diag(np.r_[np.full(n, p['estimator.initial_std_q'] ** 2),
+                               np.full(n, p['estimator.initial_std_v'] ** 2)])
+        self.P0 = self.P.copy()
+        self.Q = self._process_noise(period)
+        self.F: np.ndarray | None = None
+        self._kd = None                                       # (K, D) the Plant was built on
+        self.stamp: int | None = None                         # of the current estimate
+        self.history: deque = deque(maxlen=p['estimator.history'])   # [stamp, x⁻, P⁻, τ, readings]
+        self.pending: dict[int, list] = {}                    # samples of states to come
+        self.late: list = []                                  # samples of states gone by
+        self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,
+                      'replayed_states': 0}
+        self.nis: dict[str, list] = {}                        # kind → [Σ ν²/s, count, dim]
+        self.steps = 0
+
+    def _process_noise(self, T: float) -> np.ndarray:
+        """Q over a period T of white joint acceleration (density ``accel_noise``²)."""
+        n, a = self.n, self.qa2
+        Q = np.zeros((2 * n, 2 * n))
+        i = np.arange(n)
+        Q[i, i], Q[i, n + i], Q[n + i, i], Q[n + i, n + i] = a * T ** 3 / 3, a * T ** 2 / 2, \
+            a * T ** 2 / 2, a * T
+        return Q
+
+    # -- inputs ----------------------------------------------------------------------
+    def add(self, reading) -> None:
+        """One sensor sample (:class:`~soft_arm_sim.plant.sparse_sensing.Reading`), in any
+        order: applied at the :meth:`step` of its stamp, or, if that state is past, at the
+        next step by re-running the filter from it."""
+        self.count['readings'] += 1
+        if self.stamp is None or reading.stamp > self.stamp:
+            self.pending.setdefault(reading.stamp, []).append(reading)
+        else:
+            self.late.append(reading)
+
+    def step(self, stamp: int, effort: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate at state ``stamp`` (ns): late samples applied, the period(s) since
+        the last state predicted under ``effort`` (τ held, N·m; None: zero), the samples
+        stamped ``stamp`` applied. Returns (q̂ rad, q̂̇ rad/s), copies."""
+        tau = np.zeros(self.n) if effort is None else np.asarray(effort, dtype=float)
+        if self.stamp is not None and stamp < self.stamp:
+            self._restart()
+        if self.late:
+            self._replay()
+        if self.stamp is None:
+            x, P = self.x, self.P
+        else:
+            periods = max(1, int(round((stamp - self.stamp) / self.period_ns)))
+            x, P = self._predict(self.x, self.P, tau, periods)
+        readings = self.pending.pop(stamp, [])
+        for s in [s for s in self.pending if s < stamp]:      # between states: never due
+            self.count['dropped_old'] += len(self.pending.pop(s))
+        self.history.append([stamp, x, P, tau, readings])
+        self.x, self.P = self._update(x, P, readings)
+        self.stamp = stamp
+        self.count['states'] += 1
+        return self.x[:self.n].copy(), self.x[self.n:].copy()
+
+    # -- the filter ------------------------------------------------------------------
+    def _predict(self, x, P, tau, periods: int, relinearise: bool = True):
+        if self._kd is None or self._kd[0] is not self.arm.K or self._kd[1] is not self.arm.D:
+            self.plant.model_changed()                        # the identification moved K, D
+            self._kd = (self.arm.K, self.arm.D)
+        if relinearise and (self.F is None or self.steps % self.every == 0):
+            self.F = self._transition(x, tau)
+        self.steps += relinearise
+        plant = self.plant
+        plant.reset(x[:self.n], x[self.n:])
+        for _ in range(periods * self.substeps):
+            plant.step(tau)
+        for _ in range(periods):
+            P = self.F @ P @ self.F.T + self.Q
+        return np.concatenate([plant.q, plant.v]), P
+
+    def _transition(self, x, tau) -> np.ndarray:
+        """F over one control period: R(hA)^substeps, R the ROS2 stability function."""
+        n, arm, model, data = self.n, self.arm, self.view.model, self.view.data
+        q, v = x[:n], x[n:]
+        pin.computeABADerivatives(model, data, q, v, tau - arm.elastic(q, v))
+        Minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
+        A = np.zeros((2 * n, 2 * n))
+        A[:n, n:] = np.eye(n)
+        A[n:, :n] = data.ddq_dq - Minv @ arm.K
+        A[n:, n:] = data.ddq_dv - Minv @ arm.D
+        z, eye = self.h * A, np.eye(2 * n)
+        if self.plant.method == 'euler':
+            R = np.linalg.inv(eye - z)
+        else:
+            M = np.linalg.inv(eye - ROS2_GAMMA * z)
+            k1 = M @ z
+            k2 = M @ (z + (z - 2 * eye) @ k1)
+            R = eye + 1.5 * k1 + 0.5 * k2
+        return np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
+
+    def _update(self, x, P, readings):
+        if not readings:
+            return x, P
+        nu, H, r, kinds = self.obs.stack(readings, x)
+        PHt = P @ H.T
+        S = H @ PHt
+        S[np.diag_indices_from(S)] += r
+        c, info = lapack.dpotrf(S, lower=0, clean=1)
+        if info != 0:
+            raise Divergence('estimator: innovation covariance not positive definite')
+        Sinv_nu = lapack.dpotrs(c, nu)[0]
+        G = lapack.dpotrs(c, PHt.T)[0].T                       # the Kalman gain P Hᵀ S⁻¹
+        x = x + G @ nu
+        P = P - G @ PHt.T
+        P = 0.5 * (P + P.T)
+        at = 0
+        for kind, d in kinds:                                  # normalised innovation, per kind
+            s = self.nis.setdefault(kind, [0.0, 0, d])
+            s[0] += float(nu[at:at + d] @ Sinv_nu[at:at + d])  # (block of νᵀS⁻¹ν)
+            s[1] += 1
+            at += d
+        if not np.all(np.isfinite(x)):
+            raise Divergence('estimator: non-finite estimate')
+        return x, P
+
+    def _replay(self) -> None:
+        """Put the late samples at their states and re-run the filter from the oldest."""
+        stamps = {e[0]: i for i, e in enumerate(self.history)}
+        first = None
+        for r in self.late:
+            i = stamps.get(r.stamp)
+            if i is None:
+                self.count['dropped_old'] += 1
+                continue
+            self.history[i][4].append(r)
+            self.count['late'] += 1
+            first = i if first is None else min(first, i)
+        self.late = []
+        if first is None:
+            return
+        x, P = self._update(self.history[first][1], self.history[first][2],
+                            self.history[first][4])
+        entries = list(self.history)
+        for before, e in zip(entries[first:], entries[first + 1:]):
+            periods = max(1, int(round((e[0] - before[0]) / self.period_ns)))
+            e[1], e[2] = self._predict(x, P, e[3], periods, relinearise=False)
+            x, P = self._update(e[1], e[2], e[4])
+            self.count['replayed_states'] += 1
+        self.x, self.P = x, P
+
+    def _restart(self) -> None:
+        """The state stamps went back (a restarted simulator): start again at rest."""
+        self.history.clear()
+        self.pending.clear()
+        self.late = []
+        self.stamp = None
+        self.x, self.P = np.concatenate([self.plant.q0, np.zeros(self.n)]), self.P0.copy()
+
+    # -- outputs ---------------------------------------------------------------------
+    def values(self) -> dict:
+        """Statistics for /diagnostics: counters, RMS std of q̂ (rad) and q̂̇ (rad/s), the
+        mean normalised innovation squared per sample kind and its dimension (a consistent
+        filter: mean ≈ dimension)."""
+        n, d = self.n, np.diag(self.P)
+        vals = dict(self.count)
+        vals['std_q_rad'] = float(np.sqrt(np.mean(d[:n])))
+        vals['std_v_rad_s'] = float(np.sqrt(np.mean(d[n:])))
+        for kind, (s, c, dim) in self.nis.items():
+            vals[f'nis_{kind}'] = s / max(c, 1)
+            vals[f'nis_{kind}_dim'] = dim
+        return vals
