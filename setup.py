@@ -38,6 +38,7 @@ setup(
             'recorder = soft_arm_sim.recording.recorder_node:main',
             'player = soft_arm_sim.recording.player_node:main',
             'controller = soft_arm_control.ros.controller_node:main',
+            'estimator = soft_arm_control.ros.estimator_node:main',
             'trajectory = soft_arm_control.ros.trajectory_node:main',
             'soft-arm-launch = soft_arm_control.bringup.bringup:main',
             'soft-arm-bench-stack = soft_arm_control.benchmarks.bench_stack:main',

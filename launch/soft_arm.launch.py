@@ -77,6 +77,7 @@ def _stack(context, *args, **kwargs):
     return [Node(package=PACKAGE, executable=spec.executable, name=spec.name,
                  namespace=arg['namespace'], output='screen',
                  parameters=[*spec.params_files, spec.params], additional_env=spec.env,
+                 remappings=list(spec.remaps),
                  on_exit=functools.partial(_on_exit, spec.name))
             for spec in specs]
 

@@ -31,9 +31,13 @@ class Harness:
         self.exe.add_node(self.probe)
         self.nodes = [self.probe]
 
-    def add(self, cls, **params):
+    def add(self, cls, remap: dict | None = None, **params):
+        """A node of ``cls`` with ``params``; ``remap`` {from: to} its topics (``-r``)."""
+        extra = {'cli_args': ['--ros-args'] + [a for k, v in remap.items()
+                                               for a in ('-r', f'{k}:={v}')]} if remap else {}
         node = cls(context=self.ctx,
-                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
+                   **extra)
         self.exe.add_node(node)
         self.nodes.append(node)
         return node

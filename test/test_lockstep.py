@@ -14,7 +14,8 @@ from soft_arm_control.ros.trajectory_node import TrajectoryNode
 from soft_arm_sim.arm.arm_model import plant_params
 from soft_arm_sim.plant.sensing import Sensors
 from soft_arm_sim.io import topics
-from soft_arm_control.bringup.description import STACK_TARGETS
+from soft_arm_control.bringup.description import ESTIMATOR_REMAP, STACK_TARGETS
+from soft_arm_control.ros.estimator_node import EstimatorNode
 from soft_arm_sim.ros.simulator_node import SimulatorNode
 
 from ros_harness import Harness
@@ -27,18 +28,28 @@ CLOCK = {'sync_topic': topics.CLOCK, **STACK_TARGETS}
 
 
 def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
-                 simulator: dict | None = None, controller: dict | None = None
+                 simulator: dict | None = None, controller: dict | None = None,
+                 estimator: dict | None = None, estimates: list | None = None
                  ) -> tuple[np.ndarray, ...]:
     """(σ k×2, q k×n of joint_states, stamps s, q k×n of the ground truth — 0×n when
     none came) of a lockstep run of planar_circle, one executor; the trajectory synced to
     joint_states unless ``trajectory`` (its parameters) says otherwise; ``simulator``:
-    parameters of the simulator only (its sensors), ``controller`` of the controller."""
+    parameters of the simulator only (its sensors), ``controller`` of the controller;
+    ``estimator``: the estimator node's parameters — it is in the loop (simulator →
+    estimator → controller, remapped as soft-arm-launch does) and ``estimates`` receives
+    its joint_states/estimated."""
     h = Harness()
     try:
         sigmas = h.collect(JointState, topics.SIGMA)
         states = h.collect(JointState, topics.JOINT_STATES)
         truth = h.collect(JointState, topics.GROUND_TRUTH)
-        h.add(ControllerNode, sync_target=True, **(controller or {}))
+        if estimator is not None:
+            got = h.collect(JointState, topics.ESTIMATED)
+            h.add(ControllerNode, remap=dict(ESTIMATOR_REMAP), sync_target=True,
+                  **(controller or {}))
+            h.add(EstimatorNode, sync=True, wait_for_nodes=['controller'], **estimator)
+        else:
+            h.add(ControllerNode, sync_target=True, **(controller or {}))
         h.add(TrajectoryNode, **{'sync_topic': topics.JOINT_STATES, **(trajectory or {})})
         on_clock = (trajectory or {}).get('sync_topic') == topics.CLOCK
         sim = h.add(SimulatorNode, lockstep=True, max_steps=n_states,
@@ -50,11 +61,14 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
         exact = sim.loop.sensors.exact
         assert h.spin_until(lambda: len(sigmas) >= n_states and len(states) >= n_states and
                             (exact or len(truth) >= n_states), 5.0)
+        if estimator is not None:
+            assert h.spin_until(lambda: len(got) >= n_states, 5.0)
+            estimates.extend(m for _, m in got)
         sigma = np.array([m.effort for _, m in sigmas])
         q = np.array([m.position for _, m in states])
         stamps = np.array([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
                            for _, m in states])
-        true_q = np.array([m.position for _, m in truth]).reshape(-1, q.shape[1])
+        true_q = np.array([m.position for _, m in truth]) if truth else np.zeros((0, q.shape[1]))
         if not exact:
             np.testing.assert_array_equal([m.header.stamp for _, m in truth],
                                           [m.header.stamp for _, m in states])
@@ -112,8 +126,11 @@ def test_lockstep_with_noisy_sensors_equals_offline_runner(ros_domain):
     """The simulator publishes the measured state on joint_states, the true one on
     joint_states/ground_truth; the noise of state k depends on (seed, k) only, so the
     stack's σ stream is the offline runner's to 1e-9 (2 s, sampled targets as in
-    soft-arm-launch; the paper's law: the identification is not made for this noise)."""
-    params = load_experiment('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS}, NOISY)
+    soft-arm-launch; the paper's law on the measured state, no estimator: the
+    identification is not made for this noise)."""
+    params = load_experiment('planar_circle', {'adaptation.enabled': False,
+                                               'estimator.enabled': 'false', **STACK_TARGETS},
+                             NOISY)
     offline = run(params, N_NOISY * 1e-3)
     sigma, q, stamps, true_q = lockstep_run(N_NOISY, CLOCK, NOISY, {'adaptation.enabled': False})
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
@@ -127,3 +144,40 @@ def test_lockstep_with_noisy_sensors_equals_offline_runner(ros_domain):
     assert 0.5e-4 < np.std(q - true_q) < 2e-4                  # joint_states is the noisy one
     exact = run({**params, 'plant': {}}, N_NOISY * 1e-3)
     assert np.max(np.abs(exact.sigma - offline.sigma)) > 1e-6 * scale   # noise reached σ
+
+
+def check_estimator_in_the_loop(sensing: dict, n_states: int):
+    """Lockstep simulator → estimator → controller equals the offline runner (which puts
+    the same filter before the law) to 1e-9: σ, the estimate, the truth."""
+    params = load_experiment('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS},
+                             sensing)
+    offline = run(params, n_states * 1e-3)
+    assert offline.estimate is not None                         # the runner used the filter
+    estimates: list = []
+    sigma, _, stamps, true_q = lockstep_run(n_states, CLOCK, sensing,
+                                            {'adaptation.enabled': False}, sensing, estimates)
+    np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
+    scale = np.max(np.abs(offline.sigma))
+    assert scale > 0.01
+    np.testing.assert_allclose(sigma, offline.sigma, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(true_q, offline.q, rtol=0, atol=1e-9 * np.max(np.abs(offline.q)))
+    q_hat = np.array([m.position for m in estimates[:n_states]])
+    np.testing.assert_allclose(q_hat, offline.estimate['qe'], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([topics.stamp_to_s(m.header.stamp.sec, m.header.stamp.nanosec)
+                                for m in estimates[:n_states]], offline.t, rtol=0, atol=1e-12)
+    err = np.sqrt(np.mean((q_hat[-100:] - true_q[-100:]) ** 2))
+    assert err < 1e-4                                           # rad: it estimates the arm
+    return q_hat, true_q
+
+
+def test_lockstep_with_the_estimator_node_equals_offline_runner(ros_domain):
+    """Noisy joints (1e-4 rad, 1e-2 rad/s): the estimator node's joint_states/estimated
+    and the σ they give equal the offline runner's."""
+    check_estimator_in_the_loop(NOISY, 500)
+
+
+def test_lockstep_with_sparse_sensors_equals_offline_runner(ros_domain):
+    """Tip tracker (200 Hz, 5 ms latency: every tip sample comes after its state and is
+    applied by its stamp) and four IMUs, no joint angles: the same."""
+    check_estimator_in_the_loop({'sensing.suite': 'tip_imu', 'sensing.tip_latency': 5,
+                                 'sensing.seed': 3}, 400)

@@ -120,8 +120,9 @@ class BagReader:
         if topic in STATE_TOPICS:
             if sorted(lay['names']) != sorted(self.names):
                 return 'joint_names'
-            if lay['position'][1] != self.n or lay['velocity'][1] != self.n or \
-                    lay['effort'][1] not in (0, self.n):
+            sparse = (0, self.n) if topic == T.JOINT_STATES else (self.n,)  # angles only,
+            if lay['position'][1] not in sparse or lay['velocity'][1] not in sparse or \
+                    lay['effort'][1] not in (0, self.n):                 # or no joints
                 return 'length'
         elif topic == T.SIGMA:
             if lay['data'][1] != self.m:
@@ -139,9 +140,10 @@ class BagReader:
         """The columns of one accepted group (JointState in the model's joint order)."""
         if topic in STATE_TOPICS:
             perm = [g['layout']['names'].index(j) for j in self.names]
-            eff = g['effort'] if g['effort'].shape[1] else np.zeros_like(g['position'])
-            return {'stamp_ns': g['stamp_ns'], 'position': g['position'][:, perm],
-                    'velocity': g['velocity'][:, perm], 'effort': eff[:, perm]}
+            full = {k: g[k] if g[k].shape[1] else np.zeros((len(g['stamp_ns']), self.n))
+                    for k in ('position', 'velocity', 'effort')}   # unmeasured: 0, never read
+            return {'stamp_ns': g['stamp_ns'], 'position': full['position'][:, perm],
+                    'velocity': full['velocity'][:, perm], 'effort': full['effort'][:, perm]}
         if topic == T.SIGMA:                  # stamp: of the state it answers, or −1 (old bags)
             if 'effort' in g:
                 return {'data': g['effort'], 'stamp_ns': g['stamp_ns']}

@@ -95,7 +95,8 @@ def command(spec: NodeSpec) -> list[str]:
     (``-p name:key:=value``: after every file section, so they win)."""
     return [sys.executable, '-m', spec.module, '--ros-args'] + \
         [a for f in spec.params_files for a in ('--params-file', f)] + \
-        [a for k, v in spec.params.items() for a in ('-p', f'{spec.name}:{k}:={ros_value(v)}')]
+        [a for k, v in spec.params.items() for a in ('-p', f'{spec.name}:{k}:={ros_value(v)}')] + \
+        [a for src, dst in spec.remaps for a in ('-r', f'{src}:={dst}')]
 
 
 def environment(specs: list[NodeSpec], domain_id: int | None = None) -> dict[str, str]:

@@ -31,10 +31,17 @@ from soft_arm_sim.config.param_files import experiment_files, load_param_files, 
 NODES = {   # name → (console script of setup.py, module run with ``python -m``), start order
     'recorder': ('recorder', 'soft_arm_sim.recording.recorder_node'),
     'controller': ('controller', 'soft_arm_control.ros.controller_node'),
+    'estimator': ('estimator', 'soft_arm_control.ros.estimator_node'),
     'trajectory': ('trajectory', 'soft_arm_control.ros.trajectory_node'),
     'simulator': ('simulator', 'soft_arm_sim.ros.simulator_node'),
 }
 CONFIGURED = ('controller', 'trajectory', 'simulator')   # the nodes given the experiment's files
+# ... and the state estimator, when the plant's sensing is not exact full state
+# (:func:`estimator_spec`): the simulator's sensor datasheet (``sensing.*``) and rest pose
+# added to its parameters; the controller reads its output through this remap.
+ESTIMATED = 'estimator'
+ESTIMATOR_REMAP = (('joint_states', 'joint_states/estimated'),)
+DATASHEET = ('sensing.', 'sim.initial_q')
 # the stack samples the target every 10 ms of sim time (the controller carries each sample
 # to the states with its feed-forward): a tenth of the target traffic. Offline, the same
 # override gives the same σ stream (experiment.run with these params).
@@ -42,7 +49,8 @@ STACK_TARGETS = {'trajectory.sample_period_s': 0.01}
 # SCHED_FIFO priorities: the loop, then the trajectory, then the recorder (on the normal
 # scheduler its receive times, the bag's log times, lag behind the loop); a node that may
 # not use SCHED_FIFO warns and runs normally (measurements: docs/realtime.md).
-SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'trajectory': 10, 'recorder': 5}
+SCHED_PRIORITY = {'simulator': 20, 'controller': 20, 'estimator': 20, 'trajectory': 10,
+                  'recorder': 5}
 # In lockstep the loop never idles: a recorder below it starves and the publishers' history
 # overflows. There the recorder, which sleeps between its 10-ms takes, runs above the loop.
 LOCKSTEP_RECORDER_PRIORITY = 25
@@ -61,13 +69,15 @@ DDS_RANGE_ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
 class NodeSpec:
     """One node of the stack: ROS ``name``, console script ``executable``, ``module`` (run
     with ``python -m``), ``params_files`` (``--params-file``, in order), ``params`` (given
-    after the files, node-qualified: ``{dotted_key: value}``), ``env`` (set for the node)."""
+    after the files, node-qualified: ``{dotted_key: value}``), ``env`` (set for the node),
+    ``remaps`` ((from, to) topic remappings, ``-r from:=to``)."""
     name: str
     executable: str
     module: str
     params_files: tuple[str, ...] = ()
     params: dict[str, Any] = field(default_factory=dict)
     env: dict[str, str] = field(default_factory=dict)
+    remaps: tuple[tuple[str, str], ...] = ()
 
 
 def stack_params(duration: float, lockstep: bool, record: bool,
@@ -85,6 +95,8 @@ def stack_params(duration: float, lockstep: bool, record: bool,
                       'sigma_source': 'controller'},
         'controller': {'use_sim_time': lockstep, 'sync_target': lockstep,
                        'wait_for_nodes': ['recorder'] if record else ['']},
+        'estimator': {'use_sim_time': lockstep, 'sync': lockstep,
+                      'wait_for_nodes': ['controller']},
         'trajectory': {'use_sim_time': lockstep, 'sync_to_state': True,
                        'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
@@ -104,9 +116,9 @@ def check_overrides(overrides: Mapping[str, Any] | None) -> None:
     """ConfigError unless every ``node:key`` override names a node of :data:`CONFIGURED`."""
     for key in overrides or {}:
         node, sep, bare = str(key).rpartition(':')
-        if sep and (node not in CONFIGURED or not bare):
+        if sep and (node not in CONFIGURED + (ESTIMATED,) or not bare):
             raise ConfigError(f'override {key}=…: expected key=value or NODE:key=value with '
-                              f'NODE one of {", ".join(CONFIGURED)}')
+                              f'NODE one of {", ".join(CONFIGURED + (ESTIMATED,))}')
 
 
 def dds_env(folder: Path, environ: Mapping[str, str]) -> dict[str, str]:
@@ -170,8 +182,30 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
                                SCHED_PRIORITY['recorder']) if realtime else 0,
             'experiment': stem, 'config_files': list(files),
             'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
+    estimator = estimator_spec(files, overrides, own[ESTIMATED], env)
     for name in CONFIGURED if trajectory else ('controller', 'simulator'):
         mine = node_overrides(overrides, name)
         params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
-        specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env))
+        remaps = ESTIMATOR_REMAP if estimator is not None and name == 'controller' else ()
+        specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env,
+                              remaps=remaps))
+        if name == 'controller' and estimator is not None:
+            specs.append(estimator)
     return specs
+
+
+def estimator_spec(files, overrides: Mapping[str, Any], own: dict,
+                   env: dict[str, str]) -> NodeSpec | None:
+    """The estimator node, or None when the simulator's sensing is exact full state (or
+    ``estimator.enabled`` says so): the experiment's files, the simulator's
+    :data:`DATASHEET` keys (its files and ``simulator:`` overrides), its own overrides."""
+    from soft_arm_control.core.estimator import wants_estimator
+    sim = {**load_param_files(files, 'simulator'), **node_overrides(overrides, 'simulator')}
+    sheet = {k: v for k, v in sim.items() if k.startswith(DATASHEET)}
+    mine = {**load_param_files(files, ESTIMATED), **node_overrides(overrides, ESTIMATED)}
+    if not wants_estimator(mine, sheet):
+        return None
+    params = {**sheet, **{k: v for k, v in node_overrides(overrides, ESTIMATED).items()
+                          if k != 'estimator.enabled'}, **own}
+    return NodeSpec(ESTIMATED, *NODES[ESTIMATED], params_files=tuple(files), params=params,
+                    env=env)

@@ -11,12 +11,12 @@ import sys
 
 def node_specs() -> dict:
     """{node: [Param, …]} of every node, as it declares them."""
-    from soft_arm_control.ros import controller_node, trajectory_node
+    from soft_arm_control.ros import controller_node, estimator_node, trajectory_node
     from soft_arm_sim.recording import player_node, record_plan
     from soft_arm_sim.ros import simulator_node
     from soft_arm_sim.ros.realtime import SCHED_PARAMS
     return {'simulator': simulator_node.SPECS, 'controller': controller_node.SPECS,
-            'trajectory': trajectory_node.SPECS, 'recorder': record_plan.RECORDER_PARAMS,
+            'estimator': estimator_node.SPECS, 'trajectory': trajectory_node.SPECS, 'recorder': record_plan.RECORDER_PARAMS,
             'player': player_node.PLAYER_PARAMS, 'every node': SCHED_PARAMS}
 
 

@@ -41,7 +41,7 @@ from soft_arm_control.core.observation import Observations
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
           'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
-    Param('estimator.accel_noise', 0.03, 'process noise: white joint acceleration the model '
+    Param('estimator.accel_noise', 0.003, 'process noise: white joint acceleration the model '
           'misses, rad/s²/√Hz (per joint)', lo=0.0, hi=1e4),
     Param('estimator.initial_std_q', 0.01, 'std of the initial joint angles (at rest, '
           'sim.initial_q of the model), rad', lo=1e-9, hi=10.0),
@@ -141,7 +141,7 @@ class StateEstimator:
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
-        self.history: deque = deque(maxlen=p['estimator.history'])   # [stamp, x⁻, P⁻, τ, readings]
+        self.history: deque = deque(maxlen=p['estimator.history'])   # [stamp, x⁻, P⁻, τ, readings, F, j]
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
         self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,
@@ -182,30 +182,35 @@ class StateEstimator:
             x, P = self.x, self.P
         else:
             periods = max(1, int(round((stamp - self.stamp) / self.period_ns)))
-            x, P = self._predict(self.x, self.P, tau, periods)
+            self.F = self._jacobian(self.steps, self.x, tau, self.F)
+            x, P = self._predict(self.x, self.P, tau, periods, self.F)
+            self.steps += 1
         readings = self.pending.pop(stamp, [])
         for s in [s for s in self.pending if s < stamp]:      # between states: never due
             self.count['dropped_old'] += len(self.pending.pop(s))
-        self.history.append([stamp, x, P, tau, readings])
+        self.history.append([stamp, x, P, tau, readings, self.F, self.steps])
         self.x, self.P = self._update(x, P, readings)
         self.stamp = stamp
         self.count['states'] += 1
         return self.x[:self.n].copy(), self.x[self.n:].copy()
 
     # -- the filter ------------------------------------------------------------------
-    def _predict(self, x, P, tau, periods: int, relinearise: bool = True):
+    def _jacobian(self, j: int, x, tau, F):
+        """F for the j-th prediction (from the posterior x under τ): relinearised every
+        ``jacobian_every`` predictions, else ``F`` kept — a function of (j, x) only, so a
+        re-run after a late sample repeats it exactly."""
+        return self._transition(x, tau) if F is None or j % self.every == 0 else F
+
+    def _predict(self, x, P, tau, periods: int, F):
         if self._kd is None or self._kd[0] is not self.arm.K or self._kd[1] is not self.arm.D:
             self.plant.model_changed()                        # the identification moved K, D
             self._kd = (self.arm.K, self.arm.D)
-        if relinearise and (self.F is None or self.steps % self.every == 0):
-            self.F = self._transition(x, tau)
-        self.steps += relinearise
         plant = self.plant
         plant.reset(x[:self.n], x[self.n:])
         for _ in range(periods * self.substeps):
             plant.step(tau)
         for _ in range(periods):
-            P = self.F @ P @ self.F.T + self.Q
+            P = F @ P @ F.T + self.Q
         return np.concatenate([plant.q, plant.v]), P
 
     def _transition(self, x, tau) -> np.ndarray:
@@ -271,12 +276,14 @@ class StateEstimator:
         x, P = self._update(self.history[first][1], self.history[first][2],
                             self.history[first][4])
         entries = list(self.history)
+        F = entries[first][5]
         for before, e in zip(entries[first:], entries[first + 1:]):
             periods = max(1, int(round((e[0] - before[0]) / self.period_ns)))
-            e[1], e[2] = self._predict(x, P, e[3], periods, relinearise=False)
+            F = e[5] = self._jacobian(e[6] - 1, x, e[3], F)
+            e[1], e[2] = self._predict(x, P, e[3], periods, F)
             x, P = self._update(e[1], e[2], e[4])
             self.count['replayed_states'] += 1
-        self.x, self.P = x, P
+        self.x, self.P, self.F = x, P, F
 
     def _restart(self) -> None:
         """The state stamps went back (a restarted simulator): start again at rest."""

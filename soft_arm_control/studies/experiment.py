@@ -109,6 +109,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     run_log = RunLog(t=t[keep], cond=cond[keep], clamped=clamped[keep], params=dict(params),
                      diverged=diverged, message=message, **{k: v[keep] for k, v in log.items()})
     run_log.supervisor = loop.supervisor.values()
+    run_log.estimate = None if est is None else estimate          # q̂, q̂̇ per state
     run_log.estimation = None if est is None else {
         **estimation_errors(run_log, estimate['qe'], estimate['ve'], loop.arm),
         **est.values()}

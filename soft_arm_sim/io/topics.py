@@ -36,6 +36,18 @@ DIAGNOSTICS = '/diagnostics'
 ROBOT_DESCRIPTION = 'robot_description'
 MARKERS = 'arm_markers'
 CLOCK = '/clock'
+# The sparse sensors (``sensing.suite: tip_imu``) and the state estimator's output
+# (docs/estimation.md): geometry_msgs/PointStamped of the tip tracker (stamped when taken),
+# sensor_msgs/Imu of the IMU on link i (frame ``link_<i>``), sensor_msgs/JointState q̂, q̂̇
+# (effort as the joint_states it answers). Not in TYPES: the recorder records them on request.
+TIP_MEASURED = 'sensors/tip'
+IMU_PREFIX = 'sensors/imu/link_'
+ESTIMATED = 'joint_states/estimated'
+
+
+def imu_topic(link: int) -> str:
+    """The topic of the IMU on link ``link``."""
+    return f'{IMU_PREFIX}{int(link)}'
 
 # controller/tick row layout: these fields, then the (possibly clamped) target used, then σ.
 # cond is s_max/s_min of J B⁻¹ S (-1 when singular); clamped/saturated are 0 or 1;

@@ -112,6 +112,12 @@ class SparseSensors:
         self._bits.state = state
         return self._gen.standard_normal(self.m + 6 * len(self.links))
 
+    def schedule(self, k: int) -> tuple[int | None, bool]:
+        """(the state whose tip sample is delivered at state k, or None; whether the IMUs
+        are sampled at k): what state k's samples are (a lockstep estimator waits for them)."""
+        j = k - self.latency
+        return (j if j >= 0 and j % self.tip_every == 0 else None), k % self.imu_every == 0
+
     def readings(self, k: int, q: np.ndarray, v: np.ndarray) -> list[Reading]:
         """The samples delivered at state k whose true state is (q, q̇): IMUs taken now,
         the tip taken ``sensing.tip_latency`` states ago (the same however often asked)."""
@@ -135,11 +141,11 @@ class SparseSensors:
                 w = pin.getFrameVelocity(model, data, fid, pin.LOCAL).angular + mu
                 out.append(Reading('imu', k, stamp, pin.Quaternion(R).coeffs().copy(),
                                    w.copy(), link))
-        due = k - self.latency
-        if due in self._tips:
+        due = self.schedule(k)[0]
+        if due is not None:
             out.append(self._tips[due])
-        for j in [j for j in self._tips if j < due]:      # delivered (a republished state
-            del self._tips[j]                             # gets the one due now again)
+        for j in [j for j in self._tips if j < k - self.latency]:   # delivered (a state
+            del self._tips[j]                             # republished gets it again)
         return out
 
 

@@ -2,7 +2,8 @@
 
 ``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path):
 the state as the sensors measure it; when they are not exact, the true state goes out on
-``joint_states/ground_truth`` too (same stamp and effort). ``tip`` (the true tip) only when
+``joint_states/ground_truth`` too (same stamp and effort); the tip tracker and IMUs of the
+``tip_imu`` suite go out before it (:mod:`.sparse_outputs`). ``tip`` (the true tip) only when
 someone listens; ``/clock`` every ``clock_every`` states; markers are
 drawn from a snapshot with their own Pinocchio data, so the loop never waits for them.
 """
@@ -22,6 +23,7 @@ from soft_arm_sim.io.cdr import JointStateEncoder
 from soft_arm_sim.ros.diagnostics import diagnostic_array, stamp_of
 from soft_arm_sim.ros.markers import MarkerArray, arm_markers
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.ros.sparse_outputs import SparseOutputs
 
 
 class SimOutputs:
@@ -44,7 +46,12 @@ class SimOutputs:
     def __init__(self, node, period: float):
         p, self.node, self.arm = node.p, node, node.arm
         self.state = node.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
-        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
+        sensors, n = node.loop.sensors, self.arm.n
+        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME, (
+            n * sensors.joints, n * (sensors.joints and sensors.velocity), n))
+        self._full = None if self._js.blocks[0][1] and self._js.blocks[1][1] else \
+            JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)   # the ground truth
+        self.sparse = None if sensors.sparse is None else SparseOutputs(node, sensors.sparse)
         self.truth = (None if node.loop.sensors.exact else
                       node.create_publisher(JointState, topics.GROUND_TRUTH, STATE_QOS))
         self.tip = node.create_publisher(PointStamped, topics.TIP, STATE_QOS)
@@ -63,10 +70,12 @@ class SimOutputs:
         exact, the true tip, /clock."""
         k, stamp, q, tau_held = loop.k, stamp_of(loop.stamp_ns()), loop.plant.q, loop.tau_held
         qm, vm = loop.measured()
+        if self.sparse is not None:                    # the samples before the state
+            self.sparse.publish(loop.readings())
         self.state.publish(self._js.encode(stamp.sec, stamp.nanosec, qm, vm, tau_held))
         if self.truth is not None:
-            self.truth.publish(self._js.encode(stamp.sec, stamp.nanosec, q, loop.plant.v,
-                                               tau_held))
+            self.truth.publish((self._full or self._js).encode(stamp.sec, stamp.nanosec, q,
+                                                               loop.plant.v, tau_held))
         if self.tip.get_subscription_count():
             x = self.arm.tip(q)
             tip = PointStamped()
