@@ -23,8 +23,8 @@ RATE_HZ = 1000.0          # sim.publish_rate_hz of planar_circle
 analyze = pytest.importorskip('soft_arm_control.analysis.analyze', reason='helper C analysis missing')
 
 
-def launch(tmp_path, run, *args, timeout=240):
-    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.bringup.bringup', 'planar_circle',
+def launch(tmp_path, run, *args, timeout=240, experiment='planar_circle'):
+    proc = subprocess.run([sys.executable, '-m', 'soft_arm_control.bringup.bringup', experiment,
                            '--bag-dir', str(tmp_path), '--run-name', run, *args],
                           capture_output=True, text=True, timeout=timeout)
     return proc, tmp_path / run
@@ -145,6 +145,28 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
     for key in ('rms_error_m', 'ideal_rms_error_m', 'rms_deviation_from_ideal_m',
                 'final_error_m', 'out_of_reach_fraction', 'max_abs_sigma', 'duration_s'):
         assert metrics[key] == pytest.approx(ref[key], rel=1e-6, abs=1e-12), key
+
+
+def test_lockstep_run_with_sparse_sensors_and_the_estimator(tmp_path, ros_domain):
+    """planar_circle_sparse (tip tracker and IMUs, no joint angles) through five processes:
+    the estimator node in the loop, its bag analysed — the tip error from the ground truth
+    only (joint_states carries no angle at all), equal to the offline runner's."""
+    duration = 1.0
+    proc, bag = launch(tmp_path, 'sp', '--duration', str(duration), '--lockstep',
+                       '--storage', 'sqlite3', '--set', 'adaptation.enabled=false',
+                       experiment='planar_circle_sparse')
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert '[estimator]' in proc.stdout
+    log, metrics = analyze.analyze_bag(bag)
+    assert metrics['loop']['states_answered'] == metrics['loop']['states'] == 1000
+    assert metrics['loop']['ground_truth_missing'] == 0
+    from soft_arm_control.studies import experiment
+    offline = experiment.run(load_experiment('planar_circle_sparse', {
+        'adaptation.enabled': False, **STACK_TARGETS}), duration)
+    assert offline.estimate is not None
+    np.testing.assert_allclose(log.x, offline.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(log.q, offline.q, rtol=0, atol=1e-9)
+    assert np.max(np.abs(offline.q[-1])) > 1e-3                   # the arm moved
 
 
 def test_lockstep_run_without_recorder(tmp_path, ros_domain):

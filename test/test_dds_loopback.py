@@ -157,7 +157,7 @@ def test_every_socket_of_the_stack_is_on_loopback(tmp_path, ros_domain, monkeypa
             proc.kill()
         proc.wait()
     assert proc.returncode == 0, log.read_text()[-3000:]
-    assert set(seen) == set(NODES), seen
+    assert set(seen) == set(NODES) - {'estimator'}, seen      # exact sensing: none
     for node, bound in seen.items():
         # every participant: discovery and user unicast receive, at least one send socket
         assert len(bound) >= 3, (node, bound)

@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from soft_arm_control.bringup.bringup import environment, node_commands
-from soft_arm_control.bringup.description import NODES, blas_env
+from soft_arm_control.bringup.description import ESTIMATED, ESTIMATOR_REMAP, NODES, blas_env
 from soft_arm_sim.config.param_files import load_param_files
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -196,7 +196,7 @@ def test_the_launch_file_fails_on_a_non_zero_exit_of_any_node(monkeypatch):
     """Each node's on_exit applies node_exit: it raises on a failure (launch then returns
     1), ends the launch on the simulator's 0, and does nothing on another node's 0."""
     launched = launch_file_nodes(monkeypatch)
-    assert set(launched) == set(NODES)
+    assert set(launched) == set(NODES) - {ESTIMATED}        # exact sensing: no estimator
     for name, kwargs in launched.items():
         on_exit = kwargs['on_exit']
         for code in (3, 2, 1, -15):
@@ -208,3 +208,36 @@ def test_the_launch_file_fails_on_a_non_zero_exit_of_any_node(monkeypatch):
             assert done[0].kwargs == {'reason': 'simulator finished'}
         else:
             assert done is None
+
+
+@pytest.mark.parametrize('experiment, sets', [
+    ('planar_circle_sparse', {}),
+    ('planar_circle', {'simulator:sensing.noise_v': 0.01}),
+])
+def test_the_estimator_comes_in_when_sensing_is_not_exact_full_state(monkeypatch, experiment,
+                                                                     sets):
+    """Sparse or noisy sensing: both tools start the estimator after the controller, give
+    it the simulator's sensor datasheet, and remap the controller's joint_states to its
+    output; the other nodes' topics stay."""
+    args = {'experiment': experiment, 'lockstep': 'true', 'run_name': 'same'}
+    if sets:
+        args['set'] = ';'.join(f'{k}={v}' for k, v in sets.items())
+    launched = launch_file_nodes(monkeypatch, **args)
+    cmds = node_commands(experiment, run_name='same', lockstep=True, overrides=sets)
+    assert list(launched) == list(cmds) == ['recorder', 'controller', ESTIMATED,
+                                            'trajectory', 'simulator']
+    for name, argv in cmds.items():
+        remaps = [tuple(v.split(':=')) for f, v in zip(argv, argv[1:]) if f == '-r']
+        assert remaps == list(launched[name].get('remappings', [])), name
+        assert remaps == (list(ESTIMATOR_REMAP) if name == 'controller' else []), name
+        assert launch_ros_params(launched[name])[1] == bringup_params(argv)[1], name
+    est, sim = bringup_params(cmds[ESTIMATED])[1], bringup_params(cmds['simulator'])[1]
+    sheet = {k: v for k, v in sim.items() if k.startswith('sensing.')}
+    assert sheet and all(est[k] == v for k, v in sheet.items())
+    assert est['sync'] is True and est['wait_for_nodes'] == ['controller']
+
+
+def test_exact_sensing_or_estimator_off_starts_no_estimator():
+    assert ESTIMATED not in node_commands('planar_circle')
+    assert ESTIMATED not in node_commands('planar_circle', overrides={
+        'simulator:sensing.noise_v': 0.01, 'estimator:estimator.enabled': 'false'})
