@@ -237,8 +237,13 @@ class StateEstimator:
         if not readings:
             return x, P
         nu, H, r, kinds = self.obs.stack(readings, x)
-        PHt = P @ H.T
-        S = H @ PHt
+        if H.ndim == 1:                                        # H selects components
+            full = H.size == x.size
+            PHt = P if full else P[:, H]
+            S = P.copy() if full else PHt[H]
+        else:
+            PHt = P @ H.T
+            S = H @ PHt
         S[np.diag_indices_from(S)] += r
         c, info = lapack.dpotrf(S, lower=0, clean=1)
         if info != 0:

@@ -43,6 +43,9 @@ class Observations:
                                    np.full(r, max(p['sensing.noise_imu_rate'] ** 2, FLOOR))]),
         }
         self._at = None                        # the state the kinematics were computed at
+        self._angles, self._all = np.arange(self.n), np.arange(2 * self.n)
+        self._r_angles = np.full(self.n, self.var['q'])
+        self._r_all = np.concatenate([self._r_angles, np.full(self.n, self.var['v'])])
 
     def _kinematics(self, x: np.ndarray) -> None:
         if self._at is not None and self._at is x:
@@ -54,14 +57,14 @@ class Observations:
         self._at = x
 
     def block(self, reading, x: np.ndarray):
-        """(ν, H, r) of one reading at the prior x (2n): innovation (d,), Jacobian (d×2n),
-        noise variances (d,)."""
+        """(ν, H, r) of one reading at the prior x (2n): innovation (d,), Jacobian (d×2n,
+        or the d indices of x it selects), noise variances (d,)."""
         n = self.n
-        if reading.kind == 'joints':
+        if reading.kind == 'joints':                  # H selects: given as the indices
             if reading.b is None:
-                return reading.a - x[:n], np.eye(n, 2 * n), np.full(n, self.var['q'])
-            return (np.concatenate([reading.a - x[:n], reading.b - x[n:]]), np.eye(2 * n),
-                    np.concatenate([np.full(n, self.var['q']), np.full(n, self.var['v'])]))
+                return reading.a - x[:n], self._angles, self._r_angles
+            return (np.concatenate([reading.a - x[:n], reading.b - x[n:]]), self._all,
+                    self._r_all)
         self._kinematics(x)
         model, data = self.model, self.data
         if reading.kind == 'tip':
@@ -84,9 +87,18 @@ class Observations:
         return nu, H, self.var['imu']
 
     def stack(self, readings, x: np.ndarray):
-        """(ν, H, r, kinds): every reading of one update at the prior x, stacked."""
+        """(ν, H, r, kinds): every reading of one update at the prior x, stacked; H is an
+        index array when every reading selects components of x (the joints), else
+        d×2n."""
         self._at = None
         blocks = [self.block(r, x) for r in readings]
         kinds = [(r.kind, len(b[0])) for r, b in zip(readings, blocks)]
-        return (np.concatenate([b[0] for b in blocks]), np.vstack([b[1] for b in blocks]),
+        if len(blocks) == 1:
+            return (*blocks[0], kinds)
+        if all(b[1].ndim == 1 for b in blocks):
+            H = np.concatenate([b[1] for b in blocks])
+        else:
+            eye = np.eye(2 * self.n)
+            H = np.vstack([eye[b[1]] if b[1].ndim == 1 else b[1] for b in blocks])
+        return (np.concatenate([b[0] for b in blocks]), H,
                 np.concatenate([b[2] for b in blocks]), kinds)

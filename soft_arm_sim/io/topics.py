@@ -19,6 +19,8 @@ t_k = k × control period, exactly (from integer step counts).
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
 | ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
 | ``/clock`` | rosgraph_msgs/Clock | ``clock_rate_hz`` of sim time (100 Hz), also in real time | simulator → trajectory, sim-time nodes |
+| ``sensors/tip``, ``sensors/imu/link_<i>`` | geometry_msgs/PointStamped, sensor_msgs/Imu: the ``tip_imu`` suite's samples, stamped when taken (docs/sensing.md) | ``sensing.tip_rate_hz``, ``sensing.imu_rate_hz`` | simulator → estimator |
+| ``joint_states/estimated`` | sensor_msgs/JointState q̂, q̂̇, the state's stamp and effort (docs/estimation.md) | control rate | estimator → controller (remapped to its ``joint_states``) |
 """
 from __future__ import annotations
 
