@@ -68,6 +68,15 @@
       validation_ratio: 1.0     # ... and its held-out residual at most 1.0 x the model in force's
       validation_s: 2.0         # s, a candidate not significantly better within this long is refused
       min_excitation: 100.0     # the new data must weigh the change at least 100 x as much as the prior
+/**/estimator:
+  ros__parameters:
+    estimator:                  # the state estimator before the law (docs/estimation.md); started when sensing is not exact full state
+      enabled: auto             # auto (when sensing is not exact full state) | true | false
+      accel_noise: 0.003        # rad/s^2/sqrt(Hz), white joint acceleration the model misses (process noise)
+      initial_std_q: 0.01       # rad, std of the initial joint angles (at rest, sim.initial_q)
+      initial_std_v: 0.01       # rad/s, std of the initial joint velocities
+      jacobian_every: 10        # relinearise the transition every 10 control periods
+      history: 50               # states kept to apply late samples at their stamps
 /**/trajectory:
   ros__parameters:
     trajectory:

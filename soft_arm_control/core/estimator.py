@@ -244,7 +244,7 @@ class StateEstimator:
         else:
             PHt = P @ H.T
             S = H @ PHt
-        S[np.diag_indices_from(S)] += r
+        S.flat[::S.shape[0] + 1] += r                          # + R (diagonal)
         c, info = lapack.dpotrf(S, lower=0, clean=1)
         if info != 0:
             raise Divergence('estimator: innovation covariance not positive definite')
@@ -252,7 +252,8 @@ class StateEstimator:
         G = lapack.dpotrs(c, PHt.T)[0].T                       # the Kalman gain P Hᵀ S⁻¹
         x = x + G @ nu
         P = P - G @ PHt.T
-        P = 0.5 * (P + P.T)
+        P += P.T
+        P *= 0.5                                               # symmetric, in place
         at = 0
         for kind, d in kinds:                                  # normalised innovation, per kind
             s = self.nis.setdefault(kind, [0.0, 0, d])

@@ -103,9 +103,12 @@ class SimOutputs:
     def ready(self) -> bool:
         """The first state may go out: joint_states, /clock and sigma have matched the
         listeners and publishers asked for (``wait_for_*``), so nothing is lost to DDS
-        discovery."""
+        discovery. σ: the publishers matched by the σ subscription itself (the ROS graph
+        may know a publisher before DDS has matched it: a state estimator between the
+        simulator and the controller left the first σ to that gap, and lockstep waited
+        for it forever)."""
         node, p = self.node, self.node.p
         return self.state.get_subscription_count() >= p['wait_for_subscribers'] and (
             self.clock is None or self.clock.get_subscription_count()
             >= p['wait_for_clock_subscribers']) and \
-            node.count_publishers(topics.SIGMA) >= p['wait_for_sigma_publishers']
+            node.sigma_sub.get_publisher_count() >= p['wait_for_sigma_publishers']

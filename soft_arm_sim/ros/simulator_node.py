@@ -79,13 +79,15 @@ class SimulatorNode(SoftArmNode):
         if not self.lockstep and p['pacing'] == 'thread':
             # the loop thread takes σ itself and publishes /diagnostics: nothing else runs it
             self.own_sigma = OwnSubscription(self, JointState, topics.SIGMA, STATE_QOS, raw=True)
+            self.sigma_sub = self.own_sigma.sub
             sys.setswitchinterval(min(sys.getswitchinterval(), self.period / 5))
             self.deadline_loop = DeadlineLoop(self.period, self.realtime_tick, self.own_sigma,
                                               self.on_sigma, self.on_resync,
                                               name='simulator_loop', alive=self.context.ok)
             self.deadline_loop.start()
         else:
-            self.create_subscription(JointState, topics.SIGMA, self.on_sigma, STATE_QOS, raw=True)
+            self.sigma_sub = self.create_subscription(JointState, topics.SIGMA, self.on_sigma,
+                                                      STATE_QOS, raw=True)
             self.create_timer(self.diag_every, self.publish_diagnostics, clock=clock)
             if self.lockstep:
                 self.create_timer(0.005, self.lockstep_tick, clock=clock)
