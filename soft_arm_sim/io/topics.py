@@ -20,6 +20,8 @@ t_k = k × control period, exactly (from integer step counts).
 | ``robot_description`` | std_msgs/String, URDF, transient local | once | simulator |
 | ``arm_markers`` | visualization_msgs/MarkerArray, links coloured by abs(τ) | ``marker_rate_hz`` | simulator |
 | ``/clock`` | rosgraph_msgs/Clock | ``clock_rate_hz`` of sim time (100 Hz), also in real time | simulator → trajectory, sim-time nodes |
+| ``sensors/tip``, ``sensors/imu/link_<i>`` | geometry_msgs/PointStamped, sensor_msgs/Imu: the ``tip_imu`` suite's samples, stamped when taken (docs/sensing.md) | ``sensing.tip_rate_hz``, ``sensing.imu_rate_hz`` | simulator → estimator |
+| ``joint_states/estimated`` | sensor_msgs/JointState q̂, q̂̇, the state's stamp and effort (docs/estimation.md) | control rate | estimator → controller (remapped to its ``joint_states``) |
 """
 from __future__ import annotations
 
@@ -38,6 +40,18 @@ DIAGNOSTICS = '/diagnostics'
 ROBOT_DESCRIPTION = 'robot_description'
 MARKERS = 'arm_markers'
 CLOCK = '/clock'
+# The sparse sensors (``sensing.suite: tip_imu``) and the state estimator's output
+# (docs/estimation.md): geometry_msgs/PointStamped of the tip tracker (stamped when taken),
+# sensor_msgs/Imu of the IMU on link i (frame ``link_<i>``), sensor_msgs/JointState q̂, q̂̇
+# (effort as the joint_states it answers). Not in TYPES: the recorder records them on request.
+TIP_MEASURED = 'sensors/tip'
+IMU_PREFIX = 'sensors/imu/link_'
+ESTIMATED = 'joint_states/estimated'
+
+
+def imu_topic(link: int) -> str:
+    """The topic of the IMU on link ``link``."""
+    return f'{IMU_PREFIX}{int(link)}'
 
 # controller/tick row layout: these fields, then the (possibly clamped) target used, then σ.
 # cond is s_max/s_min of J B⁻¹ S (-1 when singular); clamped/saturated are 0 or 1;

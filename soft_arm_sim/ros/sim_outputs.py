@@ -2,7 +2,8 @@
 
 ``joint_states`` goes out as bytes encoded in place (it is on the loop's critical path):
 the state as the sensors measure it; when they are not exact, the true state goes out on
-``joint_states/ground_truth`` too (same stamp and effort). ``tip`` (the true tip) only when
+``joint_states/ground_truth`` too (same stamp and effort); the tip tracker and IMUs of the
+``tip_imu`` suite go out before it (:mod:`.sparse_outputs`). ``tip`` (the true tip) only when
 someone listens; ``tip/ground_truth`` every state when the plant's tip is not h(q) (a rod);
 ``/clock`` every ``clock_every`` states; markers are drawn from a snapshot with their own
 Pinocchio data, so the loop never waits for them.
@@ -23,6 +24,7 @@ from soft_arm_sim.io.cdr import JointStateEncoder
 from soft_arm_sim.ros.diagnostics import diagnostic_array, stamp_of
 from soft_arm_sim.ros.markers import MarkerArray, arm_markers
 from soft_arm_sim.ros.qos import LATCHED_QOS, STATE_QOS
+from soft_arm_sim.ros.sparse_outputs import SparseOutputs
 
 
 class SimOutputs:
@@ -45,7 +47,12 @@ class SimOutputs:
     def __init__(self, node, period: float):
         p, self.node, self.arm = node.p, node, node.arm
         self.state = node.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
-        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
+        sensors, n = node.loop.sensors, self.arm.n
+        self._js = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME, (
+            n * sensors.joints, n * (sensors.joints and sensors.velocity), n))
+        self._full = None if self._js.blocks[0][1] and self._js.blocks[1][1] else \
+            JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)   # the ground truth
+        self.sparse = None if sensors.sparse is None else SparseOutputs(node, sensors.sparse)
         self.truth = (None if node.loop.sensors.exact else
                       node.create_publisher(JointState, topics.GROUND_TRUTH, STATE_QOS))
         self.tip = node.create_publisher(PointStamped, topics.TIP, STATE_QOS)
@@ -66,10 +73,12 @@ class SimOutputs:
         exact, the true tip, /clock."""
         k, stamp, q, tau_held = loop.k, stamp_of(loop.stamp_ns()), loop.plant.q, loop.tau_held
         qm, vm = loop.measured()
+        if self.sparse is not None:                    # the samples before the state
+            self.sparse.publish(loop.readings())
         self.state.publish(self._js.encode(stamp.sec, stamp.nanosec, qm, vm, tau_held))
         if self.truth is not None:
-            self.truth.publish(self._js.encode(stamp.sec, stamp.nanosec, q, loop.plant.v,
-                                               tau_held))
+            self.truth.publish((self._full or self._js).encode(stamp.sec, stamp.nanosec, q,
+                                                               loop.plant.v, tau_held))
         for pub in (self.tip, self.tip_truth):
             if pub is not None and (pub is self.tip_truth or pub.get_subscription_count()):
                 x = loop.tip()
@@ -98,9 +107,12 @@ class SimOutputs:
     def ready(self) -> bool:
         """The first state may go out: joint_states, /clock and sigma have matched the
         listeners and publishers asked for (``wait_for_*``), so nothing is lost to DDS
-        discovery."""
+        discovery. σ: the publishers matched by the σ subscription itself (the ROS graph
+        may know a publisher before DDS has matched it: a state estimator between the
+        simulator and the controller left the first σ to that gap, and lockstep waited
+        for it forever)."""
         node, p = self.node, self.node.p
         return self.state.get_subscription_count() >= p['wait_for_subscribers'] and (
             self.clock is None or self.clock.get_subscription_count()
             >= p['wait_for_clock_subscribers']) and \
-            node.count_publishers(topics.SIGMA) >= p['wait_for_sigma_publishers']
+            node.sigma_sub.get_publisher_count() >= p['wait_for_sigma_publishers']
