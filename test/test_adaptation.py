@@ -39,7 +39,10 @@ def plain_exact():
 
 def test_exact_model_compensation_changes_nothing_measurable(plain_exact):
     log, law = circle(True)
-    assert law.refits > 0                            # it did identify and rebuild
+    assert law.samples > 1000 and len(law.history) > 100    # it did identify ...
+    # ... and found nothing the rows can resolve: the model in force explains the held-out
+    # data to their own accuracy (adaptation.residual_floor), so nothing was applied
+    assert law.refits == 0 and law.estimates()['rejected_explained'] > 0
     est = law.values()
     np.testing.assert_allclose(est['stiffness'], 0.05, rtol=1e-4)
     np.testing.assert_allclose(est['gain'], 1.0, atol=1e-5)
@@ -66,8 +69,8 @@ def test_mismatched_plant_tracks_below_1mm_and_identifies_it():
     assert flat['stiffness_rel_mean'] == pytest.approx(1.2, rel=1e-3)
     assert flat['gain_0'] == pytest.approx(1.1, rel=1e-3) and flat['refits'] > 10
     times = [t for t, applied, _ in law.history if applied]
-    # the first validated estimate: 6 ms on the ident branch's runner, 156 ms through the
-    # shared ControllerLoop (not understood yet: see the closing note of 2026-12-18)
+    # the first validated estimate at 156 ms, on the ControllerLoop and on a loop of its own
+    # alike (the start-up's candidate has two held-out periods; docs/robustness.md)
     assert times[0] <= 0.2
 
 

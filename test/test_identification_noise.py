@@ -147,3 +147,42 @@ def test_momentum_rows_hold_on_the_plant_without_acceleration():
         plant.step(S @ sigma)
     assert len(res) > 200
     assert np.max(np.array(res) / np.array(scale)) < 2e-3
+
+
+def test_gate_refuses_what_the_rows_cannot_resolve():
+    """The model in force explains the held-out data to 1e-6 (relative): the rows'
+    quadrature, not a model error. A candidate that explains that residual better is not
+    applied (``adaptation.residual_floor``); one that removes a 1 % residual is."""
+    rng = np.random.default_rng(2)
+    truth = np.array([1.0, 2.0])
+
+    def decided(rel_error, floor):
+        g = EstimateGate(np.zeros(2), 1e-8, 10.0, 1.0, 3.0, 0.0, 1.0, floor)
+        force = truth * (1.0 + rel_error)
+        g.propose(truth, force, True, 0.0)
+        for _ in range(20):
+            A = rng.standard_normal((5, 2))
+            g.observe(A, A, A @ truth, force)
+        return g.decide(0.5), g
+    x, g = decided(1e-6, 3e-5)
+    assert x is None and g.count['rejected_explained'] == 1
+    x, g = decided(1e-6, 0.0)                         # no floor: applied (the code before)
+    assert x is not None
+    x, g = decided(1e-2, 3e-5)
+    assert x is not None and g.count['rejected_explained'] == 0
+
+
+def test_velocity_noise_is_measured_from_the_data():
+    """σ̂_v from the second differences: the noise of noisy velocities, next to nothing on
+    a smooth motion, and a step of q̈ (a σ step) does not count."""
+    from soft_arm_control.core.noise_meter import VelocityNoise
+    rng = np.random.default_rng(4)
+    t = np.arange(400) * 1e-3
+    smooth = np.outer(np.sin(2.0 * t) + (t > 0.2) * (t - 0.2), np.ones(20))   # q̈ steps at 0.2 s
+    clean, noisy = VelocityNoise(), VelocityNoise()
+    for v in smooth:
+        clean.push(v)
+        noisy.push(v + 1e-3 * rng.standard_normal(20))
+    assert clean.sigma() < 1e-5
+    assert noisy.sigma() == pytest.approx(1e-3, rel=0.2)
+    assert VelocityNoise().sigma() == 0.0

@@ -3,10 +3,10 @@
 The law (22)/(28) cancels B, C q̇, G, K q and D q̇ with the controller's model; a plant
 that differs by 10 % in K diverges (README, "Robust exactness"). Eq. (1) with the applied
 torque of eq. (20) and an actuation error τ = S diag(g) σ is *linear* in the unknowns —
-per-joint stiffness and damping k, d, one density scale ρ_l per link (its nominal dynamic
+per-joint stiffness and damping κ, d, one density scale ρ_l per link (its nominal dynamic
 parameters π_l scaled) and the synergy column gains g. Unknowns relative to the nominal
-model: x = (k/k₀, d/d₀, ρ, e), g = 1 + N e (only the gains' ratios are identifiable:
-one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j = k).
+model: x = (κ/k₀, d/d₀, ρ, e), g = 1 + N e (only the gains' ratios are identifiable:
+one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j = m, the synergy count).
 
 Rows: eq. (1) integrated over windows of held periods, the momentum form
 (:mod:`~soft_arm_control.core.momentum`): no acceleration, no measured signal
@@ -41,6 +41,7 @@ from soft_arm_control.core.gate import WAIT, EstimateGate, HeldOut
 from soft_arm_control.core.identified_params import (GROUPS, Columns, ParameterLayout,
                                                      zero_sum_basis)
 from soft_arm_control.core.momentum import MomentumRows
+from soft_arm_control.core.noise_meter import VelocityNoise
 from soft_arm_control.core.regression import ForgettingRegression
 
 __all__ = ['ADAPTATION_PARAMS', 'Adaptation', 'zero_sum_basis']
@@ -64,7 +65,7 @@ class Adaptation:
         self.enabled = p['adaptation.enabled']
         self.arm = arm
         self.controller = SynergyController(arm, params)
-        self.k = arm.m
+        self.m = arm.m                         # synergy count
         groups = p['adaptation.estimate']
         bad = [g for g in groups if g not in GROUPS]
         if bad:
@@ -89,22 +90,28 @@ class Adaptation:
         self.layout = lay = ParameterLayout(arm, self.groups, uniform, bounds)
         full = ParameterLayout(arm, GROUPS, uniform, bounds)        # rows for every group
         self.k0, self.D_nom, self.d0, self._N = lay.k0, lay.D_nom, lay.d0, lay.N
-        self.slices, self.P, self.x0 = lay.slices, lay.P, lay.x0
+        self.slices, self.n_x, self.x0 = lay.slices, lay.n_x, lay.x0
         self._select = Columns(full, self.groups)
         S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
             if not self.controller.synergy.state_dependent else None
         self.rows = MomentumRows(arm, full, full.regressor_columns(arm),
-                                 p['adaptation.window_s'], S0, self.period)
+                                 p['adaptation.window_s'], S0, self.period,
+                                 p['adaptation.instrument'] == 'lagged')
         self.x = self.x0.copy()
-        self.ls = ForgettingRegression(self.P, p['adaptation.memory_s'], self.gamma, self.x0,
+        self.ls = ForgettingRegression(self.n_x, p['adaptation.memory_s'], self.gamma, self.x0,
                                        p['adaptation.prior_rel'])
-        self.ls_start = ForgettingRegression(self.P, p['adaptation.startup_memory_s'],
+        self.ls_start = ForgettingRegression(self.n_x, p['adaptation.startup_memory_s'],
                                              self.gamma, self.x0)     # the start-up's samples
         self.window = p['adaptation.window_s']
         self.held = HeldOut(p['adaptation.validation_window_s'])
+        self.noise = VelocityNoise()
+        self._held_s = (p['adaptation.validation_window_s'],
+                        p['adaptation.noisy_validation_window_s'])
+        self._noise_v = p['adaptation.noise_v_threshold']
         self.gate = EstimateGate(self.x0, self.gamma, p['adaptation.max_step'],
                                  p['adaptation.validation_ratio'], p['adaptation.validation_z'],
-                                 p['adaptation.min_excitation'], p['adaptation.validation_s'])
+                                 p['adaptation.min_excitation'], p['adaptation.validation_s'],
+                                 p['adaptation.residual_floor'])
         self.refits = 0
         self.history: list[tuple[float, bool, np.ndarray]] = []
         self._prev = None                      # (t, q, v) of the previous state
@@ -161,7 +168,11 @@ class Adaptation:
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
         early = t < self.startup
         self._count += 1
-        if prev is None or sigma is None or abs(t - prev[0] - self.period) > 1e-3 * self.period:
+        apart = prev is None or abs(t - prev[0] - self.period) > 1e-3 * self.period
+        if apart:
+            self.noise.restart()
+        self.noise.push(self._prev[2])
+        if apart or sigma is None:
             if prev is not None:
                 self.gaps += 1                 # σ over the period unknown: no window spans it
             self.rows.reset()
@@ -229,6 +240,7 @@ class Adaptation:
         :attr:`history` as (t, applied, candidate)."""
         if self.samples == 0:
             return None
+        self.held.window = self._held_s[self.noise.sigma() > self._noise_v]
         cand = self.gate.candidate
         x = self.gate.decide(t)
         if x is WAIT:
@@ -297,6 +309,7 @@ class Adaptation:
         return {'enabled': float(self.enabled), 'samples': float(self.samples),
                 'refits': float(self.refits), 'gaps': float(self.gaps),
                 'yielded': float(self.yielded), 'frozen': float(self.gate.frozen),
+                'noise_v': self.noise.sigma(),
                 **{k: float(v) for k, v in self.gate.count.items()},
                 **{f'sigma_{k}': float(v) for k, v in self.applied.count.items()},
                 **self.layout.summary(self.x)}

@@ -19,7 +19,14 @@ An estimate is a *candidate* when it is solved; it is applied at the next refit 
    needs for the one-sided level of ``adaptation.validation_z`` normal ones (a paired
    test: an estimate fitted to noise does not predict new noise, so it is not applied);
 4. the change of any parameter is at most ``adaptation.max_step`` (relative to nominal):
-   a larger change is shortened along its direction before validation (a trust region).
+   a larger change is shortened along its direction before validation (a trust region);
+5. the model in force leaves something to explain: its plain held-out residual is above
+   the rows' own accuracy, Σ |A x_in force − b|² > ``adaptation.residual_floor``² · Σ |b|²
+   (the quadrature of the windows and the plant's integrator leave a relative residual of
+   ~5·10⁻⁶ on the exact spatial arm; a candidate that explains *that* moves weakly
+   determined parameters — single link densities — for nothing). The plain residual, not
+   s: s is not a square (Z ≠ A by the instrument's one-period shift) and near an exact
+   model its sign is arbitrary.
 
 Each refusal is counted by reason. :meth:`EstimateGate.health` is the supervisor's view.
 """
@@ -44,6 +51,10 @@ GATE_PARAMS = [
     Param('adaptation.validation_s', 2.0, 'a candidate not significantly better than the '
           'model in force after this long on the data after its fit is refused, s',
           lo=0.0, hi=1e6),
+    Param('adaptation.residual_floor', 3e-5, 'apply an estimate only if the model in force '
+          'misses the held-out data by more than this relative residual '
+          '(sqrt(s(x_in force) / sum |b|^2)): below it, it is exact to the rows\' accuracy',
+          lo=0.0, hi=1.0),
     Param('adaptation.min_excitation', 100.0, 'apply an estimate only if the new data weigh '
           'its change at least this times as much as the prior (information / prior '
           'weight in the direction of the change)', lo=0.0, hi=1e12),
@@ -51,7 +62,8 @@ GATE_PARAMS = [
 WAIT = object()           # decide(): more held-out evidence needed
 MIN_SAMPLES = 3           # held-out windows before any decision
 ALARM_RATIO = 2.0         # in force scoring this much worse than nominal: the supervisor's alarm
-REASONS = ('rejected_invalid', 'rejected_unexcited', 'rejected_validation', 'rejected_frozen')
+REASONS = ('rejected_invalid', 'rejected_unexcited', 'rejected_validation', 'rejected_frozen',
+           'rejected_explained')
 
 
 class EstimateGate:
@@ -63,14 +75,16 @@ class EstimateGate:
         The nominal estimate.
     gamma : float
         Prior weight (N²·m²).
-    max_step, ratio, z, min_excitation, patience : float
+    max_step, ratio, z, min_excitation, patience, floor : float
         ``adaptation.max_step``, ``adaptation.validation_ratio``, ``adaptation.validation_z``,
-        ``adaptation.min_excitation``, ``adaptation.validation_s`` (s).
+        ``adaptation.min_excitation``, ``adaptation.validation_s`` (s),
+        ``adaptation.residual_floor``.
     """
 
     def __init__(self, x0: np.ndarray, gamma: float, max_step: float, ratio: float, z: float,
-                 min_excitation: float, patience: float):
+                 min_excitation: float, patience: float, floor: float = 0.0):
         self.x0, self.gamma, self.step, self.ratio, self.z = x0, gamma, max_step, ratio, z
+        self.floor2 = floor * floor
         self.patience, self._since = patience, 0.0
         self._crit: dict[int, float] = {}
         self.min_exc = min_excitation
@@ -83,7 +97,7 @@ class EstimateGate:
         self.alarm = False                    # see health()
         self.last_jump = 0.0                  # max |Δx| of the last change applied
         self._new = np.zeros((x0.size, x0.size))
-        self._scores = np.zeros(5)            # s(candidate), s(in force), s(nominal), Σd, Σd²
+        self._scores = np.zeros(7)    # s(cand.), s(in force), s(nominal), Σd, Σd², Σ|b|², Σ|A x_f − b|²
         self._n = 0
 
     def gained(self, ZA: np.ndarray) -> None:
@@ -95,7 +109,8 @@ class EstimateGate:
         if self.candidate is not None:
             s = [float((Z @ x - b) @ (A @ x - b)) for x in (self.candidate, x_force, self.x0)]
             d = s[0] - s[1]
-            self._scores += (*s, d, d * d)
+            r = A @ x_force - b
+            self._scores += (*s, d, d * d, float(b @ b), float(r @ r))
             self._n += 1
 
     def decide(self, t: float):
@@ -106,7 +121,7 @@ class EstimateGate:
         x = self.candidate
         if x is None:
             return None
-        sc, sf, s0, sd, sd2 = self._scores
+        sc, sf, s0, sd, sd2, bb, rf = self._scores
         n = self._n
         mean = sd / n if n else 0.0
         sem = np.sqrt(max(sd2 / n - mean ** 2, 0.0) / (n - 1)) if n > 1 else np.inf
@@ -120,6 +135,8 @@ class EstimateGate:
             why = 'rejected_frozen'
         elif self.excitation < self.min_exc:
             why = 'rejected_unexcited'
+        elif n >= MIN_SAMPLES and rf <= self.floor2 * bb:
+            why = 'rejected_explained'      # the model in force is exact to the rows' accuracy
         elif better:
             self.candidate = None
             return x

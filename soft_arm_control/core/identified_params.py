@@ -1,10 +1,10 @@
 """The unknowns of the online identification and their physical values (no ROS).
 
-x = (k/k₀, d/d₀, ρ, e): per-joint stiffness and damping relative to the nominal model
+x = (κ/k₀, d/d₀, ρ, e): per-joint stiffness and damping relative to the nominal model
 (damping absolute, N·m·s/rad, where the nominal D_i = 0), one density scale per link (or
 one for the arm) and the synergy gains g = 1 + N e, N an orthonormal basis of the vectors
 with Σ = 0: one factor on every force leaves the motion under a given σ unchanged, so only
-the gains' ratios are identifiable (Σ_j g_j = k). See
+the gains' ratios are identifiable (Σ_j g_j = m, the synergy count). See
 :mod:`~soft_arm_control.core.adaptation`.
 """
 from __future__ import annotations
@@ -16,9 +16,9 @@ from soft_arm_sim.arm.arm_model import ArmModel
 GROUPS = ('stiffness', 'damping', 'links', 'gain')
 
 
-def zero_sum_basis(k: int) -> np.ndarray:
-    """k×(k−1) orthonormal basis of the vectors with Σ = 0 (the gain gauge)."""
-    Q, _ = np.linalg.qr(np.vstack([np.ones(k), np.eye(k)[:-1]]).T)
+def zero_sum_basis(m: int) -> np.ndarray:
+    """m×(m−1) orthonormal basis of the vectors with Σ = 0 (the gain gauge of m synergies)."""
+    Q, _ = np.linalg.qr(np.vstack([np.ones(m), np.eye(m)[:-1]]).T)
     return Q[:, 1:]
 
 
@@ -38,19 +38,19 @@ class ParameterLayout:
     """
 
     def __init__(self, arm: ArmModel, groups: tuple, uniform: bool, bounds: tuple):
-        n, L, self.k, self.n_links = arm.n, arm.n_links, arm.m, arm.n_links
+        n, L, self.m, self.n_links = arm.n, arm.n_links, arm.m, arm.n_links
         self.lo, self.hi = bounds
         self.k0 = np.diag(arm.K).copy()
         self.D_nom = np.diag(arm.D).copy()
         self.d0 = np.where(self.D_nom > 0, self.D_nom, 1.0)     # D_i = 0: absolute N·m·s/rad
-        self.N = zero_sum_basis(self.k)
+        self.N = zero_sum_basis(self.m)
         self.uniform = uniform
-        sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L, 'gain': self.k - 1}
+        sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L, 'gain': self.m - 1}
         self.slices, i = {}, 0
         for g in groups:
             self.slices[g] = slice(i, i + sizes[g])
             i += sizes[g]
-        self.P = i
+        self.n_x = i                          # the number of unknowns
         self.x0 = np.ones(i)
         if 'gain' in self.slices:
             self.x0[self.slices['gain']] = 0.0
@@ -71,9 +71,9 @@ class ParameterLayout:
 
     def values(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """Physical values of x: stiffness (n, N·m/rad), damping (n, N·m·s/rad),
-        link_scale (N_links), gain (k); the nominal value for a group not identified."""
+        link_scale (N_links), gain (m); the nominal value for a group not identified."""
         out = {'stiffness': self.k0.copy(), 'damping': self.D_nom.copy(),
-               'link_scale': np.ones(self.n_links), 'gain': np.ones(self.k)}
+               'link_scale': np.ones(self.n_links), 'gain': np.ones(self.m)}
         sl = self.slices
         if 'stiffness' in sl:
             out['stiffness'] = self.k0 * x[sl['stiffness']]
@@ -112,8 +112,8 @@ class Columns:
     nominal terms of the other groups moved to the right-hand side."""
 
     def __init__(self, full: ParameterLayout, groups: tuple):
-        self.cols = np.concatenate([np.arange(full.P)[full.slices[g]] for g in groups])
-        self.fixed = np.setdiff1d(np.arange(full.P), self.cols)
+        self.cols = np.concatenate([np.arange(full.n_x)[full.slices[g]] for g in groups])
+        self.fixed = np.setdiff1d(np.arange(full.n_x), self.cols)
         self.fixed_x = full.x0[self.fixed]
 
     def __call__(self, sample: tuple) -> tuple:

@@ -19,7 +19,13 @@ Errors in variables: white noise ε on the measured q̇ at a window's ends enter
 momentum columns as B ε; least squares would read its variance as information and shrink
 the link densities (towards 0 at rest). The *instrument* row Z is the same row with each
 end's momentum taken at the state one period before the node (independent noise, the
-same signal to O(Δ)): the estimator solves Zᵀ A x = Zᵀ b, which noise does not bias.
+same signal to O(Δ)): the estimator solves Zᵀ A x = Zᵀ b, which noise does not bias —
+in open loop. In closed loop the measurement at a window's start drives the σ held over
+its first period, so the true motion after it (in the shifted instrument's end) is
+correlated with that start's noise: E[Zᵀ E_A] ≠ 0. ``lagged`` (``adaptation.instrument``)
+takes as a window's instrument the shifted row of the window that *ended* at its start:
+every datum of it precedes the window, so the noise of the window's ends is independent
+of it (a weaker instrument: the adjacent half-second of the trajectory, not the same one).
 """
 from __future__ import annotations
 
@@ -49,25 +55,37 @@ class MomentumRows:
         The nominal synergy matrix if constant (None: J(q)ᵀ of each period's start).
     period : float
         The control period, s (each period of a window lasts it; a gap resets).
+    lagged : bool
+        ``adaptation.instrument: lagged``: a window's instrument is the (shifted) row of
+        the window that ended where it starts (module doc).
     """
 
     def __init__(self, arm, layout, Pi: np.ndarray, window_s: float, S0: np.ndarray | None,
-                 period: float):
+                 period: float, lagged: bool = False):
         self.arm, self.lay, self.Pi, self.window, self.dt = arm, layout, Pi, window_s, period
+        self.lagged = lagged
         self.free = arm.model.copy()                    # the same arm without gravity
         self.free.gravity = pin.Motion.Zero()
         self.fdata = self.free.createData()
         self.S0 = S0
+        blocks = Pi.reshape(-1, 10, Pi.shape[1])          # (joints, 10, L): π of each joint
+        self._joints = np.flatnonzero(np.any(blocks != 0.0, axis=(1, 2)))
+        self._pi = blocks[self._joints].sum(axis=2)        # (J, 10): each joint's one block
+        to_col = blocks[self._joints].any(axis=1)         # (J, L): joint j feeds column l
+        self._col = np.argmax(to_col, axis=1)             # one column per joint
+        if not np.all(to_col.sum(axis=1) == 1):
+            raise ValueError('link columns: a joint must feed exactly one column of Pi')
+        self._L = Pi.shape[1]
         n, sl = arm.n, layout.slices
-        self.n, self.P = n, layout.P
-        self._k, self._d = sl['stiffness'].start, sl['damping'].start
+        self.n, self.n_x = n, layout.n_x
+        self._stiff, self._damp = sl['stiffness'].start, sl['damping'].start
         self._links, self._gain = sl['links'], sl['gain']
         self._diag = np.arange(n)
         self._qsum = np.zeros(n)                       # Σ q over the open sub-window's states
-        self._Ssum = np.zeros((n, layout.k))           # Σ S diag(σ) over its periods
+        self._Ssum = np.zeros((n, layout.m))           # Σ S diag(σ) over its periods
         self._periods = 0
         self.ring: deque = deque()                      # nodes: (t, W1, Z1, A inc, b inc, W2, q)
-        self.total = np.zeros((n, layout.P))            # Σ inc over the ring after its start
+        self.total = np.zeros((n, layout.n_x))            # Σ inc over the ring after its start
         self.total_b = np.zeros(n)
         self._last = (None, None)                       # (t, W1) of the last node
         self.nodes = 0
@@ -95,12 +113,22 @@ class MomentumRows:
         every period), D Δq, the gains' −∫ S diag(σ) N dt, ∫ S σ dt, the links' ∫(G − ∂T/∂q)
         dt (trapezoid between nodes)."""
         tp, q_a, W2p = self.ring[-1][0], self.ring[-1][6], self.ring[-1][5]
-        lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.P))
-        A[self._diag, self._diag + self._k] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
-        A[self._diag, self._diag + self._d] = lay.d0 * (q - q_a)
+        lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.n_x))
+        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
+        A[self._diag, self._diag + self._damp] = lay.d0 * (q - q_a)
         A[:, self._gain] = -dt * (self._Ssum @ lay.N)
         A[:, self._links] = (0.5 * (t - tp)) * (W2p + W2)
         return A, dt * self._Ssum.sum(axis=1)
+
+    def link_columns(self, Y: np.ndarray) -> np.ndarray:
+        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints), from Pi's non-zero
+        blocks only (each joint's 10 columns times its link's π: rows·J·10 products instead
+        of a dense rows × 10·n_joints × L product, ~100 times fewer)."""
+        per_joint = np.einsum('rjk,jk->rj', Y.reshape(Y.shape[0], -1, 10)[:, self._joints, :],
+                              self._pi)
+        W = np.zeros((Y.shape[0], self._L))
+        np.add.at(W.T, self._col, per_joint.T)            # sum the joints of each column
+        return W
 
     def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return pin.computeJointTorqueRegressor(self.free, self.fdata, q, 0 * v, v)
@@ -118,7 +146,7 @@ class MomentumRows:
         reuse = before is not None and self._last[0] == before[0]      # a node just before
         Ys = [Y1, Yc - Yb] + ([self._momentum(before[1], before[2])]
                               if before is not None and not reuse else [])
-        W = np.vstack(Ys) @ self.Pi
+        W = self.link_columns(np.vstack(Ys))
         n = self.n
         W1, W2 = W[:n], W[n:2 * n]
         Z1 = self._last[1] if reuse else W[2 * n:] if before is not None else np.zeros_like(W1)
@@ -134,7 +162,8 @@ class MomentumRows:
         self._qsum[:] = 0.0
         self._Ssum[:] = 0.0
         self._periods = 0
-        ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
+        entry = [t, W1, Z1, inc, inc_b, W2, q.copy(), None]    # [7]: Z of the window ending here
+        ring.append(entry)
         while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
             ring.popleft()                             # the new start's own increment leaves
             self.total -= ring[0][3]
@@ -146,7 +175,11 @@ class MomentumRows:
         if short is None:
             return None, None
         ta, W1a, Z1a = ring[0][:3]
-        return self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta), short
+        full = self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta)
+        entry[7] = full[1]
+        if self.lagged and ring[0][7] is not None:     # the window that ended at t_a
+            full = (full[0], ring[0][7], full[2], full[3])
+        return full, short
 
     def _sample(self, A0, b, dW1, dZ1, T) -> tuple:
         A, Z = A0.copy(), A0.copy()

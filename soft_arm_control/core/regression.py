@@ -17,25 +17,26 @@ from scipy.linalg import blas, lapack
 
 
 class ForgettingRegression:
-    """Φ, r of P unknowns with ``memory_s`` of forgetting and prior ``x0`` of weight
+    """Φ, r of ``n_x`` unknowns with ``memory_s`` of forgetting and prior ``x0`` of weight
     ``gamma`` (the square of a residual, N²·m² for torques)."""
 
-    def __init__(self, P: int, memory_s: float, gamma: float, x0: np.ndarray,
+    def __init__(self, n_x: int, memory_s: float, gamma: float, x0: np.ndarray,
                  prior_rel: float = math.inf):
-        self.P, self.memory, self.gamma, self.x0 = P, memory_s, gamma, x0
+        self.n_x, self.memory, self.gamma, self.x0 = n_x, memory_s, gamma, x0
         self.prior_rel = prior_rel
         self.samples = 0
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample (the prior alone)."""
-        self.Phi, self.r = np.zeros((self.P, self.P)), np.zeros(self.P)
-        self.AA, self.rA, self.c, self.w = np.zeros((self.P, self.P)), np.zeros(self.P), 0.0, 0.0
+        self.Phi, self.r = np.zeros((self.n_x, self.n_x)), np.zeros(self.n_x)
+        self.AA, self.rA = np.zeros((self.n_x, self.n_x)), np.zeros(self.n_x)
+        self.c, self.w = 0.0, 0.0
         self.samples, self._t = 0, 0.0
         self.noise = 0.0                     # mean squared residual per row at the last solve
 
     def add(self, A: np.ndarray, Z: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
-        """One sample at time t (s); older data decay. Returns its ZᵀA (P×P)."""
+        """One sample at time t (s); older data decay. Returns its ZᵀA (n_x × n_x)."""
         lam = math.exp(-(t - self._t) / self.memory) if self.samples else 1.0
         self._t = t
         ZA = Z.T @ A
@@ -56,7 +57,7 @@ class ForgettingRegression:
         return float(x @ blas.dsymv(1.0, self.AA, x, lower=0) - 2.0 * x @ self.rA + self.c)
 
     def information(self) -> np.ndarray:
-        """The symmetric part of Φ (P×P; the data's information about x)."""
+        """The symmetric part of Φ (n_x × n_x; the data's information about x)."""
         return 0.5 * (self.Phi + self.Phi.T)
 
     def solve(self, t: float | None = None, extra: 'ForgettingRegression | None' = None
@@ -77,9 +78,9 @@ class ForgettingRegression:
         return x
 
     def _solve(self, Phi, r, gamma) -> np.ndarray:
-        H = Phi + gamma * np.eye(self.P)
+        H = Phi + gamma * np.eye(self.n_x)
         s = 1.0 / np.sqrt(np.maximum(np.abs(np.diag(H)), 1e-300))    # Jacobi scaling
         _, _, x, info = lapack.dgesv(H * np.outer(s, s), s * (r + gamma * self.x0))
         if info != 0 or not np.all(np.isfinite(x)):
-            return np.full(self.P, np.nan)
+            return np.full(self.n_x, np.nan)
         return s * x
