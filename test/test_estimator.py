@@ -13,7 +13,8 @@ from soft_arm_sim.config.params import ConfigError
 from soft_arm_sim.plant.integrator import Plant
 from soft_arm_sim.plant.sensing import Sensors
 
-from soft_arm_control.core.estimator import StateEstimator, wants_estimator
+from soft_arm_control.core.estimation import wants_estimator
+from soft_arm_control.core.estimator import StateEstimator
 from soft_arm_control.studies.experiment import run
 
 SPARSE = {'sensing.suite': 'tip_imu', 'sensing.seed': 5}

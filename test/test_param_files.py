@@ -140,7 +140,7 @@ def test_base_files_hold_no_experiment_and_every_experiment_names_its_base():
 def test_addressed_nodes_are_the_node_names_of_the_sections():
     from soft_arm_sim.config.param_files import addressed_nodes
     assert addressed_nodes(experiment_files('planar_circle')) == \
-        ['controller', 'experiment', 'simulator', 'trajectory']
+        ['controller', 'estimator', 'experiment', 'simulator', 'trajectory']
     assert addressed_nodes([{'**': {}, 'ns/ctl': {}, '*/x': {}, 'ns/**': {}}]) == ['ctl', 'x']
 
 

@@ -199,7 +199,7 @@ def estimator_spec(files, overrides: Mapping[str, Any], own: dict,
     """The estimator node, or None when the simulator's sensing is exact full state (or
     ``estimator.enabled`` says so): the experiment's files, the simulator's
     :data:`DATASHEET` keys (its files and ``simulator:`` overrides), its own overrides."""
-    from soft_arm_control.core.estimator import wants_estimator
+    from soft_arm_control.core.estimation import wants_estimator
     sim = {**load_param_files(files, 'simulator'), **node_overrides(overrides, 'simulator')}
     sheet = {k: v for k, v in sim.items() if k.startswith(DATASHEET)}
     mine = {**load_param_files(files, ESTIMATED), **node_overrides(overrides, ESTIMATED)}

@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from soft_arm_sim.config.params import ConfigError, Param, resolve
+from soft_arm_sim.config.params import Param, resolve
 from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.plant.sim_loop import substeps_of
@@ -52,48 +52,6 @@ ESTIMATOR_PARAMS = [
     Param('estimator.history', 50, 'states kept to apply late samples at their stamps',
           lo=1, hi=100000),
 ]
-
-
-def wants_estimator(params: dict, sensing: dict) -> bool:
-    """Whether the controller reads the estimate: ``estimator.enabled`` (a YAML bool is
-    taken as 'true' / 'false'), 'auto': the plant's ``sensing`` is not exact full state.
-    ConfigError when the sensing gives no q̇ and the estimator is off."""
-    value = params.get('estimator.enabled', 'auto')
-    value = {True: 'true', False: 'false'}.get(value, value) if isinstance(value, bool) else value
-    p = resolve(ESTIMATOR_PARAMS, {**params, 'estimator.enabled': value})
-    s = resolve(SENSING_PARAMS, sensing)
-    full = s['sensing.suite'] == 'joints' and s['sensing.velocity'] == 'measured'
-    exact = full and not (s['sensing.noise_q'] or s['sensing.noise_v'] or s['sensing.delay']
-                          or s['sensing.quantum_q'] or any(s['sensing.bias_q']))
-    if p['estimator.enabled'] == 'false' and not full:
-        raise ConfigError('estimator.enabled = false: the sensing (sensing.suite / '
-                          'sensing.velocity) gives no full state; the law needs the estimator')
-    return p['estimator.enabled'] == 'true' or (p['estimator.enabled'] == 'auto' and not exact)
-
-
-def estimator_for(arm, params: dict, plant: dict) -> 'StateEstimator | None':
-    """The estimator the offline runner puts before the law (None: the law reads the
-    sensors): on the controller's ``arm`` and ``params``, the plant's ``sensing.*`` as its
-    datasheet (``plant``: the plant's parameters)."""
-    sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
-    return StateEstimator(arm, params, sensing) if wants_estimator(params, sensing) else None
-
-
-def estimation_errors(log, q_hat: np.ndarray, v_hat: np.ndarray, arm, after_s: float = 5.0
-                      ) -> dict:
-    """RMS of q̂ − q (rad) and q̂̇ − q̇ (rad/s) against the logged truth, over the whole
-    run and from ``after_s`` on, and of the estimated tip h(q̂) − x (m) from then on."""
-    late = log.t >= after_s
-    out = {}
-    for name, e in (('q', q_hat - log.q), ('v', v_hat - log.v)):
-        out[f'{name}_rms'] = float(np.sqrt(np.mean(e ** 2)))
-        out[f'{name}_rms_after_{after_s:g}s'] = float(np.sqrt(np.mean(e[late] ** 2))) \
-            if late.any() else None
-    if late.any():
-        tips = np.array([arm.tip(q) for q in q_hat[late][::10]])
-        err = np.linalg.norm(tips - log.x[late][::10], axis=1)
-        out[f'tip_rms_after_{after_s:g}s_m'] = float(np.sqrt(np.mean(err ** 2)))
-    return out
 
 
 class SharedModel:
@@ -128,7 +86,8 @@ class StateEstimator:
         period = 1.0 / sim['sim.publish_rate_hz']
         self.period_ns, self.substeps = period * 1e9, substeps_of(period, sim['sim.step_s'])
         self.h = self.plant.h
-        self.obs = Observations(arm, self.view.model, self.view.data, resolve(SENSING_PARAMS, sensing))
+        self.obs = Observations(arm, self.view.model, self.view.data,
+                                resolve(SENSING_PARAMS, sensing))
         self.qa2 = p['estimator.accel_noise'] ** 2
         self.every = p['estimator.jacobian_every']
         n = self.n
@@ -141,7 +100,8 @@ class StateEstimator:
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
-        self.history: deque = deque(maxlen=p['estimator.history'])   # [stamp, x⁻, P⁻, τ, readings, F, j]
+        # [stamp, x⁻, P⁻, τ, readings, F, j]: the prior of each state kept, its samples
+        self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
         self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,

@@ -6,10 +6,10 @@ The measurement models of the state estimator (:mod:`.estimator`), one per
 
 * ``joints``: q̃ = q + ν, ṽ = q̇ + μ (H selects q, and q̇ unless angles only);
 * ``tip``: x̃ = h(q) + ν, H = [J(q) 0];
-* ``imu``: orientation R̃ = Exp(ν) R_l(q): innovation log(R̃ R̂ᵀ) (world frame), H = [J_ω(q) 0]
-  with J_ω the link's angular Jacobian in the base frame; rate ω̃ = R_lᵀ J_ω q̇ + μ (the
-  link's frame), H = [0 R_lᵀ J_ω] (the ∂/∂q of the rate, O(q̇), is left out of H, not of
-  the innovation). The planar arm turns about z only: its IMU rows are z alone.
+* ``imu``: orientation R̃ = Exp(ν) R_l(q): innovation log(R̃ R̂ᵀ) (world frame),
+  H = [J_ω(q) 0] with J_ω the link's angular Jacobian in the base frame; rate
+  ω̃ = R_lᵀ J_ω q̇ + μ (the link's frame), H = [0 R_lᵀ J_ω] (the ∂/∂q of the rate, O(q̇),
+  is left out of H, not of the innovation). The planar arm turns about z only: its IMU rows are z alone.
 
 The noise variances are the sensors' datasheet (``sensing.*`` — the noise levels, the
 encoder quantum as δ²/12; never a bias or delay, which a datasheet does not give).

@@ -30,7 +30,7 @@ from soft_arm_sim.config.params import ConfigError, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
-from soft_arm_control.core.estimator import estimation_errors, estimator_for
+from soft_arm_control.core.estimation import estimation_errors, estimator_for
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
 

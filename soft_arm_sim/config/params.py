@@ -181,8 +181,8 @@ ParamFileLoader.add_implicit_resolver(
 
 #: The sections a parameter file of the stack may hold: every node, ``/**`` (all nodes)
 #: and ``experiment`` (the offline runner's own keys); see :func:`check_sections`.
-NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'trajectory', 'recorder',
-                 'player')
+NODE_SECTIONS = ('**', 'experiment', 'simulator', 'controller', 'estimator', 'trajectory',
+                 'recorder', 'player')
 
 
 def _yaml(text, where: str, loader=yaml.SafeLoader) -> Any:
