@@ -165,3 +165,9 @@ def test_offline_runner_feeds_the_estimate_and_measures_the_plants_tip(params):
     np.testing.assert_allclose(log.x, true_tips, rtol=0, atol=1e-15)
     assert np.max(np.linalg.norm(est_tips - true_tips, axis=1)) > 1e-7   # they differ
     assert log.estimation['q_rms'] < 1e-3 and log.estimation['nis_tip_dim'] == 2
+
+
+def test_a_tip_latency_beyond_the_history_is_refused(params):
+    with pytest.raises(ConfigError, match='estimator.history'):
+        StateEstimator(ArmModel(params), {**params, 'estimator.history': 10},
+                       {**SPARSE, 'sensing.tip_latency': 10})

@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from soft_arm_sim.config.params import Param, resolve
+from soft_arm_sim.config.params import ConfigError, Param, resolve
 from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.plant.sim_loop import substeps_of
@@ -86,8 +86,12 @@ class StateEstimator:
         period = 1.0 / sim['sim.publish_rate_hz']
         self.period_ns, self.substeps = period * 1e9, substeps_of(period, sim['sim.step_s'])
         self.h = self.plant.h
-        self.obs = Observations(arm, self.view.model, self.view.data,
-                                resolve(SENSING_PARAMS, sensing))
+        sheet = resolve(SENSING_PARAMS, sensing)
+        if sheet['sensing.tip_latency'] >= p['estimator.history']:
+            raise ConfigError(f'estimator.history = {p["estimator.history"]} states: must '
+                              f'exceed sensing.tip_latency = {sheet["sensing.tip_latency"]} '
+                              '(a late tip sample is applied at its state, kept that long)')
+        self.obs = Observations(arm, self.view.model, self.view.data, sheet)
         self.qa2 = p['estimator.accel_noise'] ** 2
         self.every = p['estimator.jacobian_every']
         n = self.n
