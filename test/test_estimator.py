@@ -171,3 +171,14 @@ def test_a_tip_latency_beyond_the_history_is_refused(params):
     with pytest.raises(ConfigError, match='estimator.history'):
         StateEstimator(ArmModel(params), {**params, 'estimator.history': 10},
                        {**SPARSE, 'sensing.tip_latency': 10})
+
+
+def test_the_runners_report_has_the_estimation_errors_and_figure(tmp_path):
+    from soft_arm_control.studies.experiment import run_and_report
+    metrics = run_and_report('planar_circle_noisy', tmp_path, None, 0.2)
+    est = metrics['estimation']
+    assert est['states'] == 200 and est['nis_joints_dim'] == 40
+    assert 0 < est['v_rms'] < 1e-2                 # rad/s: better than the sensor's 1e-2
+    assert (tmp_path / 'estimation.png').stat().st_size > 10_000
+    exact = run_and_report('planar_circle', tmp_path / 'exact', None, 0.05, figures=False)
+    assert exact['estimation'] is None             # exact full state: no estimator

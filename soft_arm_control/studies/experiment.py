@@ -152,6 +152,10 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     if figures:
         from soft_arm_control.analysis.figures import all_figures
         all_figures(log, out)
+        if log.estimate is not None:
+            from soft_arm_control.analysis.estimation_figure import estimation_figure
+            estimation_figure(log, log.estimate['qe'], log.estimate['ve'], ArmModel(params),
+                              out / 'estimation.png')
     return metrics
 
 
