@@ -54,48 +54,6 @@ ESTIMATOR_PARAMS = [
 ]
 
 
-def wants_estimator(params: dict, sensing: dict) -> bool:
-    """Whether the controller reads the estimate: ``estimator.enabled`` (a YAML bool is
-    taken as 'true' / 'false'), 'auto': the plant's ``sensing`` is not exact full state.
-    ConfigError when the sensing gives no q̇ and the estimator is off."""
-    value = params.get('estimator.enabled', 'auto')
-    value = {True: 'true', False: 'false'}.get(value, value) if isinstance(value, bool) else value
-    p = resolve(ESTIMATOR_PARAMS, {**params, 'estimator.enabled': value})
-    s = resolve(SENSING_PARAMS, sensing)
-    full = s['sensing.suite'] == 'joints' and s['sensing.velocity'] == 'measured'
-    exact = full and not (s['sensing.noise_q'] or s['sensing.noise_v'] or s['sensing.delay']
-                          or s['sensing.quantum_q'] or any(s['sensing.bias_q']))
-    if p['estimator.enabled'] == 'false' and not full:
-        raise ConfigError('estimator.enabled = false: the sensing (sensing.suite / '
-                          'sensing.velocity) gives no full state; the law needs the estimator')
-    return p['estimator.enabled'] == 'true' or (p['estimator.enabled'] == 'auto' and not exact)
-
-
-def estimator_for(arm, params: dict, plant: dict) -> 'StateEstimator | None':
-    """The estimator the offline runner puts before the law (None: the law reads the
-    sensors): on the controller's ``arm`` and ``params``, the plant's ``sensing.*`` as its
-    datasheet (``plant``: the plant's parameters)."""
-    sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
-    return StateEstimator(arm, params, sensing) if wants_estimator(params, sensing) else None
-
-
-def estimation_errors(log, q_hat: np.ndarray, v_hat: np.ndarray, arm, after_s: float = 5.0
-                      ) -> dict:
-    """RMS of q̂ − q (rad) and q̂̇ − q̇ (rad/s) against the logged truth, over the whole
-    run and from ``after_s`` on, and of the estimated tip h(q̂) − x (m) from then on."""
-    late = log.t >= after_s
-    out = {}
-    for name, e in (('q', q_hat - log.q), ('v', v_hat - log.v)):
-        out[f'{name}_rms'] = float(np.sqrt(np.mean(e ** 2)))
-        out[f'{name}_rms_after_{after_s:g}s'] = float(np.sqrt(np.mean(e[late] ** 2))) \
-            if late.any() else None
-    if late.any():
-        tips = np.array([arm.tip(q) for q in q_hat[late][::10]])
-        err = np.linalg.norm(tips - log.x[late][::10], axis=1)
-        out[f'tip_rms_after_{after_s:g}s_m'] = float(np.sqrt(np.mean(err ** 2)))
-    return out
-
-
 class SharedModel:
     """The controller's arm as the :class:`Plant` integrator sees it, with Pinocchio data
     of its own (the controller's data keeps its factorisation): K, D and the inertias are
@@ -128,7 +86,12 @@ class StateEstimator:
         period = 1.0 / sim['sim.publish_rate_hz']
         self.period_ns, self.substeps = period * 1e9, substeps_of(period, sim['sim.step_s'])
         self.h = self.plant.h
-        self.obs = Observations(arm, self.view.model, self.view.data, resolve(SENSING_PARAMS, sensing))
+        sheet = resolve(SENSING_PARAMS, sensing)
+        if sheet['sensing.tip_latency'] >= p['estimator.history']:
+            raise ConfigError(f'estimator.history = {p["estimator.history"]} states: must '
+                              f'exceed sensing.tip_latency = {sheet["sensing.tip_latency"]} '
+                              '(a late tip sample is applied at its state, kept that long)')
+        self.obs = Observations(arm, self.view.model, self.view.data, sheet)
         self.qa2 = p['estimator.accel_noise'] ** 2
         self.every = p['estimator.jacobian_every']
         n = self.n
@@ -141,7 +104,8 @@ class StateEstimator:
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
-        self.history: deque = deque(maxlen=p['estimator.history'])   # [stamp, x⁻, P⁻, τ, readings, F, j]
+        # [stamp, x⁻, P⁻, τ, readings, F, j]: the prior of each state kept, its samples
+        self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
         self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,

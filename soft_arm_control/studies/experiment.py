@@ -31,7 +31,7 @@ from soft_arm_sim.config.params import ConfigError, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
-from soft_arm_control.core.estimator import estimation_errors, estimator_for
+from soft_arm_control.core.estimation import estimation_errors, estimator_for
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
 
@@ -156,6 +156,10 @@ def run_and_report(name: str, out: Path, overrides: dict | None = None,
     if figures:
         from soft_arm_control.analysis.figures import all_figures
         all_figures(log, out)
+        if log.estimate is not None:
+            from soft_arm_control.analysis.estimation_figure import estimation_figure
+            estimation_figure(log, log.estimate['qe'], log.estimate['ve'], ArmModel(params),
+                              out / 'estimation.png')
     return metrics
 
 
