@@ -3,9 +3,9 @@
 :class:`InputThread` holds subscriptions that no executor serves
 (:func:`~soft_arm_sim.ros.rclpy_private.detach_from_executors`). Its thread waits on them
 (GIL released) and, whenever one has something queued, hands every queued message to its
-handler, subscription by subscription in the order they were added (the controller adds
-its targets before its states, so a state is answered with every target sample that came
-with it). Everything the handlers touch is owned by this one thread; the node's executor
+handler in the order the messages were received (DDS receive times), taking the
+subscriptions in the reverse of the order they were added so that a target sample is never
+handed on without its velocity and acceleration (:meth:`InputThread._dispatch`). Everything the handlers touch is owned by this one thread; the node's executor
 keeps its timers, services and parameters.
 
 Why: the EventsExecutor dispatches each message through its own queue and a Python
@@ -77,14 +77,7 @@ class InputThread:
                 for sub in self.subs:
                     ws.add_subscription(sub.handle)
                 ws.wait(timeout_ns)
-                for sub, (handler, newest_only) in zip(self.subs, self.handlers):
-                    if newest_only:
-                        msgs = [msg for msg, _ in take_all(sub)]
-                        if msgs:
-                            handler(msgs[-1], len(msgs) - 1)
-                        continue
-                    for msg, _ in take_all(sub):
-                        handler(msg)
+                self._dispatch()
         except Exception as exc:           # noqa: BLE001
             if self._stop.is_set() or not self.node.context.ok():
                 return                     # the context shut down under us: the stop path
@@ -93,6 +86,25 @@ class InputThread:
             if finish is not None:         # a node that cannot take input ends, exit 1
                 finish(1)
             raise
+
+    def _dispatch(self) -> None:
+        """Take every queued message and hand them on in the order they were received.
+        The subscriptions are taken in the reverse of the order they were added: a message
+        taken from a later one (a target's position) means that the earlier ones published
+        before it by the same node (its velocity and acceleration) have arrived and are
+        taken in the same pass, so a sample is never handed on incomplete."""
+        batch = []
+        for i in range(len(self.subs) - 1, -1, -1):
+            handler, newest_only = self.handlers[i]
+            got = list(take_all(self.subs[i]))
+            if newest_only and got:
+                msg, stamp = got[-1]
+                batch.append((stamp, i, handler, (msg, len(got) - 1)))
+                continue
+            batch.extend((stamp, i, handler, (msg,)) for msg, stamp in got)
+        batch.sort(key=lambda item: (item[0], item[1]))
+        for _, _, handler, args in batch:
+            handler(*args)
 
     def stop(self, timeout_s: float = 1.0) -> None:
         """End the thread (it wakes at the latest after ``idle_s``) and wait for it."""
