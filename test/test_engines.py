@@ -118,3 +118,23 @@ def test_bad_engine_values_fail_with_one_line_and_exit_2(capsys):
 def test_prb_engine_is_the_plant_of_before():
     params = arm_params('planar')
     assert type(make_plant(ArmModel(params), {**params, 'sim.engine': 'prb'})) is Plant
+
+
+def test_held_sigma_gain_of_the_finer_rod_is_beyond_the_one_period_margin():
+    """The spill-over measure (docs/plants.md): the 1-ms tip-velocity answer to a held σ
+    is the PRB's for MuJoCo (within 10 %: one 1-ms step of the PRB integrator against
+    MuJoCo's 0.1-ms ones), inside a factor 2 for the one-element rod and far beyond it in
+    one σ direction for five elements per link (the span's end elements bend first);
+    after 100 ms all three are within 30 % of the PRB."""
+    from soft_arm_control.studies.held_gain import gain_ratio
+    from soft_arm_sim.config.experiments import load_experiment
+    ratios = {}
+    for name, plant in (('mujoco', {'sim.engine': 'mujoco'}),
+                        ('rod1', {'sim.engine': 'elastica'}),
+                        ('rod5', {'sim.engine': 'elastica', 'sim.rod_elements_per_link': 5})):
+        params = load_experiment('planar_circle', None, plant)
+        ratios[name] = [gain_ratio(params, T)[1] for T in (1e-3, 0.1)]
+    assert np.all(np.abs(ratios['mujoco'][0] - 1.0) < 0.1)
+    assert np.all((ratios['rod1'][0] > 0.5) & (ratios['rod1'][0] < 2.0))
+    assert ratios['rod5'][0].max() > 5.0
+    assert all(np.all(np.abs(r[1] - 1.0) < 0.3) for r in ratios.values())
