@@ -138,3 +138,25 @@ def test_held_sigma_gain_of_the_finer_rod_is_beyond_the_one_period_margin():
     assert np.all((ratios['rod1'][0] > 0.5) & (ratios['rod1'][0] < 2.0))
     assert ratios['rod5'][0].max() > 5.0
     assert all(np.all(np.abs(r[1] - 1.0) < 0.3) for r in ratios.values())
+
+
+@pytest.mark.parametrize('engine', ['mujoco', 'elastica'])
+def test_model_changed_rebuilds_the_engine_and_keeps_the_state(engine):
+    """``arm.set_dynamics`` then ``model_changed()``: the state carries over, and with K
+    doubled the same held τ leaves the bent arm less bent 20 ms later than without the
+    change (the engine re-read K; the extra restoring torque K q ≈ 2e-3 N·m per joint)."""
+    params = arm_params('planar', **{'sim.engine': engine})
+    tau = np.full(20, 2e-3)
+    plants = [make_plant(ArmModel(params), params) for _ in range(2)]
+    for plant in plants:
+        plant.advance(tau, 0.3)
+    changed = plants[1]
+    q, v = changed.q.copy(), changed.v.copy()
+    changed.arm.set_dynamics(stiffness=np.full(20, 0.1))
+    changed.model_changed()
+    np.testing.assert_allclose(changed.q, q, atol=1e-12)
+    np.testing.assert_allclose(changed.v, v, atol=1e-12)
+    for plant in plants:
+        plant.advance(tau, 0.02)
+    bend = [float(np.sum(p.q)) for p in plants]
+    assert bend[1] < bend[0] - 1e-4 * abs(bend[0])
