@@ -6,7 +6,8 @@ torque of eq. (20) and an actuation error τ = S diag(g) σ is *linear* in the u
 per-joint stiffness and damping κ, d, one density scale ρ_l per link (its nominal dynamic
 parameters π_l scaled) and the synergy column gains g. Unknowns relative to the nominal
 model: x = (κ/k₀, d/d₀, ρ, e), g = 1 + N e (only the gains' ratios are identifiable:
-one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j = m, the synergy count).
+one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j = m,
+the synergy count).
 
 Rows: eq. (1) integrated over windows of held periods, the momentum form
 (:mod:`~soft_arm_control.core.momentum`): no acceleration, no measured signal
@@ -18,8 +19,10 @@ Estimator: :class:`~soft_arm_control.core.regression.ForgettingRegression` (the 
 model as prior, weight ``prior_Nm``; forgetting ``memory_s``), solved every ``refit_s``
 (``startup_refit_s`` during the start-up), clipped to ``bounds``. A solved estimate is
 applied at the next refit only if :class:`~soft_arm_control.core.gate.EstimateGate`
-passes it: excited, better than the model in force on the samples after its fit, its step
-bounded. The σ held over each period is found from the state's effort
+passes it: excited, better than the model in force on the samples after its fit (windows
+of 0.5 s when :class:`~soft_arm_control.core.noise_meter.VelocityNoise` finds the
+velocities noisy), its step bounded, and the model in force not already exact to the rows'
+accuracy. The σ held over each period is found from the state's effort
 (:mod:`~soft_arm_control.core.applied_sigma`). Supervisor: :meth:`Adaptation.freeze`,
 :meth:`~Adaptation.unfreeze`, :meth:`~Adaptation.revert`, :meth:`~Adaptation.health`.
 Design and figures: docs/robustness.md.
@@ -95,8 +98,7 @@ class Adaptation:
         S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
             if not self.controller.synergy.state_dependent else None
         self.rows = MomentumRows(arm, full, full.regressor_columns(arm),
-                                 p['adaptation.window_s'], S0, self.period,
-                                 p['adaptation.instrument'] == 'lagged')
+                                 p['adaptation.window_s'], S0, self.period)
         self.x = self.x0.copy()
         self.ls = ForgettingRegression(self.n_x, p['adaptation.memory_s'], self.gamma, self.x0,
                                        p['adaptation.prior_rel'])
@@ -169,9 +171,7 @@ class Adaptation:
         early = t < self.startup
         self._count += 1
         apart = prev is None or abs(t - prev[0] - self.period) > 1e-3 * self.period
-        if apart:
-            self.noise.restart()
-        self.noise.push(self._prev[2])
+        self.noise.push(self._prev[2], restart=apart)
         if apart or sigma is None:
             if prev is not None:
                 self.gaps += 1                 # σ over the period unknown: no window spans it
@@ -227,11 +227,6 @@ class Adaptation:
         """The MAP estimate from the data so far, clipped to ``adaptation.bounds``."""
         return self.layout.clip(self.ls.solve(self.ls.samples and self.ls._t or 0.0,
                                               self.ls_start))
-
-    def refit(self, t: float = math.nan) -> bool:
-        """:meth:`estimate` and :meth:`take` at once; True if the model changed."""
-        x = self.estimate(t)
-        return x is not None and self.take(x)
 
     def estimate(self, t: float = math.nan) -> np.ndarray | None:
         """Decide on the candidate in validation (:meth:`EstimateGate.decide`: the estimate

@@ -25,10 +25,6 @@ ADAPTATION_PARAMS = [
           'sample, s', lo=1e-3, hi=100.0),
     Param('adaptation.refit_s', 0.05, 'after the start-up: refit (and controller update) '
           'period, s', lo=1e-3),
-    Param('adaptation.instrument', 'shifted', 'instrument of a window\'s row: the same row '
-          'with its ends\' momentum one period earlier, or the (shifted) row of the window '
-          'that ended where it starts (no closed-loop correlation with the noise)',
-          choices=('shifted', 'lagged')),
     Param('adaptation.noise_v_threshold', 1e-4, 'measured velocity noise (from the data, '
           'core/noise_meter.py) above which held-out windows are noisy_validation_window_s '
           'long, rad/s', lo=0.0, hi=100.0),

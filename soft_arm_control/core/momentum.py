@@ -22,10 +22,8 @@ end's momentum taken at the state one period before the node (independent noise,
 same signal to O(Δ)): the estimator solves Zᵀ A x = Zᵀ b, which noise does not bias —
 in open loop. In closed loop the measurement at a window's start drives the σ held over
 its first period, so the true motion after it (in the shifted instrument's end) is
-correlated with that start's noise: E[Zᵀ E_A] ≠ 0. ``lagged`` (``adaptation.instrument``)
-takes as a window's instrument the shifted row of the window that *ended* at its start:
-every datum of it precedes the window, so the noise of the window's ends is independent
-of it (a weaker instrument: the adjacent half-second of the trajectory, not the same one).
+correlated with that start's noise: E[Zᵀ E_A] ≠ 0, a bias that grows as 1/T² (see
+docs/robustness.md, "Under sensor noise", for what it does and what was tried).
 """
 from __future__ import annotations
 
@@ -55,15 +53,11 @@ class MomentumRows:
         The nominal synergy matrix if constant (None: J(q)ᵀ of each period's start).
     period : float
         The control period, s (each period of a window lasts it; a gap resets).
-    lagged : bool
-        ``adaptation.instrument: lagged``: a window's instrument is the (shifted) row of
-        the window that ended where it starts (module doc).
     """
 
     def __init__(self, arm, layout, Pi: np.ndarray, window_s: float, S0: np.ndarray | None,
-                 period: float, lagged: bool = False):
+                 period: float):
         self.arm, self.lay, self.Pi, self.window, self.dt = arm, layout, Pi, window_s, period
-        self.lagged = lagged
         self.free = arm.model.copy()                    # the same arm without gravity
         self.free.gravity = pin.Motion.Zero()
         self.fdata = self.free.createData()
@@ -73,9 +67,12 @@ class MomentumRows:
         self._pi = blocks[self._joints].sum(axis=2)        # (J, 10): each joint's one block
         to_col = blocks[self._joints].any(axis=1)         # (J, L): joint j feeds column l
         self._col = np.argmax(to_col, axis=1)             # one column per joint
-        if not np.all(to_col.sum(axis=1) == 1):
-            raise ValueError('link columns: a joint must feed exactly one column of Pi')
         self._L = Pi.shape[1]
+        if not (np.all(to_col.sum(axis=1) == 1) and
+                (self._L == 1 or np.unique(self._col).size == self._col.size)):
+            raise ValueError('link columns: each link column of Pi has one joint (or one '
+                             'column for all)')
+        self._all = self._joints.size == blocks.shape[0]
         n, sl = arm.n, layout.slices
         self.n, self.n_x = n, layout.n_x
         self._stiff, self._damp = sl['stiffness'].start, sl['damping'].start
@@ -121,13 +118,16 @@ class MomentumRows:
         return A, dt * self._Ssum.sum(axis=1)
 
     def link_columns(self, Y: np.ndarray) -> np.ndarray:
-        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints), from Pi's non-zero
-        blocks only (each joint's 10 columns times its link's π: rows·J·10 products instead
-        of a dense rows × 10·n_joints × L product, ~100 times fewer)."""
-        per_joint = np.einsum('rjk,jk->rj', Y.reshape(Y.shape[0], -1, 10)[:, self._joints, :],
+        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints): per link, from Pi's
+        non-zero blocks only (each joint's 10 columns times its link's π: rows·J·10
+        products instead of rows·10·n_joints·L); ``uniform`` (one column) dense."""
+        if self._L == 1:                                  # uniform: one dense column
+            return Y @ self.Pi
+        Y3 = Y.reshape(Y.shape[0], -1, 10)
+        per_joint = np.einsum('rjk,jk->rj', Y3 if self._all else Y3[:, self._joints, :],
                               self._pi)
         W = np.zeros((Y.shape[0], self._L))
-        np.add.at(W.T, self._col, per_joint.T)            # sum the joints of each column
+        W[:, self._col] = per_joint                       # one joint per link column
         return W
 
     def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -162,8 +162,7 @@ class MomentumRows:
         self._qsum[:] = 0.0
         self._Ssum[:] = 0.0
         self._periods = 0
-        entry = [t, W1, Z1, inc, inc_b, W2, q.copy(), None]    # [7]: Z of the window ending here
-        ring.append(entry)
+        ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
         while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
             ring.popleft()                             # the new start's own increment leaves
             self.total -= ring[0][3]
@@ -175,11 +174,7 @@ class MomentumRows:
         if short is None:
             return None, None
         ta, W1a, Z1a = ring[0][:3]
-        full = self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta)
-        entry[7] = full[1]
-        if self.lagged and ring[0][7] is not None:     # the window that ended at t_a
-            full = (full[0], ring[0][7], full[2], full[3])
-        return full, short
+        return self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta), short
 
     def _sample(self, A0, b, dW1, dZ1, T) -> tuple:
         A, Z = A0.copy(), A0.copy()

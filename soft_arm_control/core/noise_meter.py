@@ -30,18 +30,16 @@ class VelocityNoise:
         self._count = 0
         self._v1 = self._v2 = None
 
-    def push(self, v: np.ndarray) -> None:
-        """The measured q̇ (rad/s) of the next state (consecutive states: a gap calls
-        :meth:`restart`)."""
+    def push(self, v: np.ndarray, restart: bool = False) -> None:
+        """The measured q̇ (rad/s) of the next state; ``restart``: it does not follow the
+        last one (a gap: no difference spans it; the estimate so far is kept)."""
+        if restart:
+            self._v1 = self._v2 = None
         if self._v2 is not None:
             e = v - 2.0 * self._v1 + self._v2
             self._ms[self._count % self._ms.size] = float(e @ e) / e.size
             self._count += 1
         self._v2, self._v1 = self._v1, v
-
-    def restart(self) -> None:
-        """A gap: the next difference starts afresh (the estimate so far is kept)."""
-        self._v1 = self._v2 = None
 
     def sigma(self) -> float:
         """σ̂_v, rad/s (0 before ``least`` differences)."""
