@@ -36,6 +36,9 @@ def test_noise_on_an_exact_plant_is_no_worse_than_the_plain_law():
     assert late(err) <= 1.1 * late(plain) and late(err) < 5e-3
     est = law.estimates()
     assert est['rejected_validation'] + est['rejected_unexcited'] > 0     # it did refuse
+    # the noise is measured from the data, and validation is on half-second windows
+    # (10-ms ones are noise and closed-loop bias: seed 1 applied a harmful estimate at 25 s)
+    assert est['noise_v'] == pytest.approx(1e-2, rel=0.1) and law.held.window == 0.5
 
 
 @pytest.mark.xfail(strict=True, reason='target not met (2026-12-18): under 1e-3 rad/s the '
@@ -186,3 +189,15 @@ def test_velocity_noise_is_measured_from_the_data():
     assert clean.sigma() < 1e-5
     assert noisy.sigma() == pytest.approx(1e-3, rel=0.2)
     assert VelocityNoise().sigma() == 0.0
+
+
+def test_the_exact_spatial_arm_is_the_paper_law():
+    """On an exact model the rows' own residual (~5e-6, quadrature) is all there is to
+    explain: no estimate is applied and the run is the paper's law to the bit (the code
+    before applied five small wrong ones between 2.7 and 3 s)."""
+    p = load_experiment('spatial_circle_fast')
+    log, law = experiment.closed_loop(p, 3.0)
+    plain = experiment.run({**p, 'adaptation.enabled': False}, 3.0)
+    assert len(law.history) > 10 and law.refits == 0
+    assert law.estimates()['rejected_explained'] > 0
+    assert np.array_equal(log.sigma, plain.sigma)
