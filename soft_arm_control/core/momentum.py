@@ -22,10 +22,8 @@ end's momentum taken at the state one period before the node (independent noise,
 same signal to O(Δ)): the estimator solves Zᵀ A x = Zᵀ b, which noise does not bias —
 in open loop. In closed loop the measurement at a window's start drives the σ held over
 its first period, so the true motion after it (in the shifted instrument's end) is
-correlated with that start's noise: E[Zᵀ E_A] ≠ 0. ``lagged`` (``adaptation.instrument``)
-takes as a window's instrument the shifted row of the window that *ended* at its start:
-every datum of it precedes the window, so the noise of the window's ends is independent
-of it (a weaker instrument: the adjacent half-second of the trajectory, not the same one).
+correlated with that start's noise: E[Zᵀ E_A] ≠ 0, a bias that grows as 1/T² (see
+docs/robustness.md, "Under sensor noise", for what it does and what was tried).
 """
 from __future__ import annotations
 
@@ -55,15 +53,11 @@ class MomentumRows:
         The nominal synergy matrix if constant (None: J(q)ᵀ of each period's start).
     period : float
         The control period, s (each period of a window lasts it; a gap resets).
-    lagged : bool
-        ``adaptation.instrument: lagged``: a window's instrument is the (shifted) row of
-        the window that ended where it starts (module doc).
     """
 
     def __init__(self, arm, layout, Pi: np.ndarray, window_s: float, S0: np.ndarray | None,
-                 period: float, lagged: bool = False):
+                 period: float):
         self.arm, self.lay, self.Pi, self.window, self.dt = arm, layout, Pi, window_s, period
-        self.lagged = lagged
         self.free = arm.model.copy()                    # the same arm without gravity
         self.free.gravity = pin.Motion.Zero()
         self.fdata = self.free.createData()
@@ -73,9 +67,12 @@ class MomentumRows:
         self._pi = blocks[self._joints].sum(axis=2)        # (J, 10): each joint's one block
         to_col = blocks[self._joints].any(axis=1)         # (J, L): joint j feeds column l
         self._col = np.argmax(to_col, axis=1)             # one column per joint
-        if not np.all(to_col.sum(axis=1) == 1):
-            raise ValueError('link columns: a joint must feed exactly one column of Pi')
         self._L = Pi.shape[1]
+        if not (np.all(to_col.sum(axis=1) == 1) and
+                (self._L == 1 or np.unique(self._col).size == self._col.size)):
+            raise ValueError('link columns: each link column of Pi has one joint (or one '
+                             'column for all)')
+        self._all = self._joints.size == blocks.shape[0]
         n, sl = arm.n, layout.slices
         self.n, self.n_x = n, layout.n_x
         self._stiff, self._damp = sl['stiffness'].start, sl['damping'].start
@@ -89,6 +86,8 @@ class MomentumRows:
         self.total_b = np.zeros(n)
         self._last = (None, None)                       # (t, W1) of the last node
         self.nodes = 0
+        self._closed = None                             # t of the last node closed
+        self.queue: deque = deque()                     # closed nodes waiting for regressors
 
     def reset(self) -> None:
         """A gap: the next node starts a new ring (no window spans unknown periods)."""
@@ -99,6 +98,8 @@ class MomentumRows:
         self.total[:] = 0.0
         self.total_b[:] = 0.0
         self._last = (None, None)
+        self._closed = None
+        self.queue.clear()
 
     def period(self, prev, q: np.ndarray, sigma: np.ndarray) -> None:
         """One held period ending at a state (q rad; σ held; prev = (t₀, q₀, q̇₀)) into the
@@ -108,26 +109,30 @@ class MomentumRows:
         self._Ssum += S * sigma
         self._periods += 1
 
-    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray) -> tuple:
+    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray, qsum: np.ndarray,
+                   Ssum: np.ndarray) -> tuple:
         """(A, b) of the sub-window closing at this node, N·m·s: K ∫q dt (trapezoid over
         every period), D Δq, the gains' −∫ S diag(σ) N dt, ∫ S σ dt, the links' ∫(G − ∂T/∂q)
         dt (trapezoid between nodes)."""
         tp, q_a, W2p = self.ring[-1][0], self.ring[-1][6], self.ring[-1][5]
         lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.n_x))
-        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
+        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (qsum - 0.5 * (q - q_a))
         A[self._diag, self._diag + self._damp] = lay.d0 * (q - q_a)
-        A[:, self._gain] = -dt * (self._Ssum @ lay.N)
+        A[:, self._gain] = -dt * (Ssum @ lay.N)
         A[:, self._links] = (0.5 * (t - tp)) * (W2p + W2)
-        return A, dt * self._Ssum.sum(axis=1)
+        return A, dt * Ssum.sum(axis=1)
 
     def link_columns(self, Y: np.ndarray) -> np.ndarray:
-        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints), from Pi's non-zero
-        blocks only (each joint's 10 columns times its link's π: rows·J·10 products instead
-        of a dense rows × 10·n_joints × L product, ~100 times fewer)."""
-        per_joint = np.einsum('rjk,jk->rj', Y.reshape(Y.shape[0], -1, 10)[:, self._joints, :],
+        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints): per link, from Pi's
+        non-zero blocks only (each joint's 10 columns times its link's π: rows·J·10
+        products instead of rows·10·n_joints·L); ``uniform`` (one column) dense."""
+        if self._L == 1:                                  # uniform: one dense column
+            return Y @ self.Pi
+        Y3 = Y.reshape(Y.shape[0], -1, 10)
+        per_joint = np.einsum('rjk,jk->rj', Y3 if self._all else Y3[:, self._joints, :],
                               self._pi)
         W = np.zeros((Y.shape[0], self._L))
-        np.add.at(W.T, self._col, per_joint.T)            # sum the joints of each column
+        W[:, self._col] = per_joint                       # one joint per link column
         return W
 
     def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -138,14 +143,56 @@ class MomentumRows:
         of the state one period earlier (the instrument's), or None (instrument 0: no
         bias, less information). Returns the samples (A, Z, b, T) of the window ending here
         and of the sub-window since the last node (window-averaged, N·m; length T s), or
-        (None, None) at the ring's first node."""
-        Y1 = self._momentum(q, v)
+        (None, None) at the ring's first node. :meth:`close` and :meth:`work` do the same
+        spread over the states that follow."""
+        job = self._job(t, q, v, before)
+        while job['calls']:
+            job['Y'].append(job['calls'].pop(0)())
+        return self._finish(job)
+
+    def close(self, t: float, q: np.ndarray, v: np.ndarray, before) -> None:
+        """:meth:`node`'s bookkeeping now (the sub-window's sums end here), its three or
+        four regressor calls later, one per :meth:`work`."""
+        self.queue.append(self._job(t, q, v, before))
+
+    def work(self, everything: bool = False) -> list:
+        """One regressor call of the oldest closed node (``everything``: all of them);
+        the samples of the nodes finished, in order: a list of (sample, short, t)."""
+        done = []
+        while self.queue:
+            job = self.queue[0]
+            if job['calls']:
+                job['Y'].append(job['calls'].pop(0)())
+            if not job['calls']:
+                self.queue.popleft()
+                done.append((*self._finish(job), job['t']))
+            if not everything:
+                break
+        return done
+
+    def _job(self, t, q, v, before) -> dict:
+        """A closed node: the sub-window's sums taken (and cleared), its regressor calls
+        to make (the momentum, along q̇ for Ḃ q̇, C q̇ + G, the instrument's momentum)."""
+        q, v = q.copy(), v.copy()
         eps = FD_STEP / max(float(np.max(np.abs(v))), 1e-3)
-        Yb = (self._momentum(q + eps * v, v) - Y1) / eps                 # Ḃ q̇
-        Yc = pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v, 0 * v)
-        reuse = before is not None and self._last[0] == before[0]      # a node just before
-        Ys = [Y1, Yc - Yb] + ([self._momentum(before[1], before[2])]
-                              if before is not None and not reuse else [])
+        reuse = before is not None and self._closed == before[0]      # a node just before
+        self._closed = t
+        calls = [lambda: self._momentum(q, v), lambda: self._momentum(q + eps * v, v),
+                 lambda: pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v,
+                                                          0 * v)]
+        if before is not None and not reuse:
+            calls.append(lambda: self._momentum(before[1], before[2]))
+        job = {'t': t, 'q': q, 'eps': eps, 'before': before, 'reuse': reuse, 'calls': calls,
+               'Y': [], 'qsum': self._qsum.copy(), 'Ssum': self._Ssum.copy()}
+        self._qsum[:] = 0.0
+        self._Ssum[:] = 0.0
+        self._periods = 0
+        return job
+
+    def _finish(self, job) -> tuple:
+        t, q, before, reuse = job['t'], job['q'], job['before'], job['reuse']
+        Y1, Yq, Yc = job['Y'][:3]
+        Ys = [Y1, Yc - (Yq - Y1) / job['eps']] + job['Y'][3:]
         W = self.link_columns(np.vstack(Ys))
         n = self.n
         W1, W2 = W[:n], W[n:2 * n]
@@ -154,16 +201,12 @@ class MomentumRows:
         ring = self.ring
         inc = inc_b = short = None
         if ring:
-            inc, inc_b = self._increment(t, q, W2)
+            inc, inc_b = self._increment(t, q, W2, job['qsum'], job['Ssum'])
             self.total += inc
             self.total_b += inc_b
             tp, W1p, Z1p = ring[-1][:3]
             short = self._sample(inc, inc_b, W1 - W1p, Z1 - Z1p, t - tp)
-        self._qsum[:] = 0.0
-        self._Ssum[:] = 0.0
-        self._periods = 0
-        entry = [t, W1, Z1, inc, inc_b, W2, q.copy(), None]    # [7]: Z of the window ending here
-        ring.append(entry)
+        ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
         while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
             ring.popleft()                             # the new start's own increment leaves
             self.total -= ring[0][3]
@@ -175,11 +218,7 @@ class MomentumRows:
         if short is None:
             return None, None
         ta, W1a, Z1a = ring[0][:3]
-        full = self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta)
-        entry[7] = full[1]
-        if self.lagged and ring[0][7] is not None:     # the window that ended at t_a
-            full = (full[0], ring[0][7], full[2], full[3])
-        return full, short
+        return self._sample(self.total, self.total_b, W1 - W1a, Z1 - Z1a, t - ta), short
 
     def _sample(self, A0, b, dW1, dZ1, T) -> tuple:
         A, Z = A0.copy(), A0.copy()
