@@ -182,3 +182,22 @@ def test_the_runners_report_has_the_estimation_errors_and_figure(tmp_path):
     assert (tmp_path / 'estimation.png').stat().st_size > 10_000
     exact = run_and_report('planar_circle', tmp_path / 'exact', None, 0.05, figures=False)
     assert exact['estimation'] is None             # exact full state: no estimator
+
+
+def test_the_identification_is_off_on_the_estimate_unless_asked():
+    """Fed the estimate, the identification makes the tracking worse today: with the
+    estimator in the loop the controller runs the paper's law unless estimator.identify
+    (offline runner and stack description alike); exact sensing changes nothing."""
+    from soft_arm_control.bringup.description import describe
+    from soft_arm_control.core.estimation import controller_params
+    p = load_experiment('planar_circle')
+    assert p['adaptation.enabled'] is True
+    noisy = {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2}
+    assert controller_params(p, noisy)['adaptation.enabled'] is False
+    assert controller_params({**p, 'estimator.identify': True}, noisy)['adaptation.enabled']
+    assert controller_params(p, {})['adaptation.enabled']
+    specs = {s.name: s for s in describe('planar_circle', overrides={
+        'simulator:sensing.noise_q': 1e-4})}
+    assert 'estimator' in specs and specs['controller'].params['adaptation.enabled'] is False
+    exact = {s.name: s for s in describe('planar_circle')}
+    assert 'estimator' not in exact and 'adaptation.enabled' not in exact['controller'].params

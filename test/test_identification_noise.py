@@ -13,10 +13,12 @@ from soft_arm_sim.config.experiments import load_experiment
 
 def run(noise, duration, enabled=True, plant=None, over=None, seed=3):
     """(true tip error |x_d − h(q)| per state, the law) of a closed loop whose plant's
-    sensors add seeded white noise (``sensing.noise_q`` rad, ``sensing.noise_v`` rad/s);
-    the offline log keeps the true state."""
+    sensors add seeded white noise (``sensing.noise_q`` rad, ``sensing.noise_v`` rad/s),
+    the law reading the raw noisy state (no estimator: the identification's own guards are
+    tested); the offline log keeps the true state."""
     sensing = {'sensing.noise_q': noise[0], 'sensing.noise_v': noise[1], 'sensing.seed': seed}
-    params = load_experiment('planar_circle', {'adaptation.enabled': enabled, **(over or {})},
+    params = load_experiment('planar_circle', {'adaptation.enabled': enabled,
+                                               'estimator.enabled': 'false', **(over or {})},
                              {**(plant or {}), **sensing})
     log, law = experiment.closed_loop(params, duration)
     assert not log.diverged, log.message

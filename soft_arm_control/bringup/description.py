@@ -186,6 +186,9 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
     for name in CONFIGURED if trajectory else ('controller', 'simulator'):
         mine = node_overrides(overrides, name)
         params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
+        if name == 'controller' and estimator is not None and \
+                not estimator.params.get('estimator.identify', False):
+            params['adaptation.enabled'] = False      # core.estimation.controller_params
         remaps = ESTIMATOR_REMAP if estimator is not None and name == 'controller' else ()
         specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env,
                               remaps=remaps))
@@ -206,6 +209,7 @@ def estimator_spec(files, overrides: Mapping[str, Any], own: dict,
     if not wants_estimator(mine, sheet):
         return None
     params = {**sheet, **{k: v for k, v in node_overrides(overrides, ESTIMATED).items()
-                          if k != 'estimator.enabled'}, **own}
+                          if k != 'estimator.enabled'}, **own,
+              'estimator.identify': bool(mine.get('estimator.identify', False))}
     return NodeSpec(ESTIMATED, *NODES[ESTIMATED], params_files=tuple(files), params=params,
                     env=env)

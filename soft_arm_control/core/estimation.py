@@ -33,6 +33,19 @@ def wants_estimator(params: dict, sensing: dict) -> bool:
     return p['estimator.enabled'] == 'true' or (p['estimator.enabled'] == 'auto' and not exact)
 
 
+def controller_params(params: dict, plant: dict) -> dict:
+    """The controller's parameters with the estimator in the loop: the identification off
+    unless ``estimator.identify`` (fed the estimate, it makes the tracking worse today —
+    planar circle, noise 1e-4 rad / 1e-2 rad/s, 30 s: 31.7 mm against the paper's law's
+    0.10 mm on the same estimate; docs/estimation.md). ``plant``: the plant's parameters."""
+    sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
+    if wants_estimator(params, sensing) and not resolve(
+            [s for s in ESTIMATOR_PARAMS if s.key == 'estimator.identify'],
+            {k: v for k, v in params.items() if k == 'estimator.identify'})['estimator.identify']:
+        return {**params, 'adaptation.enabled': False}
+    return params
+
+
 def estimator_for(arm, params: dict, plant: dict) -> 'StateEstimator | None':
     """The estimator the offline runner puts before the law (None: the law reads the
     sensors): on the controller's ``arm`` and ``params``, the plant's ``sensing.*`` as its

@@ -41,6 +41,9 @@ from soft_arm_control.core.observation import Observations
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
           'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
+    Param('estimator.identify', False, 'run the online identification on the estimated '
+          'state; false: it is off while the estimator is in the loop (on the estimate it '
+          'makes the tracking worse today: docs/estimation.md)'),
     Param('estimator.accel_noise', 0.003, 'process noise: white joint acceleration the model '
           'misses, rad/s²/√Hz (per joint)', lo=0.0, hi=1e4),
     Param('estimator.initial_std_q', 0.01, 'std of the initial joint angles (at rest, '
