@@ -10,16 +10,22 @@ one factor on every force leaves the motion under a given σ unchanged; Σ_j g_j
 the synergy count).
 
 Rows: eq. (1) integrated over windows of held periods, the momentum form
-(:mod:`~soft_arm_control.core.momentum`; a node every period for the first ``startup_s``,
-then every ``sample_every`` periods, its regressor calls spread over the next states).
+(:mod:`~soft_arm_control.core.momentum`): no acceleration, no measured signal
+differentiated, a one-period-shifted instrument against the velocity noise. A node (window
+boundary, one sample) every period for the first ``startup_s``, then every
+``sample_every`` periods; windows up to ``window_s``.
+
 Estimator: :class:`~soft_arm_control.core.regression.ForgettingRegression` (the nominal
-model as prior), solved every ``refit_s``; a solved estimate is applied only if
-:class:`~soft_arm_control.core.gate.EstimateGate` passes it (excited, better than the
-model in force on held-out data — 0.5-s windows when
-:class:`~soft_arm_control.core.noise_meter.VelocityNoise` finds the velocities noisy —,
-the model in force not exact to the rows' accuracy, its step bounded). The σ held over
-each period: :mod:`~soft_arm_control.core.applied_sigma`. Supervisor: :meth:`freeze`,
-:meth:`unfreeze`, :meth:`revert`, :meth:`health`. Design and figures: docs/robustness.md.
+model as prior, weight ``prior_Nm``; forgetting ``memory_s``), solved every ``refit_s``
+(``startup_refit_s`` during the start-up), clipped to ``bounds``. A solved estimate is
+applied at the next refit only if :class:`~soft_arm_control.core.gate.EstimateGate`
+passes it: excited, better than the model in force on the samples after its fit (windows
+of 0.5 s when :class:`~soft_arm_control.core.noise_meter.VelocityNoise` finds the
+velocities noisy), its step bounded, and the model in force not already exact to the rows'
+accuracy. The σ held over each period is found from the state's effort
+(:mod:`~soft_arm_control.core.applied_sigma`). Supervisor: :meth:`Adaptation.freeze`,
+:meth:`~Adaptation.unfreeze`, :meth:`~Adaptation.revert`, :meth:`~Adaptation.health`.
+Design and figures: docs/robustness.md.
 """
 from __future__ import annotations
 
@@ -113,7 +119,6 @@ class Adaptation:
         self._prev = None                      # (t, q, v) of the previous state
         self._count = 0
         self._next_refit = self.startup_refit
-        self._due = None                       # a refit due, waiting for the closed nodes
         self.applied = AppliedSigma(state_dependent=self.controller.synergy.state_dependent)
         self.gaps = 0                          # state pairs not one period apart: no sample
         self._pending = None                   # an estimate, applied at the next state
@@ -155,12 +160,11 @@ class Adaptation:
                busy: bool = False) -> bool:
         """Feed one state and the σ held since the previous one (None: not known, no
         sample); True when the controller's model was just updated. Every state integrates
-        its period (cheap); a node state closes a window (:meth:`MomentumRows.close`) whose
-        regressor calls are made one per state after it (:meth:`MomentumRows.work`; the
-        start-up's nodes at once); besides that a state does at most one of: a refit
-        (decide on the last candidate, solve the next: once every closed node is
-        finished), applying the estimate of the state before (:meth:`take`). A busy state
-        puts the node and refit work off."""
+        its period (cheap); a node state closes a window (:class:`MomentumRows`, the
+        sample); besides that a state does at most one of: a refit (decide on the last
+        candidate, solve the next), applying the estimate of the state before (:meth:`take`)
+        — no state carries all of a refit's work. A busy state puts the node and refit
+        work off."""
         if not self.enabled:
             return False
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
@@ -171,7 +175,6 @@ class Adaptation:
         if apart or sigma is None:
             if prev is not None:
                 self.gaps += 1                 # σ over the period unknown: no window spans it
-            self._samples(self.rows.work(everything=True))     # the closed nodes first
             self.rows.reset()
             self._open, self.held.acc = False, None
         else:
@@ -185,34 +188,26 @@ class Adaptation:
             self._count = 0
             before = prev if self._open else None
             self._open = True
-            if early:                          # the start-up's nodes: each at once
-                self._samples(self.rows.work(everything=True))
-                self._samples([(*self.rows.node(t, q, v, before), t)], True)
-            else:                              # its regressor calls over the next states
-                self.rows.close(t, q, v, before)
-        self._samples(self.rows.work())
+            sample, short = self.rows.node(t, q, v, before)
+            if sample is not None:
+                self._add_sample(sample, short, t, early)
         if self._pending is not None:
             x, self._pending = self._pending, None
             return self.take(x)
         if t + 1e-12 >= self._next_refit:
-            due = self._due = t if self._due is None else self._due
-            if not self.rows.queue:            # on the samples of every node closed so far
-                self._next_refit, self._due = due + (self.startup_refit if early
-                                                     else self.refit_s), None
-                self._pending = self.estimate(due)
+            self._next_refit = t + (self.startup_refit if early else self.refit_s)
+            self._pending = self.estimate(t)
         return False
 
-    def _samples(self, done: list, early: bool = False) -> None:
-        for sample, short, t in done:
-            if sample is not None:
-                self._add_sample(sample, short, t, early)
-
     def _add_sample(self, sample, short, t, early) -> None:
-        """A window's sample: a start-up one as it is into :attr:`ls_start` (short windows,
-        forgotten within ``startup_memory_s``: their velocity noise is amplified by 1/T), a
-        later one weighted as a full window into :attr:`ls`. The sub-window since the last
-        node (``short``, data no fit has seen) joins the held-out windows (:class:`HeldOut`)
-        that score the candidate."""
+        """A window's sample: a start-up one as it is (averaged over its T: short windows,
+        the inertia from the start's accelerations) into :attr:`ls_start`, whose
+        ``startup_memory_s`` forgets it soon (its velocity noise is amplified by 1/T); a
+        later one weighted as a full window (the integral over ``window_s``: every sample
+        with the same velocity noise) into :attr:`ls`. The sub-windows since the last node
+        (``short``: data no fit has seen), joined into disjoint held-out windows of
+        ``validation_window_s`` (each node's during the start-up), score the candidate
+        (:class:`EstimateGate`)."""
         A, Z, b, T = self._select(sample)
         if not early and T < self.window:
             w = T / self.window

@@ -86,8 +86,6 @@ class MomentumRows:
         self.total_b = np.zeros(n)
         self._last = (None, None)                       # (t, W1) of the last node
         self.nodes = 0
-        self._closed = None                             # t of the last node closed
-        self.queue: deque = deque()                     # closed nodes waiting for regressors
 
     def reset(self) -> None:
         """A gap: the next node starts a new ring (no window spans unknown periods)."""
@@ -98,8 +96,6 @@ class MomentumRows:
         self.total[:] = 0.0
         self.total_b[:] = 0.0
         self._last = (None, None)
-        self._closed = None
-        self.queue.clear()
 
     def period(self, prev, q: np.ndarray, sigma: np.ndarray) -> None:
         """One held period ending at a state (q rad; σ held; prev = (t₀, q₀, q̇₀)) into the
@@ -109,18 +105,17 @@ class MomentumRows:
         self._Ssum += S * sigma
         self._periods += 1
 
-    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray, qsum: np.ndarray,
-                   Ssum: np.ndarray) -> tuple:
+    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray) -> tuple:
         """(A, b) of the sub-window closing at this node, N·m·s: K ∫q dt (trapezoid over
         every period), D Δq, the gains' −∫ S diag(σ) N dt, ∫ S σ dt, the links' ∫(G − ∂T/∂q)
         dt (trapezoid between nodes)."""
         tp, q_a, W2p = self.ring[-1][0], self.ring[-1][6], self.ring[-1][5]
         lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.n_x))
-        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (qsum - 0.5 * (q - q_a))
+        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
         A[self._diag, self._diag + self._damp] = lay.d0 * (q - q_a)
-        A[:, self._gain] = -dt * (Ssum @ lay.N)
+        A[:, self._gain] = -dt * (self._Ssum @ lay.N)
         A[:, self._links] = (0.5 * (t - tp)) * (W2p + W2)
-        return A, dt * Ssum.sum(axis=1)
+        return A, dt * self._Ssum.sum(axis=1)
 
     def link_columns(self, Y: np.ndarray) -> np.ndarray:
         """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints): per link, from Pi's
@@ -143,56 +138,14 @@ class MomentumRows:
         of the state one period earlier (the instrument's), or None (instrument 0: no
         bias, less information). Returns the samples (A, Z, b, T) of the window ending here
         and of the sub-window since the last node (window-averaged, N·m; length T s), or
-        (None, None) at the ring's first node. :meth:`close` and :meth:`work` do the same
-        spread over the states that follow."""
-        job = self._job(t, q, v, before)
-        while job['calls']:
-            job['Y'].append(job['calls'].pop(0)())
-        return self._finish(job)
-
-    def close(self, t: float, q: np.ndarray, v: np.ndarray, before) -> None:
-        """:meth:`node`'s bookkeeping now (the sub-window's sums end here), its three or
-        four regressor calls later, one per :meth:`work`."""
-        self.queue.append(self._job(t, q, v, before))
-
-    def work(self, everything: bool = False) -> list:
-        """One regressor call of the oldest closed node (``everything``: all of them);
-        the samples of the nodes finished, in order: a list of (sample, short, t)."""
-        done = []
-        while self.queue:
-            job = self.queue[0]
-            if job['calls']:
-                job['Y'].append(job['calls'].pop(0)())
-            if not job['calls']:
-                self.queue.popleft()
-                done.append((*self._finish(job), job['t']))
-            if not everything:
-                break
-        return done
-
-    def _job(self, t, q, v, before) -> dict:
-        """A closed node: the sub-window's sums taken (and cleared), its regressor calls
-        to make (the momentum, along q̇ for Ḃ q̇, C q̇ + G, the instrument's momentum)."""
-        q, v = q.copy(), v.copy()
+        (None, None) at the ring's first node."""
+        Y1 = self._momentum(q, v)
         eps = FD_STEP / max(float(np.max(np.abs(v))), 1e-3)
-        reuse = before is not None and self._closed == before[0]      # a node just before
-        self._closed = t
-        calls = [lambda: self._momentum(q, v), lambda: self._momentum(q + eps * v, v),
-                 lambda: pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v,
-                                                          0 * v)]
-        if before is not None and not reuse:
-            calls.append(lambda: self._momentum(before[1], before[2]))
-        job = {'t': t, 'q': q, 'eps': eps, 'before': before, 'reuse': reuse, 'calls': calls,
-               'Y': [], 'qsum': self._qsum.copy(), 'Ssum': self._Ssum.copy()}
-        self._qsum[:] = 0.0
-        self._Ssum[:] = 0.0
-        self._periods = 0
-        return job
-
-    def _finish(self, job) -> tuple:
-        t, q, before, reuse = job['t'], job['q'], job['before'], job['reuse']
-        Y1, Yq, Yc = job['Y'][:3]
-        Ys = [Y1, Yc - (Yq - Y1) / job['eps']] + job['Y'][3:]
+        Yb = (self._momentum(q + eps * v, v) - Y1) / eps                 # Ḃ q̇
+        Yc = pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v, 0 * v)
+        reuse = before is not None and self._last[0] == before[0]      # a node just before
+        Ys = [Y1, Yc - Yb] + ([self._momentum(before[1], before[2])]
+                              if before is not None and not reuse else [])
         W = self.link_columns(np.vstack(Ys))
         n = self.n
         W1, W2 = W[:n], W[n:2 * n]
@@ -201,11 +154,14 @@ class MomentumRows:
         ring = self.ring
         inc = inc_b = short = None
         if ring:
-            inc, inc_b = self._increment(t, q, W2, job['qsum'], job['Ssum'])
+            inc, inc_b = self._increment(t, q, W2)
             self.total += inc
             self.total_b += inc_b
             tp, W1p, Z1p = ring[-1][:3]
             short = self._sample(inc, inc_b, W1 - W1p, Z1 - Z1p, t - tp)
+        self._qsum[:] = 0.0
+        self._Ssum[:] = 0.0
+        self._periods = 0
         ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
         while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
             ring.popleft()                             # the new start's own increment leaves
