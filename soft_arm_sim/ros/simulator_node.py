@@ -3,12 +3,10 @@
 The core :class:`~soft_arm_sim.plant.sim_loop.SimLoop` owns the plant and applies τ = S σ
 (eq. (20)) with a zero-order hold; :class:`~soft_arm_sim.plant.sigma_gate.SigmaGate`
 decides which σ is applied; :class:`~soft_arm_sim.ros.sim_outputs.SimOutputs` publishes
-(every stamp is simulation time k·period). Real time (``lockstep: false``): a
-:class:`~soft_arm_sim.ros.pacing.DeadlineLoop` thread paces the loop on the steady clock,
-takes σ itself and integrates the period as soon as the σ answering the latest state is in
-(``pacing: timer``: an executor timer). Lockstep: state k+1 once state k's σ is in, else
-republished after ``command_timeout_s``. Only the loop's thread touches the plant (``~/reset``
-posts a request). Divergence: ERROR on /diagnostics, exit 3; ``max_steps`` done: exit 0.
+(stamps: simulation time k·period). Real time: a ``DeadlineLoop`` thread (:mod:`.pacing`)
+on the steady clock takes σ itself and integrates each period once its σ is in. Lockstep:
+state k+1 once state k's σ is in, else republished after ``command_timeout_s``. Only the
+loop's thread touches the plant. Divergence: exit 3; ``max_steps`` done: exit 0.
 """
 from __future__ import annotations
 
