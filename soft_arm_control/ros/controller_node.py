@@ -98,7 +98,8 @@ class ControllerNode(SoftArmNode):
         after_discovery(self, (topics.SIGMA, topics.TICK), p['wait_for_nodes'], lambda:
                         self.inputs.add(JointState, topics.JOINT_STATES, STATE_QOS,
                                         self.on_state_raw, raw=True,
-                                        newest_only=not p['sync_target']))
+                                        newest_only=not p['sync_target']),
+                        publishers=(self.pub_sigma, self.pub_tick))
         self.flush_asked = False                            # mailbox: diagnostics → inputs
         self.inputs.start()
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,

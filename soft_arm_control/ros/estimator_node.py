@@ -74,7 +74,8 @@ class EstimatorNode(SoftArmNode):
         self.last: tuple | None = None            # (stamp, bytes) of the last estimate
         self.pub = self.create_publisher(JointState, topics.ESTIMATED, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        after_discovery(self, (topics.ESTIMATED,), p['wait_for_nodes'], self._subscribe)
+        after_discovery(self, (topics.ESTIMATED,), p['wait_for_nodes'], self._subscribe,
+                        publishers=(self.pub,))
         self.create_timer(1.0 / p['diagnostics_rate_hz'], self.publish_diagnostics,
                           clock=steady_clock())
         self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, sensing '

@@ -97,7 +97,8 @@ class TrajectoryNode(SoftArmNode):
         self.pub_a = self.create_publisher(Vector3Stamped, topics.TARGET_ACCELERATION, STATE_QOS)
         self.ready = False
         after_discovery(self, (topics.TARGET, topics.TARGET_VELOCITY,
-                               topics.TARGET_ACCELERATION), p['wait_for_nodes'], self.start)
+                               topics.TARGET_ACCELERATION), p['wait_for_nodes'], self.start,
+                        publishers=(self.pub_x, self.pub_v, self.pub_a))
         if not self.sync:
             self.create_timer(1.0 / p['rate_hz'], self.on_timer)
         self.get_logger().info(f'trajectory {self.traj.kind} (m = {self.m}), '

@@ -63,7 +63,8 @@ class Dropped:
 
 
 def after_discovery(node: Node, topics: Iterable[str], subscribers: Iterable[str], then,
-                    timeout_s: float = 10.0, period_s: float = 0.02) -> None:
+                    timeout_s: float = 10.0, period_s: float = 0.02,
+                    publishers: Iterable = ()) -> None:
     """Call ``then()`` once each node named in ``subscribers`` is discovered subscribing
     to every topic of ``topics`` (so the node's publishers there have matched it); at
     once if there are none ('' entries are ignored); after ``timeout_s`` with a warning
@@ -72,13 +73,18 @@ def after_discovery(node: Node, topics: Iterable[str], subscribers: Iterable[str
 
     Used so that nothing is published before the recorder listens: DDS discovery between
     two processes can take seconds, and a volatile topic published meanwhile is lost to
-    the late reader."""
-    topics, subscribers = list(topics), [n for n in subscribers if n]
+    the late reader. ``publishers``: the node's publishers there, which must also have
+    matched as many subscriptions (the graph can list a subscriber before its endpoint has
+    matched the publisher: a message published in between is lost too)."""
+    topics, subscribers, publishers = list(topics), [n for n in subscribers if n], \
+        list(publishers)
 
     def missing() -> list[str]:
         found = {t: {info.node_name for info in node.get_subscriptions_info_by_topic(t)}
                  for t in topics}
-        return [f'{n} on {t}' for n in subscribers for t in topics if n not in found[t]]
+        late = [f'{n} on {t}' for n in subscribers for t in topics if n not in found[t]]
+        return late + [f'{len(subscribers)} matched on {pub.topic_name}' for pub in publishers
+                       if pub.get_subscription_count() < len(subscribers)]
 
     if not subscribers or not missing():
         then()
