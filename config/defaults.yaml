@@ -72,6 +72,7 @@
   ros__parameters:
     estimator:                  # the state estimator before the law (docs/estimation.md); started when sensing is not exact full state
       enabled: auto             # auto (when sensing is not exact full state) | true | false
+      host: controller          # controller (in the controller's process) | node (the estimator node)
       accel_noise: 0.003        # rad/s^2/sqrt(Hz), white joint acceleration the model misses (process noise)
       initial_std_q: 0.01       # rad, std of the initial joint angles (at rest, sim.initial_q)
       initial_std_v: 0.01       # rad/s, std of the initial joint velocities

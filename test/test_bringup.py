@@ -148,8 +148,8 @@ def test_lockstep_run_answers_every_state(tmp_path, ros_domain):
 
 
 def test_lockstep_run_with_sparse_sensors_and_the_estimator(tmp_path, ros_domain):
-    """planar_circle_sparse (tip tracker and IMUs, no joint angles) through five processes:
-    the estimator node in the loop, its bag analysed — the tip error from the ground truth
+    """planar_circle_sparse (tip tracker and IMUs, no joint angles) through the stack: the
+    estimator in the controller's process (soft-arm-launch's default), the bag analysed — the tip error from the ground truth
     only (joint_states carries no angle at all), equal to the offline runner's."""
     duration = 1.0
     for attempt in ('sp', 'sp_again'):
@@ -162,7 +162,7 @@ def test_lockstep_run_with_sparse_sensors_and_the_estimator(tmp_path, ros_domain
         if 'the run took longer than' not in proc.stdout:
             break
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert '[estimator]' in proc.stdout
+    assert '[estimator]' not in proc.stdout and 'state estimator in this process' in proc.stdout
     log, metrics = analyze.analyze_bag(bag)
     assert metrics['loop']['states_answered'] == metrics['loop']['states'] == 1000
     assert metrics['loop']['ground_truth_missing'] == 0

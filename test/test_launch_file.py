@@ -213,28 +213,37 @@ def test_the_launch_file_fails_on_a_non_zero_exit_of_any_node(monkeypatch):
 @pytest.mark.parametrize('experiment, sets', [
     ('planar_circle_sparse', {}),
     ('planar_circle', {'simulator:sensing.noise_v': 0.01}),
+    ('planar_circle_sparse', {'estimator:estimator.host': 'node'}),
 ])
 def test_the_estimator_comes_in_when_sensing_is_not_exact_full_state(monkeypatch, experiment,
                                                                      sets):
-    """Sparse or noisy sensing: both tools start the estimator after the controller, give
-    it the simulator's sensor datasheet, and remap the controller's joint_states to its
-    output; the other nodes' topics stay."""
+    """Sparse or noisy sensing: both tools give the estimator the simulator's sensor
+    datasheet — in the controller's process (``estimator.host: controller``, the default:
+    no other node, no remap) or as the estimator node after the controller, whose output
+    the controller reads through the remap; the other nodes' topics stay."""
     args = {'experiment': experiment, 'lockstep': 'true', 'run_name': 'same'}
     if sets:
         args['set'] = ';'.join(f'{k}={v}' for k, v in sets.items())
     launched = launch_file_nodes(monkeypatch, **args)
     cmds = node_commands(experiment, run_name='same', lockstep=True, overrides=sets)
-    assert list(launched) == list(cmds) == ['recorder', 'controller', ESTIMATED,
-                                            'trajectory', 'simulator']
+    node = sets.get('estimator:estimator.host') == 'node'
+    host = ESTIMATED if node else 'controller'
+    assert list(launched) == list(cmds) == ['recorder', 'controller'] + [ESTIMATED] * node + [
+        'trajectory', 'simulator']
     for name, argv in cmds.items():
         remaps = [tuple(v.split(':=')) for f, v in zip(argv, argv[1:]) if f == '-r']
         assert remaps == list(launched[name].get('remappings', [])), name
-        assert remaps == (list(ESTIMATOR_REMAP) if name == 'controller' else []), name
+        assert remaps == (list(ESTIMATOR_REMAP) if name == 'controller' and node else []), name
         assert launch_ros_params(launched[name])[1] == bringup_params(argv)[1], name
-    est, sim = bringup_params(cmds[ESTIMATED])[1], bringup_params(cmds['simulator'])[1]
+    est, sim = bringup_params(cmds[host])[1], bringup_params(cmds['simulator'])[1]
     sheet = {k: v for k, v in sim.items() if k.startswith('sensing.')}
     assert sheet and all(est[k] == v for k, v in sheet.items())
-    assert est['sync'] is True and est['wait_for_nodes'] == ['controller']
+    assert est['estimator.accel_noise'] == load_param_files(
+        [cmds[host][cmds[host].index('--params-file') + 1]], ESTIMATED)['estimator.accel_noise']
+    if node:
+        assert est['sync'] is True and est['wait_for_nodes'] == ['controller']
+    else:
+        assert est['sync_target'] is True and est['estimator.enabled'] == 'true'
 
 
 def test_exact_sensing_or_estimator_off_starts_no_estimator():

@@ -37,8 +37,9 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
     joint_states unless ``trajectory`` (its parameters) says otherwise; ``simulator``:
     parameters of the simulator only (its sensors, its engine), ``controller`` of the
     controller; ``estimator``: the estimator node's parameters — it is in the loop
-    (simulator → estimator → controller, remapped as soft-arm-launch does) and ``estimates``
-    receives its joint_states/estimated; ``tips``, if given, receives the
+    (simulator → estimator → controller, remapped as soft-arm-launch does); ``estimates``,
+    if given, receives joint_states/estimated (the node's, or the controller's when it
+    hosts the filter); ``tips``, if given, receives the
     ``tip/ground_truth`` messages."""
     h = Harness()
     try:
@@ -46,8 +47,8 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
         states = h.collect(JointState, topics.JOINT_STATES)
         truth = h.collect(JointState, topics.GROUND_TRUTH)
         tip_truth = h.collect(PointStamped, topics.TIP_TRUTH)
+        got = h.collect(JointState, topics.ESTIMATED) if estimates is not None else None
         if estimator is not None:
-            got = h.collect(JointState, topics.ESTIMATED)
             h.add(ControllerNode, remap=dict(ESTIMATOR_REMAP), sync_target=True,
                   **(controller or {}))
             h.add(EstimatorNode, sync=True, wait_for_nodes=['controller'], **estimator)
@@ -67,7 +68,7 @@ def lockstep_run(n_states: int = N_STATES, trajectory: dict | None = None,
         if tips is not None:
             assert h.spin_until(lambda: len(tip_truth) >= n_states, 5.0)
             tips.extend(m for _, m in tip_truth)
-        if estimator is not None:
+        if estimates is not None:
             assert h.spin_until(lambda: len(got) >= n_states, 5.0)
             estimates.extend(m for _, m in got)
         sigma = np.array([m.effort for _, m in sigmas])
@@ -179,16 +180,19 @@ def test_elastica_refuses_real_time(ros_domain, capfd):
     assert len(err) == 1 and 'lockstep' in err[0]
 
 
-def check_estimator_in_the_loop(sensing: dict, n_states: int):
+def check_estimator_in_the_loop(sensing: dict, n_states: int, hosted: bool = False):
     """Lockstep simulator → estimator → controller equals the offline runner (which puts
-    the same filter before the law) to 1e-9: σ, the estimate, the truth."""
+    the same filter before the law) to 1e-9: σ, the estimate, the truth. ``hosted``: the
+    filter in the controller's process (``estimator.host: controller``, soft-arm-launch's
+    default: the controller given the sensors' datasheet), not the estimator node."""
     params = load_experiment('planar_circle', {'adaptation.enabled': False, **STACK_TARGETS},
                              sensing)
     offline = run(params, n_states * 1e-3)
     assert offline.estimate is not None                         # the runner used the filter
     estimates: list = []
-    sigma, _, stamps, true_q = lockstep_run(n_states, CLOCK, sensing,
-                                            {'adaptation.enabled': False}, sensing, estimates)
+    controller = {'adaptation.enabled': False, **(sensing if hosted else {})}
+    sigma, _, stamps, true_q = lockstep_run(n_states, CLOCK, sensing, controller,
+                                            None if hosted else sensing, estimates)
     np.testing.assert_allclose(stamps, offline.t, rtol=0, atol=1e-12)
     scale = np.max(np.abs(offline.sigma))
     assert scale > 0.01
@@ -207,6 +211,12 @@ def test_lockstep_with_the_estimator_node_equals_offline_runner(ros_domain):
     """Noisy joints (1e-4 rad, 1e-2 rad/s): the estimator node's joint_states/estimated
     and the σ they give equal the offline runner's."""
     check_estimator_in_the_loop(NOISY, 500)
+
+
+def test_lockstep_with_the_estimator_in_the_controller_equals_offline_runner(ros_domain):
+    """The same noisy joints, the filter hosted by the controller (what soft-arm-launch
+    starts): its joint_states/estimated and σ equal the offline runner's."""
+    check_estimator_in_the_loop(NOISY, 500, hosted=True)
 
 
 def test_lockstep_with_sparse_sensors_equals_offline_runner(ros_domain):

@@ -37,8 +37,8 @@ NODES = {   # name → (console script of setup.py, module run with ``python -m`
 }
 CONFIGURED = ('controller', 'trajectory', 'simulator')   # the nodes given the experiment's files
 # ... and the state estimator, when the plant's sensing is not exact full state
-# (:func:`estimator_spec`): the simulator's sensor datasheet (``sensing.*``) and rest pose
-# added to its parameters; the controller reads its output through this remap.
+# (:func:`estimator_params`): in the controller's process (``estimator.host: controller``)
+# or as a node of its own, whose output the controller reads through this remap.
 ESTIMATED = 'estimator'
 ESTIMATOR_REMAP = (('joint_states', 'joint_states/estimated'),)
 DATASHEET = ('sensing.', 'sim.initial_q')
@@ -182,34 +182,40 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
                                SCHED_PRIORITY['recorder']) if realtime else 0,
             'experiment': stem, 'config_files': list(files),
             'overrides': [f'{k}={json.dumps(v)}' for k, v in overrides.items()] or ['']}))
-    estimator = estimator_spec(files, overrides, own[ESTIMATED], env)
+    filt = estimator_params(files, overrides)
+    hosted = filt is not None and filt['estimator.host'] == 'controller'
     for name in CONFIGURED if trajectory else ('controller', 'simulator'):
         mine = node_overrides(overrides, name)
         params = {**mine, **own[name], **{k: mine[k] for k in STACK_TARGETS if k in mine}}
-        if name == 'controller' and estimator is not None and \
-                not estimator.params.get('estimator.identify', False):
-            params['adaptation.enabled'] = False      # core.estimation.controller_params
-        remaps = ESTIMATOR_REMAP if estimator is not None and name == 'controller' else ()
+        remaps = ()
+        if name == 'controller' and hosted:           # the filter in the controller's process
+            params = {**{k: v for k, v in filt.items() if k != 'estimator.host'}, **params,
+                      'estimator.enabled': 'true'}
+        elif name == 'controller' and filt is not None:
+            if not filt['estimator.identify']:
+                params['adaptation.enabled'] = False  # core.estimation.controller_params
+            remaps = ESTIMATOR_REMAP
         specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env,
                               remaps=remaps))
-        if name == 'controller' and estimator is not None:
-            specs.append(estimator)
+        if name == 'controller' and filt is not None and not hosted:
+            specs.append(NodeSpec(ESTIMATED, *NODES[ESTIMATED], params_files=files, env=env,
+                                  params={**filt, **own[ESTIMATED]}))
     return specs
 
 
-def estimator_spec(files, overrides: Mapping[str, Any], own: dict,
-                   env: dict[str, str]) -> NodeSpec | None:
-    """The estimator node, or None when the simulator's sensing is exact full state (or
-    ``estimator.enabled`` says so): the experiment's files, the simulator's
-    :data:`DATASHEET` keys (its files and ``simulator:`` overrides), its own overrides."""
+def estimator_params(files, overrides: Mapping[str, Any]) -> dict | None:
+    """What the state estimator is given on top of the experiment's files (in its own
+    process, the ``estimator`` node, or in the controller's: ``estimator.host``), or None
+    when the simulator's sensing is exact full state (or ``estimator.enabled`` says so):
+    the simulator's :data:`DATASHEET` keys (its files and ``simulator:`` overrides), the
+    ``estimator.*`` keys of its section and its overrides."""
     from soft_arm_control.core.estimation import wants_estimator
     sim = {**load_param_files(files, 'simulator'), **node_overrides(overrides, 'simulator')}
     sheet = {k: v for k, v in sim.items() if k.startswith(DATASHEET)}
     mine = {**load_param_files(files, ESTIMATED), **node_overrides(overrides, ESTIMATED)}
     if not wants_estimator(mine, sheet):
         return None
-    params = {**sheet, **{k: v for k, v in node_overrides(overrides, ESTIMATED).items()
-                          if k != 'estimator.enabled'}, **own,
-              'estimator.identify': bool(mine.get('estimator.identify', False))}
-    return NodeSpec(ESTIMATED, *NODES[ESTIMATED], params_files=tuple(files), params=params,
-                    env=env)
+    return {**sheet, **{k: v for k, v in mine.items()
+                        if k.startswith('estimator.') and k != 'estimator.enabled'},
+            'estimator.identify': bool(mine.get('estimator.identify', False)),
+            'estimator.host': mine.get('estimator.host', 'controller')}

@@ -41,6 +41,10 @@ from soft_arm_control.core.observation import Observations
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
           'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
+    Param('estimator.host', 'controller', "where the stack runs the filter: 'controller' (in "
+          "the controller's process, before the law: one model, no extra hop) or 'node' (the "
+          "estimator node; the controller reads its joint_states/estimated)",
+          choices=('controller', 'node')),
     Param('estimator.identify', False, 'run the online identification on the estimated '
           'state; false: it is off while the estimator is in the loop (on the estimate it '
           'makes the tracking worse today: docs/estimation.md)'),

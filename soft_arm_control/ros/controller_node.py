@@ -27,9 +27,11 @@ from soft_arm_sim.arm.arm_model import ARM_PARAMS, ArmModel
 from soft_arm_sim.plant.integrator import SIM_PARAMS
 from soft_arm_sim.config.params import Param
 from soft_arm_sim.arm.synergies import SYNERGY_PARAMS
+from soft_arm_sim.io.cdr import JointStateEncoder
+from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.io import topics
 from soft_arm_sim.io.joint_state_decoder import JointStateDecoder
-from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array
+from soft_arm_sim.ros.diagnostics import ERROR, OK, WARN, diagnostic_array, stamp_of
 from soft_arm_sim.ros.input_thread import InputThread
 from soft_arm_sim.ros.node import Dropped, SoftArmNode, after_discovery, run_node
 from soft_arm_sim.ros.parameters import declare_params
@@ -38,9 +40,13 @@ from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 from soft_arm_control.core.adaptation import ADAPTATION_PARAMS
 from soft_arm_control.core.control_loop import LOOP_PARAMS, ControllerLoop
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
+from soft_arm_control.core.estimate_feed import EstimateFeed
+from soft_arm_control.core.estimation import controller_params, wants_estimator
+from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
 from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS
 from soft_arm_control.ros.messages import SigmaEncoder, tick_msg, tick_row
+from soft_arm_control.ros.sensor_inputs import sensor_subscriptions
 
 NODE_PARAMS = [
     Param('sync_target', False, 'answer a state only once its target is settled (a '
@@ -58,7 +64,7 @@ LIVE = ('gains.', 'singularity.', 'reach.', 'limits.', 'target_')
 #: Every parameter the node declares (the read-only flags follow LIVE).
 SPECS = [dataclasses.replace(s, dynamic=s.key.startswith(LIVE))
          for s in ARM_PARAMS + SIM_PARAMS + CONTROL_PARAMS + SYNERGY_PARAMS + ADAPTATION_PARAMS
-         + LOOP_PARAMS + NODE_PARAMS]
+         + LOOP_PARAMS + NODE_PARAMS + ESTIMATOR_PARAMS + SENSING_PARAMS]
 STALE_S = 1.0      # no state for this long (wall, s): the stream is stale
 TARGET_TOPICS = {'x': (PointStamped, topics.TARGET, 'point'),
                  'v': (Vector3Stamped, topics.TARGET_VELOCITY, 'vector'),
@@ -72,6 +78,10 @@ class ControllerNode(SoftArmNode):
         super().__init__(self.NODE_NAME, **kwargs)
         p = declare_params(self, SPECS, on_change=self.on_params)
         self.arm = ArmModel(p)
+        sheet = {k: v for k, v in p.items() if k.startswith('sensing.')}
+        self.feed = EstimateFeed(self.arm, p, sheet, sync=p['sync_target'],
+                                 buffer=p['sync_buffer']) if wants_estimator(p, sheet) else None
+        p = controller_params(p, p)                         # the identification on estimates
         self._said: dict[str, float] = {}                   # log text → when, s
         self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
                                    buffer=p['sync_buffer'], log=self.log)
@@ -92,6 +102,11 @@ class ControllerNode(SoftArmNode):
         self.pub_tick = self.create_publisher(Float64MultiArray, topics.TICK, STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.inputs = InputThread(self, name='controller_inputs')
+        if self.feed is not None:              # the sensors before the state they come with
+            self.pub_est = self.create_publisher(JointState, topics.ESTIMATED, STATE_QOS)
+            self.encoder = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
+            for msg_type, topic, callback in sensor_subscriptions(self.feed, self.estimated):
+                self.inputs.add(msg_type, topic, STATE_QOS, callback)
         for kind in ('v', 'a', 'x'):           # as the trajectory publishes: x completes a sample
             msg_type, topic, field = TARGET_TOPICS[kind]
             self.inputs.add(msg_type, topic, STATE_QOS, self._target_cb(kind, topic, field))
@@ -106,7 +121,8 @@ class ControllerNode(SoftArmNode):
                           clock=steady_clock())
         self.get_logger().info(f'{self.arm.type} arm n = {self.arm.n}, synergy '
                                f'{self.loop.law.controller.synergy.describe()}, '
-                               f'sync_target = {p["sync_target"]}')
+                               f'sync_target = {p["sync_target"]}, state estimator '
+                               f'{"in this process" if self.feed else "off"}')
 
     def log(self, severity: str, text: str) -> None:
         """The loop's messages; one text at most every 2 s (wall)."""
@@ -143,6 +159,24 @@ class ControllerNode(SoftArmNode):
         except ValueError as exc:
             self.dropped.drop('states_rejected_malformed', str(exc))
             return
+        if self.feed is None:
+            self.answer(names, q, v, stamp, effort, skipped)
+            return
+        bad = self.feed.on_state(names, q, v, stamp, effort)
+        if bad is not None:
+            self.dropped.drop(*bad)
+        self.estimated(skipped)
+
+    def estimated(self, skipped: int = 0) -> None:
+        """Answer the states the hosted estimator has estimates for; each estimate goes
+        out on joint_states/estimated after its σ (recorded; the law's input)."""
+        for stamp, q, v, effort in self.feed.ready():
+            self.answer(self.arm.joint_names, q, v, stamp, effort, skipped)
+            s = stamp_of(stamp)
+            self.pub_est.publish(self.encoder.encode(
+                s.sec, s.nanosec, q, v, np.zeros(self.arm.n) if effort is None else effort))
+
+    def answer(self, names, q, v, stamp: int, effort, skipped: int) -> None:
         bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag, skipped)
         if bad is not None:
             self.dropped.drop(*bad)
@@ -197,6 +231,8 @@ class ControllerNode(SoftArmNode):
         vals['max_compute_ms'] = self.max_compute_ms
         vals['median_compute_ms'] = float(np.median(self.compute_ms[:n])) if n else float('nan')
         vals['cond'] = self.last_cond if np.isfinite(self.last_cond) else -1.0
+        if self.feed is not None:
+            vals.update({f'estimator.{k}': v for k, v in self.feed.values().items()})
         return vals
 
     def publish_diagnostics(self) -> None:
