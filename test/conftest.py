@@ -15,10 +15,17 @@ _ids = itertools.count()
 def ros_domain(monkeypatch):
     """A ROS_DOMAIN_ID (1…100) for this test, exported to subprocesses too.
 
-    Spread by process id so that concurrent pytest runs on one host pick different ids.
+    Spread by process id so that concurrent pytest runs on one host pick different ids
+    (or from ``SOFT_ARM_TEST_DOMAIN_BASE``); the workers of one pytest-xdist run take
+    disjoint slices of the ids, each cycling through its own.
     """
-    base = int(os.environ.get('SOFT_ARM_TEST_DOMAIN_BASE', str(os.getpid() * 7)))
-    domain = 1 + (base + next(_ids)) % 100
+    run = os.environ.get('PYTEST_XDIST_TESTRUNUID')           # one per run, all workers
+    base = int(os.environ.get('SOFT_ARM_TEST_DOMAIN_BASE',
+                              str(int(run, 16) % 9973 if run else os.getpid() * 7)))
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:])
+    span = 100 // max(workers, 1)
+    domain = 1 + (base + worker * span + next(_ids) % span) % 100
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain

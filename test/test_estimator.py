@@ -196,8 +196,14 @@ def test_the_identification_is_off_on_the_estimate_unless_asked():
     assert controller_params(p, noisy)['adaptation.enabled'] is False
     assert controller_params({**p, 'estimator.identify': True}, noisy)['adaptation.enabled']
     assert controller_params(p, {})['adaptation.enabled']
-    specs = {s.name: s for s in describe('planar_circle', overrides={
-        'simulator:sensing.noise_q': 1e-4})}
-    assert 'estimator' in specs and specs['controller'].params['adaptation.enabled'] is False
+    for host in ('node', 'controller'):
+        specs = {s.name: s for s in describe('planar_circle', overrides={
+            'simulator:sensing.noise_q': 1e-4, 'estimator:estimator.host': host})}
+        ctrl = specs['controller'].params
+        if host == 'node':
+            assert 'estimator' in specs and ctrl['adaptation.enabled'] is False
+        else:      # the controller hosts the filter and applies the rule to its parameters
+            assert 'estimator' not in specs and ctrl['sensing.noise_q'] == 1e-4
+            assert controller_params({**p, **ctrl}, ctrl)['adaptation.enabled'] is False
     exact = {s.name: s for s in describe('planar_circle')}
     assert 'estimator' not in exact and 'adaptation.enabled' not in exact['controller'].params

@@ -82,9 +82,8 @@ class ControllerNode(SoftArmNode):
         self.feed = EstimateFeed(self.arm, p, sheet, sync=p['sync_target'],
                                  buffer=p['sync_buffer']) if wants_estimator(p, sheet) else None
         p = controller_params(p, p)                         # the identification on estimates
-        self._said: dict[str, float] = {}                   # log text → when, s
         self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
-                                   buffer=p['sync_buffer'], log=self.log)
+                                   buffer=p['sync_buffer'], log=self.say)
         self.tick_batch = p['tick_batch']
         self.lateness = None if p['sync_target'] else Lateness()
         self.decoder = JointStateDecoder()
@@ -123,20 +122,6 @@ class ControllerNode(SoftArmNode):
                                f'{self.loop.law.controller.synergy.describe()}, '
                                f'sync_target = {p["sync_target"]}, state estimator '
                                f'{"in this process" if self.feed else "off"}')
-
-    def log(self, severity: str, text: str) -> None:
-        """The loop's messages; one text at most every 2 s (wall)."""
-        now = time.monotonic()
-        if now - self._said.get(text, -1e9) < 2.0:
-            return
-        self._said[text] = now
-        logger = self.get_logger()          # rclpy: one severity per call site
-        if severity == 'error':
-            logger.error(text)
-        elif severity == 'warning':
-            logger.warning(text)
-        else:
-            logger.info(text)
 
     def on_params(self, values: dict, changed: set) -> None:
         """ros2 param set of a live parameter: checked by building a controller
@@ -216,8 +201,10 @@ class ControllerNode(SoftArmNode):
             self.tick_rows = []
 
     def on_stop(self) -> None:
+        """The input thread ended, then the last tick rows and the final counters."""
         self.inputs.stop()
         self.flush_ticks()
+        self.publish_diagnostics(final=True)
 
     def destroy_node(self):
         self.inputs.destroy()
@@ -235,13 +222,14 @@ class ControllerNode(SoftArmNode):
             vals.update({f'estimator.{k}': v for k, v in self.feed.values().items()})
         return vals
 
-    def publish_diagnostics(self) -> None:
-        """Counters at 1 Hz; ERROR while the supervisor degrades the law, WARN when σ was
-        non-finite or the state stream stopped. The tick rows not sent yet go with the next
-        state's (the input thread owns them; the last ones at stop)."""
+    def publish_diagnostics(self, final: bool = False) -> None:
+        """Counters at 1 Hz and at stop (``final``); ERROR while the supervisor degrades the
+        law, WARN when σ was non-finite or the state stream stopped. The tick rows not sent
+        yet go with the next state's (the input thread owns them; the last ones at stop)."""
         self.flush_asked = True
-        vals, level, message = self.values(), OK, 'running'
-        quiet = time.monotonic() - self.last_state_wall if self.last_state_wall else 0.0
+        vals, level, message = self.values(), OK, 'stopped' if final else 'running'
+        quiet = time.monotonic() - self.last_state_wall if self.last_state_wall and \
+            not final else 0.0
         if vals['supervisor.level'] > 0:
             level, message = ERROR, (f'supervisor: {vals["supervisor.state"]} '
                                      f'({vals["supervisor.reason"]})')

@@ -120,6 +120,22 @@ class SoftArmNode(Node):
         self.sched_priority, self.cpu_latency_us = sched['sched_priority'], \
             sched['cpu_latency_us']
 
+    def say(self, severity: str, text: str, every_s: float = 2.0) -> None:
+        """Log ``text`` at ``severity`` ('error', 'warning', 'info'), one text at most
+        every ``every_s`` (wall): the core's messages (its ``log`` callback)."""
+        now = time.monotonic()
+        said = self.__dict__.setdefault('_said', {})          # text → when, s
+        if now - said.get(text, -1e9) < every_s:
+            return
+        said[text] = now
+        logger = self.get_logger()          # rclpy: one severity per call site
+        if severity == 'error':
+            logger.error(text)
+        elif severity == 'warning':
+            logger.warning(text)
+        else:
+            logger.info(text)
+
     def on_signal(self, name: str) -> None:
         """SIGINT/SIGTERM ``name``: finish (a node may first drain, like the recorder)."""
         self.get_logger().info(f'{name}: stopping')
