@@ -11,9 +11,10 @@ from soft_arm_sim.plant.late_sigma import LateSigma
 from soft_arm_sim.plant.sim_loop import plant_loop
 
 
-def tracking_error(late: float, seconds: float = 6.0, **extra) -> tuple[float, dict]:
+def tracking_error(late: float, seconds: float = 6.0, experiment: str = 'planar_circle',
+                   **extra) -> tuple[float, dict]:
     """RMS |x_d − x| over the run's second half (m), and the loop's counters."""
-    p = {**load_experiment('planar_circle', {'adaptation.enabled': False, **extra},
+    p = {**load_experiment(experiment, {'adaptation.enabled': False, **extra},
                            {'actuation.late_fraction': late}), **STACK_TARGETS}
     log, law = closed_loop(p, seconds)
     half = log.t >= seconds / 2
@@ -53,3 +54,17 @@ def test_every_late_period_is_made_up_and_the_error_stays_within_1_2_times_on_ti
     assert log.counts['plant_late_periods'] > 200
     assert log.counts['late_periods_made_up'] == log.counts['plant_late_periods']
     assert late <= 1.2 * on_time, (late, on_time)
+
+
+def test_on_the_spatial_arm_the_make_up_is_the_held_periods_response():
+    """The spatial arm (n = 40, held-period law): its internal modes relax within µs of a
+    hold, so the tip's mean acceleration over a period is A Δσ with A = J P/Δ of the hold,
+    far below the instantaneous J B⁻¹ S Δσ. Made up with A, 12 % of the periods late leave
+    the tip within 1e-5 m of the on-time run's (3 s; with J B⁻¹ S Δσ: 1.9 mm RMS; 30-s
+    steady medians in docs/realtime.md)."""
+    on_time, late = (closed_loop({**load_experiment(
+        'spatial_circle_fast', {'adaptation.enabled': False}, {'actuation.late_fraction': f}),
+        **STACK_TARGETS}, 3.0)[0] for f in (0.0, 0.12))
+    assert late.counts['late_periods_made_up'] == late.counts['plant_late_periods'] > 300
+    half = on_time.t >= 1.5
+    assert np.max(np.linalg.norm(late.x[half] - on_time.x[half], axis=1)) < 1e-5

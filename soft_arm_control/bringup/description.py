@@ -57,6 +57,10 @@ LOCKSTEP_RECORDER_PRIORITY = 25
 # ... and the simulator holds a PM QoS request of 0 µs CPU wake-up latency while it runs
 # (realtime.hold_cpu_latency): idle CPUs poll instead of halting (docs/realtime.md).
 CPU_LATENCY_US = {'simulator': 0}
+# ... and, with two CPUs or more, the simulator and the controller on a CPU each (the last
+# two this process may use), the others anywhere: no loop migrates onto the other's core
+# (docs/realtime.md).
+CPU_PIN = {'simulator': -1, 'controller': -2}
 DDS_PROFILE = 'fastdds_discovery.xml'   # config/: faster discovery of processes started together
 DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'   # set to it unless set already
 # ... and with it: the profile alone decides where DDS listens (127.0.0.1 only). For the
@@ -84,7 +88,8 @@ def stack_params(duration: float, lockstep: bool, record: bool,
                  realtime: bool = True, trajectory: bool = True) -> dict[str, dict]:
     """The parameters the stack sets on simulator, controller and trajectory (on top of
     the experiment's files). ``realtime``: the SCHED_FIFO priorities of
-    :data:`SCHED_PRIORITY` and the PM QoS request of :data:`CPU_LATENCY_US`;
+    :data:`SCHED_PRIORITY`, the PM QoS request of :data:`CPU_LATENCY_US` and the CPUs of
+    :data:`CPU_PIN`;
     ``trajectory`` False: no trajectory node (targets by hand), none to wait for."""
     subscribers = 1 + int(record)                      # controller, recorder
     params = {
@@ -101,9 +106,12 @@ def stack_params(duration: float, lockstep: bool, record: bool,
                        'sync_topic': '/clock', **STACK_TARGETS,
                        'wait_for_nodes': ['controller'] + (['recorder'] if record else [])},
     }
+    cpus = sorted(os.sched_getaffinity(0))
     for node in params:
         params[node]['sched_priority'] = SCHED_PRIORITY[node] if realtime else 0
         params[node]['cpu_latency_us'] = CPU_LATENCY_US.get(node, -1) if realtime else -1
+        if realtime and node in CPU_PIN and len(cpus) >= 2:
+            params[node]['cpu_affinity'] = [cpus[CPU_PIN[node]]]
     return params
 
 

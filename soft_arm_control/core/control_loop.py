@@ -93,7 +93,7 @@ class ControllerLoop:
         self._last_how = 'none'
         self._zero = np.zeros(arm.m)
         self._last_target = None                     # (t s, x_d, ẋ_d, ẍ_d) of the last state
-        self._sent: deque = deque(maxlen=8)          # S σ of the latest σ answered, N·m
+        self._sent: deque = deque(maxlen=8)          # (S σ bytes, σ) of the latest answered
         self.behind = False                          # the caller skipped states before this one
 
     # -- inputs ----------------------------------------------------------------------
@@ -189,7 +189,7 @@ class ControllerLoop:
         compute = time.perf_counter() - t0
         syn = law.controller.synergy
         if not syn.state_dependent:                   # S σ as the simulator reports it
-            self._sent.append((syn.nominal(None) @ cmd.sigma).tobytes())
+            self._sent.append(((syn.nominal(None) @ cmd.sigma).tobytes(), cmd.sigma))
         self._count(cmd)
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
         behind = float(lag(stamp)) if lag is not None else 0.0
@@ -201,22 +201,30 @@ class ControllerLoop:
             self._degrade(entered, stamp)
 
     def _missed(self, q: np.ndarray, effort: np.ndarray | None) -> np.ndarray | None:
-        """The tip acceleration the last period missed, m/s², when it held an older σ than
-        the one answered (a σ that came late: the plant keeps the previous one, and the
-        state's ``effort`` says which): J B⁻¹ (S σ_answered − effort) at the state, added
-        to the next period's commanded acceleration so that the tip's velocity is made up
-        in one period instead of decaying along (26). None when the period held the σ
-        answered, or a τ that none of the recent σ gave (a watchdog zero, a reset, a σ by
-        hand: nothing to make up; a state-dependent S is not followed)."""
+        """The mean tip acceleration the last period missed, m/s², when it held an older σ
+        than the one answered (a σ that came late: the plant keeps the previous one, and the
+        state's ``effort`` says which): A (σ_answered − σ_held), A the law's matrix at the
+        state σ_answered was computed for (J P/Δ of the held period, :mod:`.hold`; J B⁻¹ S
+        for the continuous law), added to the next period's commanded acceleration so that
+        the tip's velocity is made up in one period instead of decaying along (26). None
+        when the period held the σ answered, or a τ that none of the recent σ gave (a
+        watchdog zero, a reset, a σ by hand: nothing to make up; a state-dependent S is not
+        followed)."""
         sent = self._sent
-        if effort is None or not sent:
+        A = self.law.controller.last_A
+        if effort is None or not sent or A is None:
             return None
         raw = effort.tobytes()
-        if raw == sent[-1] or raw not in list(sent)[:-1]:
+        if raw == sent[-1][0]:
+            return None
+        held = next((sigma for b, sigma in list(sent)[:-1] if b == raw), None)
+        if held is None:
+            return None
+        missed = A @ (sent[-1][1] - held)
+        if not np.all(np.isfinite(missed)):
             return None
         self.count['late_periods_made_up'] += 1
-        dtau = np.frombuffer(sent[-1]) - effort          # S σ without the column gains
-        return self.arm.jacobian(q) @ np.linalg.solve(self.arm.mass_matrix(q), dtau)
+        return missed
 
     def _new_transient(self, t: float, xd, vd, ad, source) -> None:
         """Restart the supervisor's ideal (26) where the target jumps from the last state's

@@ -148,6 +148,7 @@ class SynergyController:
                                 self.Kp, self.Kd, p['sampling.correct'])
                      if self.hold_s > 0 else None)
         self._c = None                                                 # W·B factor of the tick
+        self.last_A: np.ndarray | None = None                          # the law's matrix, last tick
         self.min_radius = p['reach.min_radius_m']
         self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
@@ -208,6 +209,7 @@ class SynergyController:
             b = a_des - t.Jdot_qdot + Y.T @ h
         else:                                            # the held period, see hold.py
             A, b, limited = self._held_system(q, v, t, S, xd, vd, ad, None if clamped else jd)
+        self.last_A = A                                  # for a late σ's make-up (control_loop)
         sigma, cond, lam, dls = self.solve(A, b)
         if self.held is not None and self.held.corrects and self._c is not None and \
                 dls is not None:                                # else no factors to reuse

@@ -31,7 +31,7 @@ from soft_arm_sim.ros.executors import default_executor
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import steady_clock
 from soft_arm_sim.ros.realtime import SCHED_PARAMS, freeze_startup_objects, hold_cpu_latency, \
-    one_blas_thread, set_fifo_priority
+    one_blas_thread, set_cpu_affinity, set_fifo_priority
 
 
 class Dropped:
@@ -117,8 +117,8 @@ class SoftArmNode(Node):
         self.exit_code: int | None = None
         self.done = rclpy.task.Future()
         sched = declare_params(self, SCHED_PARAMS)
-        self.sched_priority, self.cpu_latency_us = sched['sched_priority'], \
-            sched['cpu_latency_us']
+        self.sched_priority, self.cpu_latency_us, self.cpu_affinity = \
+            sched['sched_priority'], sched['cpu_latency_us'], sched['cpu_affinity']
 
     def say(self, severity: str, text: str, every_s: float = 2.0) -> None:
         """Log ``text`` at ``severity`` ('error', 'warning', 'info'), one text at most
@@ -187,6 +187,7 @@ def run_node(node_cls, args=None, executor_cls=None) -> int:
         executor = (executor_cls or default_executor())()
         executor.add_node(node)
         set_fifo_priority(node, getattr(node, 'sched_priority', 0))
+        set_cpu_affinity(node, getattr(node, 'cpu_affinity', [-1]))
         pm_qos = hold_cpu_latency(node, getattr(node, 'cpu_latency_us', -1))
         while not node.done.done() and node.context.ok():
             # a finite timeout: the EventsExecutor of rclpy 7.1 hangs without callbacks

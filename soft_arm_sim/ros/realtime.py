@@ -1,6 +1,6 @@
-"""Real-time set-up of a node process: SCHED_FIFO and the PM QoS CPU wake-up latency
-request (``sched_priority``, ``cpu_latency_us``), one BLAS thread, and freezing the
-start-up objects."""
+"""Real-time set-up of a node process: SCHED_FIFO, the CPUs it runs on and the PM QoS CPU
+wake-up latency request (``sched_priority``, ``cpu_affinity``, ``cpu_latency_us``), one BLAS
+thread, and freezing the start-up objects."""
 from __future__ import annotations
 
 import gc
@@ -18,7 +18,28 @@ SCHED_PARAMS = [Param('sched_priority', 0, 'SCHED_FIFO priority of every thread 
                 Param('cpu_latency_us', -1, 'while the node runs, ask the kernel (PM QoS, '
                       '/dev/cpu_dma_latency) for CPU wake-up latency at most this, µs: idle '
                       'CPUs then poll instead of sleeping (needs root; else a warning); '
-                      '-1: no request', lo=-1, hi=10**6)]
+                      '-1: no request', lo=-1, hi=10**6),
+                Param('cpu_affinity', [-1], 'CPUs every thread of the node process may run '
+                      'on (sched_setaffinity; threads started later inherit them); [-1]: '
+                      'any', lo=-1, hi=4095)]
+
+
+def set_cpu_affinity(node: Node, cpus) -> bool:
+    """Pin every thread of this process to ``cpus`` (a list of CPU ids; [-1] or empty:
+    no pinning); warn and return False when that is not possible (a CPU this process may
+    not use). Why (docs/realtime.md): the simulator and the controller on a core each stop
+    the kernel from migrating either loop, with its DDS threads, onto the other's core."""
+    cpus = sorted({int(c) for c in cpus if int(c) >= 0})
+    if not cpus:
+        return False
+    try:
+        for tid in os.listdir('/proc/self/task'):
+            os.sched_setaffinity(int(tid), cpus)
+    except (OSError, AttributeError) as exc:
+        node.get_logger().warning(f'cpu_affinity {cpus}: not applied ({exc})')
+        return False
+    node.get_logger().info(f'CPU affinity {cpus}')
+    return True
 
 
 def set_fifo_priority(node: Node, priority: int) -> bool:
