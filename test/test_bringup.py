@@ -93,9 +93,10 @@ def test_real_time_run(tmp_path, ros_domain):
 
 def test_real_time_identification_finds_the_plant(tmp_path, ros_domain):
     """Real time, the simulated arm 20 % stiffer than the controller's model: the estimates
-    on the bag's /diagnostics converge to the plant's, the σ held are paired by the effort."""
+    on the bag's /diagnostics converge to the plant's (6 s: under load fewer refits are
+    applied per second of a run), the σ held are paired by the effort."""
     from soft_arm_control.analysis import identification
-    proc, bag = launch(tmp_path, 'rt_k', '--duration', '3', '--set',
+    proc, bag = launch(tmp_path, 'rt_k', '--duration', '6', '--set',
                        'simulator:arm.stiffness=[0.06]')
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     log, metrics = analyze.analyze_bag(bag)

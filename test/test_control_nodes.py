@@ -239,7 +239,7 @@ def test_controller_logs_the_loops_messages_at_every_severity(harness):
     call site that changes severity: a crash found in a real-time run)."""
     ctrl = harness.add(ControllerNode)
     for severity in ('info', 'warning', 'error', 'info', 'warning'):
-        ctrl.log(severity, f'a {severity} message')
+        ctrl.say(severity, f'a {severity} message')
 
 
 def test_a_controller_behind_answers_the_newest_state_and_counts_the_skipped(harness):
