@@ -153,15 +153,9 @@ def test_lockstep_run_with_sparse_sensors_and_the_estimator(tmp_path, ros_domain
     estimator in the controller's process (soft-arm-launch's default), the bag analysed — the tip error from the ground truth
     only (joint_states carries no angle at all), equal to the offline runner's."""
     duration = 1.0
-    for attempt in ('sp', 'sp_again'):
-        proc, bag = launch(tmp_path, attempt, '--duration', str(duration), '--lockstep',
-                           '--storage', 'sqlite3', '--set', 'adaptation.enabled=false',
-                           experiment='planar_circle_sparse')
-        # known, intermittent (1 run in ~10 under load, 2026-12-18): the lockstep run ends
-        # its states but the simulator never gets the last σ and the launcher stops it at
-        # its deadline; a second attempt, until the end-of-run wait is fixed
-        if 'the run took longer than' not in proc.stdout:
-            break
+    proc, bag = launch(tmp_path, 'sp', '--duration', str(duration), '--lockstep',
+                       '--storage', 'sqlite3', '--set', 'adaptation.enabled=false',
+                       experiment='planar_circle_sparse')
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert '[estimator]' not in proc.stdout and 'state estimator in this process' in proc.stdout
     log, metrics = analyze.analyze_bag(bag)

@@ -64,7 +64,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     perm = rng.permutation(arm.n)                  # shuffled order: mapped by name
     s2 = send_state(state_msg([names[i] for i in perm], q[perm], v[perm], 2_000_000), True)
     np.testing.assert_array_equal(s2, s1)
-    # a repeated stamp is not answered twice
+    # a repeated stamp is not answered twice (real time; lockstep: see below)
     send_state(state_msg(names, q, v, 2_000_000), False)
     bad_names = list(names)
     bad_names[3] = 'elbow'
@@ -90,6 +90,28 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
     assert vals['targets_rejected_frame'] == 1
     assert all(np.all(np.isfinite(m.effort)) for _, m in sigmas) and \
         all(np.all(np.isfinite(m.data)) for _, m in ticks)
+
+
+def test_in_lockstep_a_republished_state_gets_its_sigma_again(harness):
+    """A lockstep simulator republishes a state whose σ it did not get (a σ sent before the
+    simulator's reader matched the controller's writer is lost: an intermittent start-up
+    stall of the stack): the controller sends the same σ again, computed once."""
+    ctrl = harness.add(ControllerNode, sync_target=True)
+    sigmas = harness.collect(JointState, topics.SIGMA)
+    pub_js = harness.publisher(JointState, topics.JOINT_STATES)
+    pub_x = harness.publisher(PointStamped, topics.TARGET)
+    harness.wait_matched(pub_js)
+    harness.wait_matched(pub_x)
+    arm = ctrl.arm
+    q, v = np.full(arm.n, 0.05), np.zeros(arm.n)
+    pub_x.publish(target_msg([0.6, 0.5, 0.0], t_ns=2_000_000))    # settles state 1 ms
+    pub_js.publish(state_msg(arm.joint_names, q, v, 1_000_000))
+    assert harness.spin_until(lambda: len(sigmas) == 1)
+    pub_js.publish(state_msg(arm.joint_names, q, v, 1_000_000))       # republished
+    assert harness.spin_until(lambda: len(sigmas) == 2)
+    first, again = (m for _, m in sigmas)
+    assert again.header.stamp == first.header.stamp and list(again.effort) == list(first.effort)
+    assert ctrl.loop.count['ticks'] == 1 and ctrl.dropped['states_duplicate'] == 1
 
 
 def test_controller_holds_tip_before_first_target(harness):

@@ -95,6 +95,7 @@ class ControllerNode(SoftArmNode):
         self.compute_ms = np.zeros(10000)                   # ring of the latest law times
         self.max_compute_ms, self.last_cond, self.last_state_wall = 0.0, float('nan'), None
         self._sigma = SigmaEncoder(self.arm.m)              # refilled for every σ
+        self.answered: tuple | None = None                  # (stamp, σ) of the last answer
         self.tick_rows: list[list[float]] = []
 
         self.pub_sigma = self.create_publisher(JointState, topics.SIGMA, STATE_QOS)
@@ -149,7 +150,7 @@ class ControllerNode(SoftArmNode):
             return
         bad = self.feed.on_state(names, q, v, stamp, effort)
         if bad is not None:
-            self.dropped.drop(*bad)
+            self.refused(bad, stamp)
         self.estimated(skipped)
 
     def estimated(self, skipped: int = 0) -> None:
@@ -164,9 +165,18 @@ class ControllerNode(SoftArmNode):
     def answer(self, names, q, v, stamp: int, effort, skipped: int) -> None:
         bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag, skipped)
         if bad is not None:
-            self.dropped.drop(*bad)
+            self.refused(bad, stamp)
         else:
             self.last_state_wall = time.monotonic()
+
+    def refused(self, bad: tuple, stamp: int) -> None:
+        """Count a refused state. Lockstep: the state answered last, again (the simulator
+        republishes a state whose σ it did not get, e.g. one sent before its reader matched
+        the controller's writer): its σ again."""
+        self.dropped.drop(*bad)
+        if bad[0] == 'states_duplicate' and self.loop.sync and self.answered and \
+                self.answered[0] == stamp:
+            self.pub_sigma.publish(self._sigma.encode(self.answered[1], stamp))
 
     def _target_cb(self, kind: str, topic: str, field: str):
         def callback(msg) -> None:
@@ -186,6 +196,7 @@ class ControllerNode(SoftArmNode):
         """Publish the σ of one answered state; its tick row and statistics after it."""
         cmd = answer.command
         self.pub_sigma.publish(self._sigma.encode(cmd.sigma, answer.stamp))
+        self.answered = (answer.stamp, cmd.sigma)
         self.tick_rows.append(tick_row(answer.stamp, cmd, answer.xd, answer.compute_s))
         if len(self.tick_rows) >= self.tick_batch or self.flush_asked:
             self.flush_asked = False
