@@ -48,6 +48,8 @@
     sampling:
       hold_s: -1.0              # s, sigma is held (zero-order hold) for this period, predicted; -1: the control period 1/sim.publish_rate_hz; 0: continuous law
       correct: true             # correct the prediction by the plant's own map at the first sigma (one more aba per tick)
+      substeps: 1               # prediction steps per plant step sim.step_s; 1: the plant's own map; e.g. 20: the continuous plant (another engine, docs/plants.md)
+      horizon_s: -1.0           # s, sigma solved for the task velocity at this horizon (bandwidth shaping); -1: the hold
     adaptation:                 # online identification of K, D, link inertia, synergy gains (README "Robust exactness")
       enabled: true             # false: the paper's law on the nominal model
       estimate: [stiffness, damping, links, gain]  # parameter groups identified

@@ -113,9 +113,11 @@ def test_layered_files_give_every_node_what_it_had_before(name):
     assert [f.name for f in files][:1] == ['defaults.yaml'] and files[-1].stem == name
     rates = {k: before['simulator'][k] for k in ('sim.step_s', 'sim.publish_rate_hz',
                                                  'sim.integrator')}
-    # since: the hold derived from the control period (-1), the plant-map correction
+    # since: the hold derived from the control period (-1), the plant-map correction,
+    # its sub-steps and horizon (1 and -1: the plant's own one-period map)
     since = {'controller': {'sampling.hold_s': -1.0,
-                            'sampling.correct': name.startswith('spatial')}}
+                            'sampling.correct': name.startswith('spatial'),
+                            'sampling.substeps': 1, 'sampling.horizon_s': -1.0}}
     for node, expected in before.items():
         got = load_param_files(files, node)
         assert got.pop('base_files') == [f.name for f in files[:-1]]

@@ -54,7 +54,7 @@ from soft_arm_sim.config.params import Param, check_spd, matrix_param, resolve
 
 from soft_arm_sim.arm.synergies import SYNERGY_PARAMS, Synergy
 
-from soft_arm_control.core.hold import HeldPeriod, check_hold
+from soft_arm_control.core.hold import HeldPeriod, check_hold, check_horizon
 from soft_arm_control.core.limits import LIMIT_PARAMS, Limits
 
 CONTROL_PARAMS = [
@@ -78,6 +78,13 @@ CONTROL_PARAMS = [
           lo=-1.0, hi=1.0),
     Param('sampling.correct', True, 'correct the frozen held-period prediction by the plant\'s '
           'own map at the first σ (one more aba and DLS solve per tick)'),
+    Param('sampling.substeps', 1, 'prediction steps per plant step sim.step_s: 1, the plant\'s '
+          'own step map; more: the continuous plant (sub-stepped frozen system, the correction '
+          'at the middle of the hold), for plants of another engine', lo=1, hi=1000),
+    Param('sampling.horizon_s', -1.0, 'bandwidth shaping: σ is solved for the predicted '
+          'task velocity at this horizon H (σ held over it, recomputed every period), s; '
+          '-1: the hold Δ (the one-period inversion); a whole number of plant steps ≥ Δ',
+          lo=-1.0, hi=1.0),
     *LIMIT_PARAMS,
 ]
 
@@ -144,8 +151,10 @@ class SynergyController:
         self.limits = Limits(p)
         sim = resolve(SIM_PARAMS, params)
         self.hold_s = check_hold(p['sampling.hold_s'], sim['sim.publish_rate_hz'])
-        self.held = (HeldPeriod(arm, self.hold_s, sim['sim.step_s'], sim['sim.integrator'],
-                                self.Kp, self.Kd, p['sampling.correct'])
+        horizon = check_horizon(p['sampling.horizon_s'], self.hold_s)
+        self.held = (HeldPeriod(arm, horizon, sim['sim.step_s'], sim['sim.integrator'],
+                                self.Kp, self.Kd, p['sampling.correct'],
+                                p['sampling.substeps'])
                      if self.hold_s > 0 else None)
         self._c = None                                                 # W·B factor of the tick
         self.min_radius = p['reach.min_radius_m']

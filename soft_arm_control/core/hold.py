@@ -38,6 +38,14 @@ error e = x_d − x, ė = ẋ_d − ẋ the ideal error rate at t_k + Δ is ė(�
 with the exact discrete gains K̃_p = −Φ₂₁/Δ, K̃_d = (I − Φ₂₂)/Δ. As Δ → 0, K̃ → K,
 J P / Δ → J B⁻¹ S and J (q̂⁺ − q̇)/Δ → −J B⁻¹(n₀ + Kq + Dq̇): the continuous law
 (20)/(25) is the limit, and condition (12) is checked on J P / Δ.
+
+Another engine (``sampling.substeps`` > 1): a plant that is not the 1-ms ROS2 map but the
+continuous eq. (1) (MuJoCo at fine steps, a rod) is predicted with ``substeps`` steps per
+plant step of the frozen system (linear: one step z⁺ = Φ z + Γ, each further step one
+product) and corrected at the middle of the hold (:meth:`HeldPeriod._midpoint`) instead of
+by the plant's map. Bandwidth shaping (``sampling.horizon_s`` H > Δ): everything above
+with Δ replaced by H — σ for the task velocity at t_k + H, σ held over H in the
+prediction, recomputed every period (docs/plants.md).
 """
 from __future__ import annotations
 
@@ -58,17 +66,20 @@ class HeldPeriod:
     ``correct``: :meth:`correction` is to be applied."""
 
     def __init__(self, arm: ArmModel, hold_s: float, step_s: float, method: str,
-                 Kp: np.ndarray, Kd: np.ndarray, correct: bool = True):
+                 Kp: np.ndarray, Kd: np.ndarray, correct: bool = True, substeps: int = 1):
         steps = int(round(hold_s / step_s))
         if steps < 1 or abs(steps * step_s - hold_s) > 1e-9 * max(hold_s, 1e-3):
-            raise ConfigError(f'sampling.hold_s = {hold_s!r} s must be a whole number (≥ 1) '
-                              f'of plant steps sim.step_s = {step_s!r} s')
+            raise ConfigError(f'sampling.hold_s (or sampling.horizon_s) = {hold_s!r} s must be '
+                              f'a whole number (≥ 1) of plant steps sim.step_s = {step_s!r} s')
+        steps *= substeps
+        step_s /= substeps
         self.arm, self.hold, self.h, self.steps, self.method = arm, hold_s, step_s, steps, method
         # see :meth:`correction`: Euler's one step is exactly linear in τ
         self.corrects = correct and not (method == 'euler' and steps == 1)
+        self.midpoint = self.corrects and substeps > 1     # the continuous plant: midpoint
         self._stage = None
         self._plant = None
-        if steps > 1 and self.corrects:                          # the plant itself, own data
+        if steps > 1 and self.corrects and not self.midpoint:    # the plant itself, own data
             self._plant = Plant(ArmModel(arm.params), {'sim.step_s': step_s,
                                                       'sim.integrator': method})
         self.gh = (ROS2_GAMMA if method == 'ros2' else 1.0) * step_s
@@ -128,9 +139,11 @@ class HeldPeriod:
         h, mul = self.h, self._mul
         self._stage = None
         if self.steps > 1:
-            V = self._loop(c, M_upper, q, v, n0, S)
-            self._stage = (q, v, V)
-            G = J @ V
+            k = S.shape[1]
+            V, mid = self._loop(c, M_upper, q, v, n0, np.column_stack([S, J.T])
+                                if self.midpoint else S)
+            self._stage = (q, v, V[:, :1 + k], mid, V[:, 1 + k:])
+            G = J @ V[:, :1 + k]
             G[:, 0] -= xdot
             return G / self.hold
         k, R = S.shape[1], self._R                      # R: (r₁ free, S, Jᵀ), Fortran order
@@ -151,28 +164,51 @@ class HeldPeriod:
         JV *= self._scale                                  # h/Δ
         return JV
 
-    def _loop(self, c, M_upper, q, v, n0, S) -> np.ndarray:
-        """q̇⁺ columns (n×(1 + k)) over ``steps`` steps of the frozen system."""
-        h, gh, mul = self.h, self.gh, self._mul
-        K, D = self._K, self._D
-        Q, V = np.zeros((len(q), 1 + S.shape[1])), np.zeros((len(q), 1 + S.shape[1]))
+    def _loop(self, c, M_upper, q, v, n0, S) -> tuple[np.ndarray, tuple]:
+        """q̇⁺ columns (n×(1 + c)) over ``steps`` steps of the frozen system under the
+        forces [−n₀ (from q, q̇), the c columns of S (from rest)], and (Q, V) at the step
+        nearest the middle of the hold. Fine sub-steps: the frozen system is linear, so
+        one step is z⁺ = Φ z + Γ (z = (q, q̇), one step of the identity's columns) and the
+        steps are one (2n×2n)·(2n×(1 + c)) product each."""
+        n = len(q)
+        Q, V = np.zeros((n, 1 + S.shape[1])), np.zeros((n, 1 + S.shape[1]))
         Q[:, 0], V[:, 0] = q, v
         F = np.column_stack([-n0, S])
+        half = self.steps // 2
+        if self._plant is None:
+            Qi, Vi = np.zeros((n, 2 * n + F.shape[1])), np.zeros((n, 2 * n + F.shape[1]))
+            Qi[:, :n] = Vi[:, n:2 * n] = np.eye(n)
+            T = np.vstack(self._step(c, M_upper, np.hstack([np.zeros((n, 2 * n)), F]), Qi, Vi))
+            Phi, Gam, X = T[:, :2 * n], T[:, 2 * n:], np.vstack([Q, V])
+            for i in range(half):
+                X = Phi @ X + Gam
+            mid = (X[:n], X[n:])
+            for i in range(half, self.steps):
+                X = Phi @ X + Gam
+            return X[n:], mid
+        mid = None
         for i in range(self.steps):
-            f1 = F - mul(K, Q) - mul(D, V)
-            kv1 = lapack.dpotrs(c, f1 - gh * mul(K, V))[0]
-            kq1 = V + gh * kv1
-            if self.method == 'euler':
-                Q, V = Q + h * kq1, V + h * kv1
-                continue
-            rq2 = V + h * kv1 - 2.0 * kq1                      # v_s − 2 kq1
-            # B a_s − 2 B kv1 with B a_s = F − K q_s − D v_s (frozen B, n₀)
-            r2 = (f1 - h * (mul(K, kq1) + mul(D, kv1))
-                  - blas.dsymm(2.0, M_upper, kv1, lower=0) - gh * mul(K, rq2))
-            kv2 = lapack.dpotrs(c, r2)[0]
-            Q = Q + h * (1.5 * kq1 + 0.5 * (rq2 + gh * kv2))
-            V = V + h * (1.5 * kv1 + 0.5 * kv2)
-        return V
+            if i == half:
+                mid = (Q, V)
+            Q, V = self._step(c, M_upper, F, Q, V)
+        return V, mid
+
+    def _step(self, c, M_upper, F, Q, V) -> tuple[np.ndarray, np.ndarray]:
+        """One step h of ``method`` of the frozen system, columnwise: B q̈ = F − K Q − D V."""
+        h, gh, mul = self.h, self.gh, self._mul
+        K, D = self._K, self._D
+        f1 = F - mul(K, Q) - mul(D, V)
+        kv1 = lapack.dpotrs(c, f1 - gh * mul(K, V))[0]
+        kq1 = V + gh * kv1
+        if self.method == 'euler':
+            return Q + h * kq1, V + h * kv1
+        rq2 = V + h * kv1 - 2.0 * kq1                      # v_s − 2 kq1
+        # B a_s − 2 B kv1 with B a_s = F − K q_s − D v_s (frozen B, n₀)
+        r2 = (f1 - h * (mul(K, kq1) + mul(D, kv1))
+              - blas.dsymm(2.0, M_upper, kv1, lower=0) - gh * mul(K, rq2))
+        kv2 = lapack.dpotrs(c, r2)[0]
+        return (Q + h * (1.5 * kq1 + 0.5 * (rq2 + gh * kv2)),
+                V + h * (1.5 * kv1 + 0.5 * kv2))
 
     def correction(self, M_upper: np.ndarray, J: np.ndarray, tau0: np.ndarray,
                    n0: np.ndarray, sigma0: np.ndarray) -> np.ndarray | None:
@@ -184,8 +220,10 @@ class HeldPeriod:
         Euler step, which is exactly linear in τ."""
         if self._stage is None:
             return None
+        if self.midpoint:
+            return self._midpoint(M_upper, tau0, n0, sigma0)
         if self._plant is not None:
-            q, v, V = self._stage
+            q, v, V, _, _ = self._stage
             self._plant.reset(q, v)
             try:
                 self._plant.advance(tau0, self.hold)
@@ -201,6 +239,22 @@ class HeldPeriod:
         a = pin.aba(arm.model, arm.data, qs, vs, f)                        # leaves data.M
         r = blas.dsymv(1.0, M_upper, a, beta=-1.0, y=f - n0, lower=0)     # B(a_s − a_frozen)
         return Y.T @ ((0.5 * h / self.hold) * r)                            # J h/2 W⁻¹ r / Δ
+
+    def _midpoint(self, M_upper, tau0, n0, sigma0) -> np.ndarray:
+        """The correction with fine sub-steps (``sampling.substeps`` > 1, the continuous
+        plant): the force the frozen system misses at the middle of the hold,
+        δ = B₀ a(q_m, q̇_m) − (τ₀ − n₀ − K q_m − D q̇_m) (a from ``aba``), held over the
+        hold, its end-of-hold task effect J R δ / Δ = (R Jᵀ)ᵀ δ / Δ: the velocity response
+        R of the linear frozen system to a constant force is symmetric (a function of the
+        pencil s(Bs² + Ds + K)⁻¹), so its response to Jᵀ, propagated with S, gives it."""
+        _, _, _, (Qm, Vm), RJ = self._stage
+        qm = Qm[:, 0] + Qm[:, 1:1 + len(sigma0)] @ sigma0
+        vm = Vm[:, 0] + Vm[:, 1:1 + len(sigma0)] @ sigma0
+        arm = self.arm
+        f = tau0 - arm.elastic(qm, vm)
+        a = pin.aba(arm.model, arm.data, qm, vm, f)
+        delta = blas.dsymv(1.0, M_upper, a, beta=-1.0, y=f - n0, lower=0)
+        return RJ.T @ delta / self.hold
 
     def rhs(self, a: np.ndarray, jd: np.ndarray | None, jdot_qdot: np.ndarray,
             G0: np.ndarray) -> np.ndarray:
@@ -222,3 +276,14 @@ def check_hold(hold_s: float, publish_rate_hz: float) -> float:
         raise ConfigError(f'sampling.hold_s = {hold_s!r} is out of range: must be -1 (auto: '
                           f'1/sim.publish_rate_hz), 0 (continuous law) or in (0, 1] s')
     return hold_s
+
+
+def check_horizon(horizon_s: float, hold_s: float) -> float:
+    """The horizon H (s) the held-period law inverts over: ``sampling.horizon_s``, or the
+    hold Δ when it is −1; at least Δ (with a hold, Δ > 0)."""
+    if horizon_s == -1.0 or hold_s == 0.0:
+        return hold_s
+    if not hold_s - 1e-12 <= horizon_s <= 1.0:
+        raise ConfigError(f'sampling.horizon_s = {horizon_s!r} is out of range: must be -1 '
+                          f'(the hold) or in [{hold_s!r}, 1] s (at least the hold)')
+    return horizon_s
