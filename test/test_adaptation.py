@@ -217,3 +217,38 @@ def test_applied_sigma_pairs_exactly_and_never_guesses():
     assert fixed.count == {'paired': 1, 'paired_late': 1, 'unpaired': 2}
     assert moving.held(1.001 * (S @ sigmas[-1])) is sigmas[-1]      # S(q) moved: nearest
     assert moving.held(1.5 * (S @ sigmas[-1])) is None
+
+
+def test_link_inertia_about_the_centre_of_mass_is_a_column_of_its_own():
+    """``inertia`` (core/link_inertia.py): π_l(ρ, ι) = ρ(π_l − π_l^c) + ι π_l^c. ρ = ι is
+    the density scale of ``links``; ι alone scales I_c (mass and centre kept); the rows
+    are linear in (ρ, ι): the link columns of a regressor reproduce Y π(ρ, ι)."""
+    import pinocchio as pin
+    from soft_arm_control.core.identified_params import ParameterLayout
+    from soft_arm_control.core.link_inertia import centroidal_params, set_link_inertia
+    from soft_arm_control.core.momentum import LinkMap
+    params = load_experiment('planar_circle')
+    arm, ref = ArmModel(params), ArmModel(params)
+    cen = centroidal_params(arm)
+    rng = np.random.default_rng(3)
+    rho, iota = rng.uniform(0.5, 2.0, arm.n_links), rng.uniform(0.5, 4.0, arm.n_links)
+    set_link_inertia(arm, 1.3, 1.3, cen)
+    ref.set_dynamics(link_scale=1.3)
+    for j in arm.link_joints:
+        assert np.allclose(arm.model.inertias[j].toDynamicParameters(),
+                           ref.model.inertias[j].toDynamicParameters(), rtol=1e-12)
+    set_link_inertia(arm, 1.0, 3.0, cen)                   # m l²/12 → m l²/4 about the centre
+    for j, pi in zip(arm.link_joints, ref.link_params):
+        I, I0 = arm.model.inertias[j], pin.Inertia.FromDynamicParameters(pi)
+        assert I.mass == pytest.approx(I0.mass) and np.allclose(I.lever, I0.lever)
+        assert np.allclose(I.inertia, 3.0 * I0.inertia, rtol=1e-12)
+    lay = ParameterLayout(ref, ('stiffness', 'damping', 'links', 'inertia', 'gain'), False,
+                          (0.2, 5.0))
+    maps = [LinkMap(P) for P in lay.regressor_columns(ref)]
+    q, v, a = (rng.uniform(-0.3, 0.3, arm.n) for _ in range(3))
+    Y = pin.computeJointTorqueRegressor(ref.model, ref.data, q, v, a)
+    set_link_inertia(arm, rho, iota, cen)
+    pi = np.concatenate([arm.model.inertias[j].toDynamicParameters() for j in arm.link_joints])
+    assert np.allclose(maps[0](Y) @ rho + maps[1](Y) @ iota, Y @ pi, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match='positive'):
+        set_link_inertia(arm, 1.0, 0.0, cen)

@@ -43,6 +43,7 @@ from soft_arm_control.core.controller import Command, SynergyController
 from soft_arm_control.core.gate import WAIT, EstimateGate, HeldOut
 from soft_arm_control.core.identified_params import (GROUPS, Columns, ParameterLayout,
                                                      zero_sum_basis)
+from soft_arm_control.core.link_inertia import centroidal_params, set_link_inertia
 from soft_arm_control.core.momentum import MomentumRows
 from soft_arm_control.core.noise_meter import VelocityNoise
 from soft_arm_control.core.regression import ForgettingRegression
@@ -91,12 +92,14 @@ class Adaptation:
                               'arm.stiffness and arm.damping (n values)')
         bounds = (self.lo, self.hi)
         self.layout = lay = ParameterLayout(arm, self.groups, uniform, bounds)
-        full = ParameterLayout(arm, GROUPS, uniform, bounds)        # rows for every group
+        full = ParameterLayout(arm, tuple(g for g in GROUPS if g != 'inertia' or g in
+                                          self.groups), uniform, bounds)   # rows: every group
         self.k0, self.D_nom, self.d0, self._N = lay.k0, lay.D_nom, lay.d0, lay.N
         self.slices, self.n_x, self.x0 = lay.slices, lay.n_x, lay.x0
         self._select = Columns(full, self.groups)
         S0 = self.controller.synergy.matrix(arm.jacobian(np.zeros(arm.n))) \
             if not self.controller.synergy.state_dependent else None
+        self._centroidal = centroidal_params(arm)
         self.rows = MomentumRows(arm, full, full.regressor_columns(arm),
                                  p['adaptation.window_s'], S0, self.period)
         self.x = self.x0.copy()
@@ -267,6 +270,8 @@ class Adaptation:
         if np.any(val['gain'] <= 0.0):
             raise ValueError(f'synergy gains {val["gain"]} are not positive')
         self.arm.set_dynamics(val['stiffness'], val['damping'], val['link_scale'])
+        if 'inertia' in self.groups:
+            set_link_inertia(self.arm, val['link_scale'], val['inertia_scale'], self._centroidal)
         if rebuild:
             self.controller = SynergyController(self.arm, self.params)
         else:

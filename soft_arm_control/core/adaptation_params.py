@@ -6,13 +6,14 @@ from __future__ import annotations
 from soft_arm_sim.config.params import Param
 
 from soft_arm_control.core.gate import GATE_PARAMS
-from soft_arm_control.core.identified_params import GROUPS
+from soft_arm_control.core.identified_params import DEFAULT_GROUPS, GROUPS
 
 ADAPTATION_PARAMS = [
     Param('adaptation.enabled', True, 'identify K, D, link inertia and synergy gains online '
           'and feed them to the law; false: the paper\'s law on the nominal model'),
-    Param('adaptation.estimate', list(GROUPS), 'parameter groups identified: any of '
-          + ', '.join(GROUPS)),
+    Param('adaptation.estimate', list(DEFAULT_GROUPS), 'parameter groups identified: any of '
+          + ', '.join(GROUPS) + ' (inertia: each link\'s inertia about its centre of mass '
+          'scaled on its own, core/link_inertia.py)'),
     Param('adaptation.links', 'per_link', 'link inertia: one density scale per link or one '
           'for the whole arm', choices=('per_link', 'uniform')),
     Param('adaptation.startup_s', 0.005, 'start-up: for this long a node (sample) every '

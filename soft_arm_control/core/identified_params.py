@@ -1,8 +1,9 @@
 """The unknowns of the online identification and their physical values (no ROS).
 
-x = (κ/k₀, d/d₀, ρ, e): per-joint stiffness and damping relative to the nominal model
+x = (κ/k₀, d/d₀, ρ, ι, e): per-joint stiffness and damping relative to the nominal model
 (damping absolute, N·m·s/rad, where the nominal D_i = 0), one density scale per link (or
-one for the arm) and the synergy gains g = 1 + N e, N an orthonormal basis of the vectors
+one for the arm), optionally one scale of each link's inertia about its centre of mass
+(:mod:`~soft_arm_control.core.link_inertia`) and the synergy gains g = 1 + N e, N an orthonormal basis of the vectors
 with Σ = 0: one factor on every force leaves the motion under a given σ unchanged, so only
 the gains' ratios are identifiable (Σ_j g_j = m, the synergy count). See
 :mod:`~soft_arm_control.core.adaptation`.
@@ -13,7 +14,11 @@ import numpy as np
 
 from soft_arm_sim.arm.arm_model import ArmModel
 
-GROUPS = ('stiffness', 'damping', 'links', 'gain')
+from soft_arm_control.core.link_inertia import centroidal_params
+
+GROUPS = ('stiffness', 'damping', 'links', 'inertia', 'gain')
+#: identified by default: ``inertia`` (each link's I_c of its own, link_inertia.py) is opt-in
+DEFAULT_GROUPS = ('stiffness', 'damping', 'links', 'gain')
 
 
 def zero_sum_basis(m: int) -> np.ndarray:
@@ -45,7 +50,8 @@ class ParameterLayout:
         self.d0 = np.where(self.D_nom > 0, self.D_nom, 1.0)     # D_i = 0: absolute N·m·s/rad
         self.N = zero_sum_basis(self.m)
         self.uniform = uniform
-        sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L, 'gain': self.m - 1}
+        sizes = {'stiffness': n, 'damping': n, 'links': 1 if uniform else L,
+                 'inertia': 1 if uniform else L, 'gain': self.m - 1}
         self.slices, i = {}, 0
         for g in groups:
             self.slices[g] = slice(i, i + sizes[g])
@@ -73,25 +79,32 @@ class ParameterLayout:
         """Physical values of x: stiffness (n, N·m/rad), damping (n, N·m·s/rad),
         link_scale (N_links), gain (m); the nominal value for a group not identified."""
         out = {'stiffness': self.k0.copy(), 'damping': self.D_nom.copy(),
-               'link_scale': np.ones(self.n_links), 'gain': np.ones(self.m)}
+               'link_scale': np.ones(self.n_links), 'inertia_scale': np.ones(self.n_links),
+               'gain': np.ones(self.m)}
         sl = self.slices
         if 'stiffness' in sl:
             out['stiffness'] = self.k0 * x[sl['stiffness']]
         if 'damping' in sl:
             out['damping'] = self.d0 * x[sl['damping']]
-        if 'links' in sl:
-            out['link_scale'] = np.broadcast_to(x[sl['links']], (self.n_links,)).copy()
+        for g, key in (('links', 'link_scale'), ('inertia', 'inertia_scale')):
+            if g in sl:
+                out[key] = np.broadcast_to(x[sl[g]], (self.n_links,)).copy()
         if 'gain' in sl:
             out['gain'] = 1.0 + self.N @ x[sl['gain']]
         return out
 
-    def regressor_columns(self, arm: ArmModel) -> np.ndarray:
+    def regressor_columns(self, arm: ArmModel):
         """(10·n_joints, L) map from the joint-torque regressor to the link columns: block
-        l holds the nominal π_l (one column of their sum for ``uniform``)."""
-        Pi = np.zeros((10 * (arm.model.njoints - 1), arm.n_links))
-        for l, j in enumerate(arm.link_joints):
-            Pi[10 * (j - 1):10 * j, l] = arm.link_params[l]
-        return Pi.sum(axis=1, keepdims=True) if self.uniform else Pi
+        l holds the nominal π_l (one column of their sum for ``uniform``). With ``inertia``
+        a pair: π_l − π_l^c and π_l^c (:mod:`~soft_arm_control.core.link_inertia`)."""
+        cen = centroidal_params(arm) if 'inertia' in self.slices else None
+        maps = []
+        for part in ((arm.link_params,) if cen is None else (arm.link_params - cen, cen)):
+            Pi = np.zeros((10 * (arm.model.njoints - 1), arm.n_links))
+            for l, j in enumerate(arm.link_joints):
+                Pi[10 * (j - 1):10 * j, l] = part[l]
+            maps.append(Pi.sum(axis=1, keepdims=True) if self.uniform else Pi)
+        return maps[0] if cen is None else tuple(maps)
 
     def summary(self, x: np.ndarray) -> dict[str, float]:
         """Mean / min / max of each group of x relative to nominal (damping absolute where
@@ -99,7 +112,8 @@ class ParameterLayout:
         val, out = self.values(x), {}
         for name, rel in (('stiffness', val['stiffness'] / self.k0),
                           ('damping', val['damping'] / self.d0),
-                          ('link_scale', val['link_scale'])):
+                          ('link_scale', val['link_scale']),
+                          ('inertia_scale', val['inertia_scale'])):
             out.update({f'{name}_rel_mean': float(np.mean(rel)),
                         f'{name}_rel_min': float(np.min(rel)),
                         f'{name}_rel_max': float(np.max(rel))})

@@ -45,7 +45,7 @@ class MomentumRows:
         not depend on them).
     layout : ParameterLayout
         The layout of *all* groups (rows are built for every unknown; the caller selects).
-    Pi : ndarray, shape (10·n_joints, L)
+    Pi : ndarray, shape (10·n_joints, L), or a tuple of two (links, inertia)
         Regressor → link columns (the nominal π_l of each link; summed for ``uniform``).
     window_s : float
         Longest window of a sample, s.
@@ -57,26 +57,18 @@ class MomentumRows:
 
     def __init__(self, arm, layout, Pi: np.ndarray, window_s: float, S0: np.ndarray | None,
                  period: float):
-        self.arm, self.lay, self.Pi, self.window, self.dt = arm, layout, Pi, window_s, period
+        self.arm, self.lay, self.window, self.dt = arm, layout, window_s, period
         self.free = arm.model.copy()                    # the same arm without gravity
         self.free.gravity = pin.Motion.Zero()
         self.fdata = self.free.createData()
         self.S0 = S0
-        blocks = Pi.reshape(-1, 10, Pi.shape[1])          # (joints, 10, L): π of each joint
-        self._joints = np.flatnonzero(np.any(blocks != 0.0, axis=(1, 2)))
-        self._pi = blocks[self._joints].sum(axis=2)        # (J, 10): each joint's one block
-        to_col = blocks[self._joints].any(axis=1)         # (J, L): joint j feeds column l
-        self._col = np.argmax(to_col, axis=1)             # one column per joint
-        self._L = Pi.shape[1]
-        if not (np.all(to_col.sum(axis=1) == 1) and
-                (self._L == 1 or np.unique(self._col).size == self._col.size)):
-            raise ValueError('link columns: each link column of Pi has one joint (or one '
-                             'column for all)')
-        self._all = self._joints.size == blocks.shape[0]
+        # the link columns: one map (links), or two (links, then inertia: link_inertia.py)
+        self._maps = [LinkMap(P) for P in (Pi if isinstance(Pi, tuple) else (Pi,))]
         n, sl = arm.n, layout.slices
         self.n, self.n_x = n, layout.n_x
         self._stiff, self._damp = sl['stiffness'].start, sl['damping'].start
-        self._links, self._gain = sl['links'], sl['gain']
+        last = sl['inertia'] if 'inertia' in sl else sl['links']
+        self._links, self._gain = slice(sl['links'].start, last.stop), sl['gain']
         self._diag = np.arange(n)
         self._qsum = np.zeros(n)                       # Σ q over the open sub-window's states
         self._Ssum = np.zeros((n, layout.m))           # Σ S diag(σ) over its periods
@@ -118,17 +110,11 @@ class MomentumRows:
         return A, dt * self._Ssum.sum(axis=1)
 
     def link_columns(self, Y: np.ndarray) -> np.ndarray:
-        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints): per link, from Pi's
-        non-zero blocks only (each joint's 10 columns times its link's π: rows·J·10
-        products instead of rows·10·n_joints·L); ``uniform`` (one column) dense."""
-        if self._L == 1:                                  # uniform: one dense column
-            return Y @ self.Pi
-        Y3 = Y.reshape(Y.shape[0], -1, 10)
-        per_joint = np.einsum('rjk,jk->rj', Y3 if self._all else Y3[:, self._joints, :],
-                              self._pi)
-        W = np.zeros((Y.shape[0], self._L))
-        W[:, self._col] = per_joint                       # one joint per link column
-        return W
+        """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints), the maps side by
+        side (:class:`LinkMap`)."""
+        if len(self._maps) == 1:
+            return self._maps[0](Y)
+        return np.hstack([m(Y) for m in self._maps])
 
     def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return pin.computeJointTorqueRegressor(self.free, self.fdata, q, 0 * v, v)
@@ -181,3 +167,34 @@ class MomentumRows:
         A[:, self._links] += dW1
         Z[:, self._links] += dZ1
         return A / T, Z / T, b / T, T
+
+
+class LinkMap:
+    """Y @ Pi for Pi (10·n_joints, L): regressor → link columns, each link column one
+    joint's block (the nominal π_l, or the part of it one unknown scales), from Pi's
+    non-zero blocks only (rows·J·10 products instead of rows·10·n_joints·L); one column
+    (``uniform``) dense."""
+
+    def __init__(self, Pi: np.ndarray):
+        self.Pi = Pi
+        blocks = Pi.reshape(-1, 10, Pi.shape[1])          # (joints, 10, L): π of each joint
+        self._joints = np.flatnonzero(np.any(blocks != 0.0, axis=(1, 2)))
+        self._pi = blocks[self._joints].sum(axis=2)        # (J, 10): each joint's one block
+        to_col = blocks[self._joints].any(axis=1)         # (J, L): joint j feeds column l
+        self._col = np.argmax(to_col, axis=1)             # one column per joint
+        self._L = Pi.shape[1]
+        if not (np.all(to_col.sum(axis=1) == 1) and
+                (self._L == 1 or np.unique(self._col).size == self._col.size)):
+            raise ValueError('link columns: each link column of Pi has one joint (or one '
+                             'column for all)')
+        self._all = self._joints.size == blocks.shape[0]
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        if self._L == 1:                                  # uniform: one dense column
+            return Y @ self.Pi
+        Y3 = Y.reshape(Y.shape[0], -1, 10)
+        per_joint = np.einsum('rjk,jk->rj', Y3 if self._all else Y3[:, self._joints, :],
+                              self._pi)
+        W = np.zeros((Y.shape[0], self._L))
+        W[:, self._col] = per_joint                       # one joint per link column
+        return W
