@@ -252,3 +252,34 @@ def test_link_inertia_about_the_centre_of_mass_is_a_column_of_its_own():
     assert np.allclose(maps[0](Y) @ rho + maps[1](Y) @ iota, Y @ pi, rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match='positive'):
         set_link_inertia(arm, 1.0, 0.0, cen)
+
+
+def test_rows_with_the_inertia_group_are_exact_at_a_plant_of_another_inertia():
+    """A plant whose links carry 3 × I_c (m l²/4 about the centre: the rod of one element
+    per link): the momentum rows of the ``inertia`` layout explain its motion at ι = 3 to
+    a small part of what the nominal model (ι = 1) leaves (measured 0.44 %; the rows'
+    trapezoid rule)."""
+    from soft_arm_control.core.link_inertia import centroidal_params, set_link_inertia
+    from soft_arm_sim.plant.integrator import Plant
+    params = load_experiment('planar_circle', {'adaptation.estimate': [
+        'stiffness', 'damping', 'links', 'inertia', 'gain']})
+    ad = Adaptation(ArmModel(params), params)
+    samples = []
+    ad._add_sample = lambda sample, short, t, early: samples.append(ad._select(sample))
+    plant_arm = ArmModel(params)
+    set_link_inertia(plant_arm, 1.0, 3.0, centroidal_params(plant_arm))
+    plant = Plant(plant_arm, params)
+    S = ad.controller.synergy.matrix(plant_arm.jacobian(np.zeros(plant_arm.n)))
+    t, sigma = 0.0, np.zeros(2)
+    for k in range(1500):
+        ad.update(t, plant.q, plant.v, sigma if k else None)
+        sigma = np.array([0.3 * np.sin(9.0 * t), 0.2 * np.cos(13.0 * t)])
+        plant.advance(S @ sigma, 1e-3)
+        t += 1e-3
+    x_true = ad.x0.copy()
+    x_true[ad.slices['inertia']] = 3.0
+    late = [s for s in samples if s[3] >= 0.4]
+    assert len(late) > 50
+    res = [np.linalg.norm(np.concatenate([A @ x - b for A, _, b, _ in late]))
+           for x in (x_true, ad.x0)]
+    assert res[0] < 0.05 * res[1]
