@@ -83,6 +83,7 @@ def test_controller_rejects_bad_input_and_maps_joint_names(harness):
 
     vals = ctrl.values()
     assert vals['ticks'] == 3 and vals['states_duplicate'] == 1
+    assert ctrl.loop.law.history.maxlen == 0      # a node's memory does not grow with the run
     assert vals['states_rejected_names'] == 1
     assert vals['states_rejected_length'] == 2
     assert vals['states_rejected_nonfinite'] == 1

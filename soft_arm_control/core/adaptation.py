@@ -30,6 +30,7 @@ Design and figures: docs/robustness.md.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -63,7 +64,7 @@ class Adaptation:
     current identification (a flat dict, for diagnostics and logs). With
     ``adaptation.enabled: false`` this is the plain :class:`SynergyController`."""
 
-    def __init__(self, arm: ArmModel, params: dict | None = None):
+    def __init__(self, arm: ArmModel, params: dict | None = None, history: int | None = None):
         p = resolve(ADAPTATION_PARAMS, params)
         self.params = dict(params or {})
         self.enabled = p['adaptation.enabled']
@@ -118,7 +119,7 @@ class Adaptation:
                                  p['adaptation.min_excitation'], p['adaptation.validation_s'],
                                  p['adaptation.residual_floor'])
         self.refits = 0
-        self.history: list[tuple[float, bool, np.ndarray]] = []
+        self.history: deque = deque(maxlen=history)   # (t, applied, candidate); None: all
         self._prev = None                      # (t, q, v) of the previous state
         self._count = 0
         self._next_refit = self.startup_refit

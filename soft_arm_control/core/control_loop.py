@@ -69,14 +69,16 @@ def _quiet(severity: str, text: str) -> None:
 class ControllerLoop:
     """See the module docstring. ``params``: the controller's parameters (model, law,
     identification, :data:`LOOP_PARAMS`); ``sync``: lockstep (wait for settled targets);
-    ``buffer``: states and target samples kept while waiting."""
+    ``buffer``: states and target samples kept while waiting; ``history``: the
+    identification's decisions kept (None: all, as the offline runner's figures need; a
+    node keeps none: its memory must not grow with the run)."""
 
     def __init__(self, arm: ArmModel, params: dict, sync: bool = False, buffer: int = 100,
-                 log: Callable[[str, str], None] = _quiet):
+                 log: Callable[[str, str], None] = _quiet, history: int | None = None):
         p = {**params, **resolve(LOOP_PARAMS + SIM_PARAMS, params)}
         self.arm, self.sync, self.buffer, self.log = arm, sync, buffer, log
         self.identify_late_s = p['identify_late_s'] if p['identify_late_s'] > 0 else float('inf')
-        self.law = Adaptation(arm, p)
+        self.law = Adaptation(arm, p, history)
         ctrl = self.law.controller
         self.supervisor = Supervisor(p, ctrl.Kp, ctrl.Kd, self.law.enabled)
         self.targets = TargetStream(int(p['target_extrapolation_s'] * 1e9), buffer=buffer,

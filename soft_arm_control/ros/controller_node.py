@@ -83,7 +83,7 @@ class ControllerNode(SoftArmNode):
                                  buffer=p['sync_buffer']) if wants_estimator(p, sheet) else None
         p = controller_params(p, p)                         # the identification on estimates
         self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
-                                   buffer=p['sync_buffer'], log=self.say)
+                                   buffer=p['sync_buffer'], log=self.say, history=0)
         self.tick_batch = p['tick_batch']
         self.lateness = None if p['sync_target'] else Lateness()
         self.decoder = JointStateDecoder()
