@@ -10,7 +10,3 @@
       noise_q: 0.0001           # rad, std of the white noise on each measured joint angle
       noise_v: 0.01             # rad/s, std of the white noise on each measured joint velocity
       seed: 0                   # the noise of state k depends on (seed, k) only
-/**/controller:
-  ros__parameters:
-    adaptation:
-      enabled: false            # the paper's law on the estimate: today's identification, fed the estimate, costs 0.5 mm (noisy) to 27 mm (sparse) (docs/estimation.md)

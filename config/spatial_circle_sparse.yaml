@@ -15,7 +15,3 @@
       noise_imu_angle: 0.001    # rad, IMU orientation noise
       noise_imu_rate: 0.01      # rad/s, IMU angular-rate noise
       seed: 0
-/**/controller:
-  ros__parameters:
-    adaptation:
-      enabled: false            # the paper's law on the estimate: today's identification, fed the estimate, costs 0.5 mm (noisy) to 27 mm (sparse) (docs/estimation.md)

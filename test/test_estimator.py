@@ -184,17 +184,19 @@ def test_the_runners_report_has_the_estimation_errors_and_figure(tmp_path):
     assert exact['estimation'] is None             # exact full state: no estimator
 
 
-def test_the_identification_is_off_on_the_estimate_unless_asked():
-    """Fed the estimate, the identification makes the tracking worse today: with the
-    estimator in the loop the controller runs the paper's law unless estimator.identify
-    (offline runner and stack description alike); exact sensing changes nothing."""
+def test_the_identification_runs_on_the_estimate_unless_told_not_to():
+    """Offline the identification runs on the estimate (its estimates gated by the
+    innovations, test_innovation.py) unless estimator.identify is false; exact sensing
+    changes nothing. The stack's estimator node is another process, without the gate: its
+    description keeps the identification off unless the estimator's files ask for it."""
     from soft_arm_control.bringup.description import describe
     from soft_arm_control.core.estimation import controller_params
     p = load_experiment('planar_circle')
     assert p['adaptation.enabled'] is True
     noisy = {'sensing.noise_q': 1e-4, 'sensing.noise_v': 1e-2}
-    assert controller_params(p, noisy)['adaptation.enabled'] is False
-    assert controller_params({**p, 'estimator.identify': True}, noisy)['adaptation.enabled']
+    assert controller_params(p, noisy)['adaptation.enabled'] is True
+    assert controller_params({**p, 'estimator.identify': False}, noisy)[
+        'adaptation.enabled'] is False
     assert controller_params(p, {})['adaptation.enabled']
     specs = {s.name: s for s in describe('planar_circle', overrides={
         'simulator:sensing.noise_q': 1e-4})}

@@ -49,11 +49,12 @@ def bench(experiment: str, sensing: dict, states: int) -> dict:
     us = np.array(times[10:]) * 1e6
     parts = {}
     x, P = est.x.copy(), est.P.copy()
-    for name, fn in (('step map', lambda: est._predict(x, P, tau, 1, est.F)),
+    for name, fn in (('step map', lambda: est._predict(x, tau, 1, est.F)),
                      ('relinearise', lambda: est._transition(x, tau)),
-                     ('update', lambda: est._update(x, P, readings))):
+                     ('update', lambda: est._update(x, readings))):
         t = []
         for _ in range(200):
+            est.cov.set(P)
             t0 = time.perf_counter()
             fn()
             t.append(time.perf_counter() - t0)

@@ -115,6 +115,10 @@ class Adaptation:
                                  p['adaptation.min_excitation'], p['adaptation.validation_s'],
                                  p['adaptation.residual_floor'])
         self.refits = 0
+        # evidence() -> bool, if set: False holds every estimate (a state estimator's
+        # innovations show the model in force consistent: core/estimation.couple)
+        self.evidence = None
+        self.gate.count['rejected_consistent'] = 0
         self.history: list[tuple[float, bool, np.ndarray]] = []
         self._prev = None                      # (t, q, v) of the previous state
         self._count = 0
@@ -240,6 +244,9 @@ class Adaptation:
         x = self.gate.decide(t)
         if x is WAIT:
             return None
+        if x is not None and self.evidence is not None and not self.evidence():
+            self.gate.count['rejected_consistent'] += 1
+            x = None
         if cand is not None:
             self.history.append((t, x is not None, cand))
         x_hat = self.solve()

@@ -34,10 +34,10 @@ def wants_estimator(params: dict, sensing: dict) -> bool:
 
 
 def controller_params(params: dict, plant: dict) -> dict:
-    """The controller's parameters with the estimator in the loop: the identification off
-    unless ``estimator.identify`` (fed the estimate, it makes the tracking worse today —
-    planar circle, noise 1e-4 rad / 1e-2 rad/s, 30 s: 31.7 mm against the paper's law's
-    0.10 mm on the same estimate; docs/estimation.md). ``plant``: the plant's parameters."""
+    """The controller's parameters with the estimator in the loop: the identification as
+    configured, off when ``estimator.identify`` is false (default true: the
+    identification runs on the estimate, its estimates applied only on the innovations'
+    evidence, :func:`couple`). ``plant``: the plant's parameters."""
     sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
     if wants_estimator(params, sensing) and not resolve(
             [s for s in ESTIMATOR_PARAMS if s.key == 'estimator.identify'],
@@ -52,6 +52,16 @@ def estimator_for(arm, params: dict, plant: dict) -> 'StateEstimator | None':
     datasheet (``plant``: the plant's parameters)."""
     sensing = {k: v for k, v in plant.items() if k.startswith('sensing.')}
     return StateEstimator(arm, params, sensing) if wants_estimator(params, sensing) else None
+
+
+def couple(est: 'StateEstimator | None', law) -> None:
+    """Let the identification ``law`` (:class:`~soft_arm_control.core.adaptation.Adaptation`)
+    apply an estimate only while ``est``'s innovations show a model error
+    (:meth:`StateEstimator.consistent` false): on a consistent model the estimate follows
+    the model the identification fits, and a candidate can only fit the noise
+    (docs/estimation.md). No estimator: nothing changes."""
+    if est is not None and getattr(law, 'enabled', False):
+        law.evidence = lambda: not est.consistent()
 
 
 def estimation_errors(log, q_hat: np.ndarray, v_hat: np.ndarray, arm, after_s: float = 5.0

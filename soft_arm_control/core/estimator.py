@@ -29,21 +29,22 @@ from collections import deque
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack
 
 from soft_arm_sim.config.params import ConfigError, Param, resolve
 from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.plant.sim_loop import substeps_of
 
+from soft_arm_control.core.kalman import Covariance
+from soft_arm_control.core.innovation import INNOVATION_PARAMS, InnovationMonitor
 from soft_arm_control.core.observation import Observations
 
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
           'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
-    Param('estimator.identify', False, 'run the online identification on the estimated '
-          'state; false: it is off while the estimator is in the loop (on the estimate it '
-          'makes the tracking worse today: docs/estimation.md)'),
+    Param('estimator.identify', True, 'run the online identification on the estimated '
+          'state, its estimates applied only while the innovations show a model error '
+          '(core/innovation.py); false: it is off while the estimator is in the loop'),
     Param('estimator.accel_noise', 0.003, 'process noise: white joint acceleration the model '
           'misses, rad/s²/√Hz (per joint)', lo=0.0, hi=1e4),
     Param('estimator.initial_std_q', 0.01, 'std of the initial joint angles (at rest, '
@@ -54,7 +55,7 @@ ESTIMATOR_PARAMS = [
           lo=1, hi=100000),
     Param('estimator.history', 50, 'states kept to apply late samples at their stamps',
           lo=1, hi=100000),
-]
+] + INNOVATION_PARAMS
 
 
 class SharedModel:
@@ -100,14 +101,16 @@ class StateEstimator:
         n = self.n
         self.x = np.concatenate([self.plant.q0, np.zeros(n)]) if x0 is None else \
             np.asarray(x0, dtype=float).copy()
-        self.P = np.diag(np.r_[np.full(n, p['estimator.initial_std_q'] ** 2),
-                               np.full(n, p['estimator.initial_std_v'] ** 2)])
-        self.P0 = self.P.copy()
+        self.P0 = np.diag(np.r_[np.full(n, p['estimator.initial_std_q'] ** 2),
+                                np.full(n, p['estimator.initial_std_v'] ** 2)])
+        self.cov = Covariance(self.P0)                        # P, updated in place
         self.Q = self._process_noise(period)
+        self.monitor = InnovationMonitor(p, period)          # NIS → Q's factor, consistency
+        self._nis = (0.0, 0)                                  # of the last update
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
-        # [stamp, x⁻, P⁻, τ, readings, F, j]: the prior of each state kept, its samples
+        # [stamp, x⁻, P⁻, τ, readings, F, j, Q's factor]: the prior of each state kept, its samples
         self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
@@ -146,17 +149,19 @@ class StateEstimator:
         if self.late:
             self._replay()
         if self.stamp is None:
-            x, P = self.x, self.P
+            x = self.x
         else:
             periods = max(1, int(round((stamp - self.stamp) / self.period_ns)))
             self.F = self._jacobian(self.steps, self.x, tau, self.F)
-            x, P = self._predict(self.x, self.P, tau, periods, self.F)
+            x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
             self.steps += 1
         readings = self.pending.pop(stamp, [])
         for s in [s for s in self.pending if s < stamp]:      # between states: never due
             self.count['dropped_old'] += len(self.pending.pop(s))
-        self.history.append([stamp, x, P, tau, readings, self.F, self.steps])
-        self.x, self.P = self._update(x, P, readings)
+        self.history.append([stamp, x, self.cov.copy(), tau, readings, self.F, self.steps,
+                             self.monitor.scale])
+        self.x = self._update(x, readings)
+        self.monitor.add(*self._nis)
         self.stamp = stamp
         self.count['states'] += 1
         return self.x[:self.n].copy(), self.x[self.n:].copy()
@@ -168,7 +173,14 @@ class StateEstimator:
         re-run after a late sample repeats it exactly."""
         return self._transition(x, tau) if F is None or j % self.every == 0 else F
 
-    def _predict(self, x, P, tau, periods: int, F):
+    @property
+    def P(self) -> np.ndarray:
+        """The covariance of the current estimate (2n × 2n; the filter's own array)."""
+        return self.cov.P
+
+    def _predict(self, x, tau, periods: int, F, q_scale: float = 1.0) -> np.ndarray:
+        """The prior state after ``periods`` periods under τ from ``x``; P predicted in
+        place."""
         if self._kd is None or self._kd[0] is not self.arm.K or self._kd[1] is not self.arm.D:
             self.plant.model_changed()                        # the identification moved K, D
             self._kd = (self.arm.K, self.arm.D)
@@ -176,9 +188,8 @@ class StateEstimator:
         plant.reset(x[:self.n], x[self.n:])
         for _ in range(periods * self.substeps):
             plant.step(tau)
-        for _ in range(periods):
-            P = F @ P @ F.T + self.Q
-        return np.concatenate([plant.q, plant.v]), P
+        self.cov.predict(F, self.Q, q_scale, periods)         # q_scale: covariance matching
+        return np.concatenate([plant.q, plant.v])
 
     def _transition(self, x, tau) -> np.ndarray:
         """F over one control period: R(hA)^substeps, R the ROS2 stability function."""
@@ -200,36 +211,23 @@ class StateEstimator:
             R = eye + 1.5 * k1 + 0.5 * k2
         return np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
 
-    def _update(self, x, P, readings):
+    def _update(self, x, readings) -> np.ndarray:
+        """The posterior from the prior ``x`` and the state's samples (P in place)."""
+        self._nis = (0.0, 0)
         if not readings:
-            return x, P
+            return x
         nu, H, r, kinds = self.obs.stack(readings, x)
-        if H.ndim == 1:                                        # H selects components
-            full = H.size == x.size
-            PHt = P if full else P[:, H]
-            S = P.copy() if full else PHt[H]
-        else:
-            PHt = P @ H.T
-            S = H @ PHt
-        S.flat[::S.shape[0] + 1] += r                          # + R (diagonal)
-        c, info = lapack.dpotrf(S, lower=0, clean=1)
-        if info != 0:
-            raise Divergence('estimator: innovation covariance not positive definite')
-        Sinv_nu = lapack.dpotrs(c, nu)[0]
-        G = lapack.dpotrs(c, PHt.T)[0].T                       # the Kalman gain P Hᵀ S⁻¹
-        x = x + G @ nu
-        P = P - G @ PHt.T
-        P += P.T
-        P *= 0.5                                               # symmetric, in place
+        x, Sinv_nu = self.cov.update(x, nu, H, r)
         at = 0
         for kind, d in kinds:                                  # normalised innovation, per kind
             s = self.nis.setdefault(kind, [0.0, 0, d])
             s[0] += float(nu[at:at + d] @ Sinv_nu[at:at + d])  # (block of νᵀS⁻¹ν)
             s[1] += 1
             at += d
+        self._nis = (float(nu @ Sinv_nu), nu.size)
         if not np.all(np.isfinite(x)):
             raise Divergence('estimator: non-finite estimate')
-        return x, P
+        return x
 
     def _replay(self) -> None:
         """Put the late samples at their states and re-run the filter from the oldest."""
@@ -246,17 +244,18 @@ class StateEstimator:
         self.late = []
         if first is None:
             return
-        x, P = self._update(self.history[first][1], self.history[first][2],
-                            self.history[first][4])
+        self.cov.set(self.history[first][2])
+        x = self._update(self.history[first][1], self.history[first][4])
         entries = list(self.history)
         F = entries[first][5]
         for before, e in zip(entries[first:], entries[first + 1:]):
             periods = max(1, int(round((e[0] - before[0]) / self.period_ns)))
             F = e[5] = self._jacobian(e[6] - 1, x, e[3], F)
-            e[1], e[2] = self._predict(x, P, e[3], periods, F)
-            x, P = self._update(e[1], e[2], e[4])
+            e[1] = self._predict(x, e[3], periods, F, e[7])
+            e[2] = self.cov.copy()
+            x = self._update(e[1], e[4])
             self.count['replayed_states'] += 1
-        self.x, self.P, self.F = x, P, F
+        self.x, self.F = x, F
 
     def _restart(self) -> None:
         """The state stamps went back (a restarted simulator): start again at rest."""
@@ -264,7 +263,9 @@ class StateEstimator:
         self.pending.clear()
         self.late = []
         self.stamp = None
-        self.x, self.P = np.concatenate([self.plant.q0, np.zeros(self.n)]), self.P0.copy()
+        self.x = np.concatenate([self.plant.q0, np.zeros(self.n)])
+        self.cov.set(self.P0)
+        self.monitor.reset()
 
     # -- outputs ---------------------------------------------------------------------
     def values(self) -> dict:
@@ -278,4 +279,19 @@ class StateEstimator:
         for kind, (s, c, dim) in self.nis.items():
             vals[f'nis_{kind}'] = s / max(c, 1)
             vals[f'nis_{kind}_dim'] = dim
+        vals.update(self.monitor.values())
         return vals
+
+    def consistent(self) -> bool:
+        """Whether the innovations show the model consistent with the sensors
+        (:meth:`InnovationMonitor.consistent`): the identification's evidence."""
+        return self.monitor.consistent()
+
+    def model_changed(self) -> None:
+        """The shared ``arm`` changed (``ArmModel.set_dynamics``, link inertias in
+        place): the step map re-reads K, D and F is relinearised at the next state. (A
+        change of K, D by ``set_dynamics`` is also found by itself: it replaces the
+        arrays.)"""
+        self.plant.model_changed()
+        self._kd = (self.arm.K, self.arm.D)
+        self.F = None

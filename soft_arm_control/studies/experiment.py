@@ -31,8 +31,8 @@ from soft_arm_sim.config.params import ConfigError, parse_overrides, resolve
 
 from soft_arm_control.core.adaptation import Adaptation
 from soft_arm_control.core.control_loop import ControllerLoop
-from soft_arm_control.core.estimation import controller_params, estimation_errors, \
-    estimator_for
+from soft_arm_control.core.estimation import controller_params, couple, \
+    estimation_errors, estimator_for
 from soft_arm_control.core.runlog import RunLog
 from soft_arm_control.core.targets import Trajectory
 
@@ -59,6 +59,7 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     plant, arm = sim.plant, sim.arm                     # the plant's arm, τ = S diag(g) σ
     loop = ControllerLoop(ArmModel(params), controller_params(without_engine(params), pp))
     est = estimator_for(loop.arm, params, pp)           # None: the law reads the sensors
+    couple(est, loop.law)                               # its innovations gate the refits
     own_tip = plant.own_tip or not sim.sensors.exact or \
         any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
     traj = Trajectory(arm.m, params)
