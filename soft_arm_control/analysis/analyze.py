@@ -11,6 +11,9 @@ logs, and measured by the same code (:meth:`RunLog.metrics`, :mod:`.figures`):
   state is the true one: ``joint_states/ground_truth`` when the bag has it (sensors not
   exact: ``joint_states`` is what the controller measured), the states without their
   ground truth left out (``loop.ground_truth_missing``);
+* estimation — with the state estimator in the loop, q̂, q̂̇ of ``joint_states/estimated``
+  against the ground truth and h(q̂) against the true tip (:mod:`.estimation_bag`, the
+  offline runner's rule), metrics ``estimation``;
 * x_d, ẋ_d — the ``target`` whose stamp equals the state's (lockstep), else the latest
   target logged before the state (before any target: the tip at the first state, as the
   controller holds it); ``target/velocity`` with the target's stamp, else 0;
@@ -51,6 +54,7 @@ from soft_arm_sim.io import provenance
 from soft_arm_sim.io import topics as T
 
 from soft_arm_control.analysis.bag_read import read_bag, release_memory, with_ground_truth
+from soft_arm_control.analysis.estimation_bag import bag_estimation
 from soft_arm_control.analysis.loop import answered_log_ns, grid_losses, loop_metrics, \
     run_failure
 from soft_arm_control.analysis.ticks import sigma_log_of_rows
@@ -195,6 +199,7 @@ def bag_to_runlog(path, params: dict | None = None,
         eff = eff.copy()                                 # the caller's columns stay
     N, m = len(stamps), arm.m
     x = _tips(arm, data.get(T.TIP_TRUTH) or data.get(T.TIP), stamps, q)   # the plant's own
+    estimation = bag_estimation(data, stamps, x, arm, reader.diagnostics if reader else None)
     tgt, tvel, tacc = (data.get(t) for t in (T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION))
     if tgt:
         xd, vd = target_at_states(tgt, tvel, tacc, tgt['log_ns'], stamps, state_log,
@@ -205,8 +210,8 @@ def bag_to_runlog(path, params: dict | None = None,
     target_stamps = np.unique(tgt['stamp_ns']) if tgt else None
     own = reader is not None                     # columns read here: free them when used
     if own:
-        for t in (T.GROUND_TRUTH, T.TIP, T.TIP_TRUTH, T.TARGET, T.TARGET_VELOCITY,
-                  T.TARGET_ACCELERATION):
+        for t in (T.GROUND_TRUTH, T.ESTIMATED, T.TIP, T.TIP_TRUTH, T.TARGET,
+                  T.TARGET_VELOCITY, T.TARGET_ACCELERATION):
             data.pop(t, None)
         tgt = tvel = tacc = None
     tick = data.get(T.TICK)
@@ -244,6 +249,7 @@ def bag_to_runlog(path, params: dict | None = None,
     loop['ground_truth_missing'] = missing           # None: no ground truth (exact sensing)
     loop['recorder'] = provenance.read_recorder_status(path) if Path(path).exists() else {}
     log.identification = reader.identification if reader else []
+    log.estimation = estimation                      # None: no estimator in the bag
     log.diverged, reason = run_failure(loop['diagnostics'].get('simulator', {}), stamps, period)
     log.message, log.failure = (reason, '') if log.diverged else ('', reason or '')
     return log, loop
@@ -279,6 +285,6 @@ def analyze_bag(path, params: dict | None = None) -> tuple[RunLog, dict]:
         release_memory()
     metrics = log.metrics()
     metrics.update({'experiment': log.params.get('experiment.name', ''), 'bag': str(path),
-                    'loop': loop, 'analysis_wall_s': time.perf_counter() - w0,
+                    'loop': loop, 'estimation': getattr(log, 'estimation', None), 'analysis_wall_s': time.perf_counter() - w0,
                     'analysis_cpu_s': time.process_time() - c0})
     return log, metrics

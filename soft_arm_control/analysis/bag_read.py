@@ -18,7 +18,10 @@ it answers in its header) and, in bags recorded before 2026-12-18,
 −1 for a σ of no state: another label, or none).
 
 Of the joint velocities only the first state's are kept (``velocity0``): the metrics and
-figures need ẋ(0) = J(q₀) q̇₀ only, and a 10-min bag of 20 joints holds 96 MB of them.
+figures need ẋ(0) = J(q₀) q̇₀ only, and a 10-min bag of 20 joints holds 96 MB of them —
+except in a bag with the state estimator's ``joint_states/estimated``: its q̂, q̂̇ and the
+ground truth's q̇ are kept whole (``velocity``), for the estimation errors
+(:mod:`.estimation_bag`).
 
 ``joint_states`` carries the state as the sensors measure it (``sensing.*``); when they are
 not exact the simulator publishes the true state on ``joint_states/ground_truth``, read the
@@ -36,9 +39,9 @@ from soft_arm_sim.io import topics as T
 from soft_arm_sim.io.cdr import decode_groups
 
 CHUNK = 8192        # messages per topic decoded at once
-STATE_TOPICS = (T.JOINT_STATES, T.GROUND_TRUTH)      # JointState: measured, true
+STATE_TOPICS = (T.JOINT_STATES, T.GROUND_TRUTH, T.ESTIMATED)   # measured, true, estimated
 POINTS = (T.TIP, T.TIP_TRUTH, T.TARGET, T.TARGET_VELOCITY, T.TARGET_ACCELERATION)  # xyz
-ANALYSED = (T.JOINT_STATES, T.GROUND_TRUTH, *POINTS, T.SIGMA, T.TICK, T.DIAGNOSTICS)
+ANALYSED = (*STATE_TOPICS, *POINTS, T.SIGMA, T.TICK, T.DIAGNOSTICS)
 FRAMES = ('', T.BASE_FRAME)
 #: types a topic may also have in older bags
 LEGACY_TYPES = {T.SIGMA: (T.SIGMA_LEGACY_TYPE,)}
@@ -93,9 +96,12 @@ class BagReader:
         counts = counts or {}
         cap = {t: counts.get(t, CHUNK) for t in ANALYSED}
         n, m = self.n, self.m
+        self.whole_v = (T.GROUND_TRUTH, T.ESTIMATED) if counts.get(T.ESTIMATED) else ()
         self.topics = {
             T.JOINT_STATES: Topic({'position': n, 'effort': n}, cap[T.JOINT_STATES]),
-            T.GROUND_TRUTH: Topic({'position': n}, cap[T.GROUND_TRUTH]),
+            T.GROUND_TRUTH: Topic({'position': n, **({'velocity': n} if self.whole_v else {})},
+                                  cap[T.GROUND_TRUTH]),
+            T.ESTIMATED: Topic({'position': n, 'velocity': n}, cap[T.ESTIMATED]),
             **{t: Topic({'xyz': 3}, cap[t]) for t in POINTS},
             T.SIGMA: Topic({'data': m}, cap[T.SIGMA]),
             # one row per σ: stamp_s, cond, clamped, σ (a batch carries several)
@@ -176,8 +182,8 @@ class BagReader:
                 rows = {k: v[ok] for k, v in rows.items()}
                 order = g['idx'][ok]
             if topic in STATE_TOPICS:                         # q̇ of the earliest state only
-                v = rows.pop('velocity')                      # (rows: the finite ones)
-                if topic == T.GROUND_TRUTH:
+                v = rows['velocity'] if topic in self.whole_v else rows.pop('velocity')
+                if topic in (T.GROUND_TRUTH, T.ESTIMATED):    # (rows: the finite ones)
                     rows.pop('effort')
                 if len(v):
                     i = int(np.argmin(rows['stamp_ns']))

@@ -43,10 +43,13 @@ CLOCK = '/clock'
 # The sparse sensors (``sensing.suite: tip_imu``) and the state estimator's output
 # (docs/estimation.md): geometry_msgs/PointStamped of the tip tracker (stamped when taken),
 # sensor_msgs/Imu of the IMU on link i (frame ``link_<i>``), sensor_msgs/JointState q̂, q̂̇
-# (effort as the joint_states it answers). Not in TYPES: the recorder records them on request.
+# (effort as the joint_states it answers). In TYPES (recorded by default): the estimate, the
+# tip tracker and the IMUs of the default ``sensing.imu_links``; an IMU on another link is
+# recorded with the recorder's ``topics`` parameter (name:sensor_msgs/msg/Imu).
 TIP_MEASURED = 'sensors/tip'
 IMU_PREFIX = 'sensors/imu/link_'
 ESTIMATED = 'joint_states/estimated'
+IMU_LINKS = (4, 9, 14, 19)          # the default sensing.imu_links
 
 
 def imu_topic(link: int) -> str:
@@ -71,6 +74,9 @@ TYPES = {
     TICK: 'std_msgs/msg/Float64MultiArray',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
     ROBOT_DESCRIPTION: 'std_msgs/msg/String',
+    ESTIMATED: 'sensor_msgs/msg/JointState',
+    TIP_MEASURED: 'geometry_msgs/msg/PointStamped',
+    **{imu_topic(link): 'sensor_msgs/msg/Imu' for link in IMU_LINKS},
 }
 
 # Topics the recorder writes by default: all but ``tip``, which is h(q) of the recorded

@@ -26,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from soft_arm_sim.config.params import ConfigError, Param
+from soft_arm_sim.io.topics import IMU_LINKS
 
 SPARSE_PARAMS = [
     Param('sensing.suite', 'joints', 'what the arm carries: joints (an encoder and a '
@@ -39,7 +40,7 @@ SPARSE_PARAMS = [
           lo=0.0, hi=1.0),
     Param('sensing.tip_latency', 0, 'tip_imu: a tip sample arrives this many control '
           'periods after it was taken (stamped when taken)', lo=0, hi=1000),
-    Param('sensing.imu_links', [4, 9, 14, 19], 'tip_imu: links carrying an IMU (0: the '
+    Param('sensing.imu_links', list(IMU_LINKS), 'tip_imu: links carrying an IMU (0: the '
           'first, at the base)', lo=0, hi=499),
     Param('sensing.imu_rate_hz', 1000.0, 'tip_imu: IMU rate, Hz (a whole number of control '
           'periods per sample)', lo=0.1, hi=1e5),
