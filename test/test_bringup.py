@@ -173,6 +173,11 @@ def test_lockstep_run_with_sparse_sensors_and_the_estimator(tmp_path, ros_domain
     np.testing.assert_allclose(log.x, offline.x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(log.q, offline.q, rtol=0, atol=1e-9)
     assert np.max(np.abs(offline.q[-1])) > 1e-3                   # the arm moved
+    est = metrics['estimation']                  # recorded by default, against the truth
+    assert est is not None and est['states_unestimated'] == 0, est
+    for key in ('q_rms', 'v_rms'):
+        assert est[key] == pytest.approx(offline.estimation[key], rel=1e-6), key
+    assert est['states'] > 0 and est['nis_tip_dim'] == 2          # its /diagnostics
 
 
 def test_lockstep_run_without_recorder(tmp_path, ros_domain):

@@ -16,12 +16,16 @@ fuses every sensor sample with the model and the σ the plant held:
 * **update** with every sample stamped at the state (:mod:`.observation`), stacked.
   Samples stamped later wait for their state; samples stamped earlier (a late tip) are
   put at their own state, and the filter re-runs from there (the last
-  ``estimator.history`` states are kept); older ones are dropped and counted.
+  ``estimator.history`` states are kept); older ones are dropped and counted;
+* **innovations**: the NIS of each update into :class:`~.innovation.InnovationMonitor` —
+  :meth:`StateEstimator.consistent` (the identification's evidence of a model error,
+  :func:`~soft_arm_control.core.estimation.couple`) and, optionally, Q's factor.
 
-Why an EKF (docs/estimation.md has the numbers): the model is known and exact up to the
-identified constants, the measurement models are smooth, and the state is small (2n = 40
-or 80): one linearisation per period costs less than a UKF's 4n + 1 sigma points (each a
-plant step) and gives the covariance /diagnostics asks for.
+The algebra (P predicted and updated in place, one factorisation per update) is
+:class:`~.kalman.Covariance`.
+
+Why an EKF, not a UKF or an observer: docs/estimation.md (one linearisation per period
+costs less than 4n + 1 sigma points, each a plant step, and gives the covariance).
 """
 from __future__ import annotations
 
@@ -110,7 +114,7 @@ class StateEstimator:
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
-        # [stamp, x⁻, P⁻, τ, readings, F, j, Q's factor]: the prior of each state kept, its samples
+        # [stamp, x⁻, P⁻, τ, readings, F, j, Q's factor]: each state's prior and samples
         self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by

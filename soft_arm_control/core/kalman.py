@@ -12,7 +12,7 @@ period costs no allocation of a 2n × 2n array:
   S⁻¹ ν = L⁻ᵀ L⁻¹ ν.
 
 An update that selects x's components (the joints suite) takes P's rows by index (no
-product with the identity).
+product with the identity); selecting as many as x has means all of them, in order.
 """
 from __future__ import annotations
 
@@ -28,7 +28,6 @@ class Covariance:
     def __init__(self, P0: np.ndarray):
         self.P = np.array(P0, dtype=float)
         self._T = np.empty_like(self.P)
-        self._all = np.arange(self.P.shape[0])
 
     def copy(self) -> np.ndarray:
         """A copy of P (kept in the history)."""
@@ -58,7 +57,7 @@ class Covariance:
         (x⁺, S⁻¹ν). ``H``: d × 2n, or the indices of x it selects."""
         P = self.P
         if H.ndim == 1:
-            PHt = P if H.size == P.shape[0] and np.array_equal(H, self._all) else P[:, H]
+            PHt = P if H.size == P.shape[0] else P[:, H]      # all of x, in order
             S = P.copy() if PHt is P else PHt[H]
         else:
             PHt = P @ H.T
