@@ -33,8 +33,8 @@ class Observations:
         self.tip_frame = arm.tip_frame
         self.links = {int(l): f for l, f in zip(p['sensing.imu_links'],
                                                 imu_frames(arm, p['sensing.imu_links']))}
-        self.rows = np.arange(3) if arm.m == 3 else np.array([2])     # turning axes
-        r = len(self.rows)
+        r = self._r = 3 if arm.m == 3 else 1                          # turning axes
+        self.rows = slice(0, 3) if arm.m == 3 else slice(2, 3)
         self.var = {
             'q': max(p['sensing.noise_q'] ** 2 + p['sensing.quantum_q'] ** 2 / 12.0, FLOOR),
             'v': max(p['sensing.noise_v'] ** 2, FLOOR),
@@ -56,9 +56,16 @@ class Observations:
         pin.updateFramePlacements(self.model, self.data)
         self._at = x
 
-    def block(self, reading, x: np.ndarray):
+    def dim(self, reading) -> int:
+        """The dimension of a reading's innovation."""
+        if reading.kind == 'joints':
+            return self.n if reading.b is None else 2 * self.n
+        return self.m if reading.kind == 'tip' else 2 * self._r
+
+    def block(self, reading, x: np.ndarray, out: np.ndarray | None = None):
         """(ν, H, r) of one reading at the prior x (2n): innovation (d,), Jacobian (d×2n,
-        or the d indices of x it selects), noise variances (d,)."""
+        or the d indices of x it selects), noise variances (d,). ``out``: the d × 2n rows
+        of H to fill (zero on entry; a tip / IMU reading), else they are allocated."""
         n = self.n
         if reading.kind == 'joints':                  # H selects: given as the indices
             if reading.b is None:
@@ -67,9 +74,9 @@ class Observations:
                     self._r_all)
         self._kinematics(x)
         model, data = self.model, self.data
+        H = np.zeros((self.dim(reading), 2 * n)) if out is None else out
         if reading.kind == 'tip':
             J = pin.getFrameJacobian(model, data, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)
-            H = np.zeros((self.m, 2 * n))
             H[:, :n] = J[:self.m]
             return (reading.a - data.oMf[self.tip_frame].translation[:self.m], H,
                     self.var['tip'])
@@ -77,28 +84,36 @@ class Observations:
         R = data.oMf[fid].rotation
         Jw = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[3:]
         Rm = pin.Quaternion(np.asarray(reading.a, dtype=float)).normalized().matrix()
-        rows, r = self.rows, len(self.rows)
-        Jl = R.T @ Jw
-        H = np.zeros((2 * r, 2 * n))
+        rows, r = self.rows, self._r                  # (a slice: views, no copies)
         H[:r, :n] = Jw[rows]
-        H[r:, n:] = Jl[rows]
-        nu = np.concatenate([pin.log3(Rm @ R.T)[rows],
-                             np.asarray(reading.b)[rows] - Jl[rows] @ x[n:]])
+        Jl = R.T[rows] @ Jw                           # the turning rows of Rᵀ J_ω
+        H[r:, n:] = Jl
+        nu = np.empty(2 * r)
+        nu[:r] = pin.log3(Rm @ R.T)[rows]
+        nu[r:] = np.asarray(reading.b)[rows] - Jl @ x[n:]
         return nu, H, self.var['imu']
 
     def stack(self, readings, x: np.ndarray):
         """(ν, H, r, kinds): every reading of one update at the prior x, stacked; H is an
         index array when every reading selects components of x (the joints), else
-        d×2n."""
+        d×2n (one array, each reading's rows filled in place)."""
         self._at = None
-        blocks = [self.block(r, x) for r in readings]
-        kinds = [(r.kind, len(b[0])) for r, b in zip(readings, blocks)]
-        if len(blocks) == 1:
-            return (*blocks[0], kinds)
-        if all(b[1].ndim == 1 for b in blocks):
-            H = np.concatenate([b[1] for b in blocks])
-        else:
-            eye = np.eye(2 * self.n)
-            H = np.vstack([eye[b[1]] if b[1].ndim == 1 else b[1] for b in blocks])
-        return (np.concatenate([b[0] for b in blocks]), H,
-                np.concatenate([b[2] for b in blocks]), kinds)
+        dims = [self.dim(r) for r in readings]
+        kinds = [(r.kind, d) for r, d in zip(readings, dims)]
+        if len(readings) == 1:
+            return (*self.block(readings[0], x), kinds)
+        if all(r.kind == 'joints' for r in readings):
+            blocks = [self.block(r, x) for r in readings]
+            return (np.concatenate([b[0] for b in blocks]),
+                    np.concatenate([b[1] for b in blocks]),
+                    np.concatenate([b[2] for b in blocks]), kinds)
+        H = np.zeros((sum(dims), 2 * self.n))
+        nu, r = np.empty(H.shape[0]), np.empty(H.shape[0])
+        at = 0
+        for reading, d in zip(readings, dims):
+            b = self.block(reading, x, H[at:at + d])
+            nu[at:at + d], r[at:at + d] = b[0], b[2]
+            if b[1].ndim == 1:                        # a joints reading among others
+                H[np.arange(at, at + d), b[1]] = 1.0
+            at += d
+        return nu, H, r, kinds
