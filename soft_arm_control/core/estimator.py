@@ -29,6 +29,7 @@ costs less than 4n + 1 sigma points, each a plant step, and gives the covariance
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -70,12 +71,10 @@ class SharedModel:
     def __init__(self, arm):
         self.arm, self.model, self.n = arm, arm.model, arm.n
         self.data = arm.model.createData()
+        self.elastic = arm.elastic                 # K q + D q̇ of the arm (its K, D live)
 
     K = property(lambda self: self.arm.K)
     D = property(lambda self: self.arm.D)
-
-    def elastic(self, q, v):
-        return self.arm.elastic(q, v)
 
 
 class StateEstimator:
@@ -222,14 +221,14 @@ class StateEstimator:
             return x
         nu, H, r, kinds = self.obs.stack(readings, x)
         x, Sinv_nu = self.cov.update(x, nu, H, r)
-        at = 0
+        total, at = float(nu @ Sinv_nu), 0
         for kind, d in kinds:                                  # normalised innovation, per kind
             s = self.nis.setdefault(kind, [0.0, 0, d])
-            s[0] += float(nu[at:at + d] @ Sinv_nu[at:at + d])  # (block of νᵀS⁻¹ν)
-            s[1] += 1
+            s[0] += total if d == nu.size else float(nu[at:at + d] @ Sinv_nu[at:at + d])
+            s[1] += 1                                          # (block of νᵀS⁻¹ν)
             at += d
-        self._nis = (float(nu @ Sinv_nu), nu.size)
-        if not np.all(np.isfinite(x)):
+        self._nis = (total, nu.size)
+        if not math.isfinite(float(x @ x)):                    # (a NaN, an inf or |x| > 1e154)
             raise Divergence('estimator: non-finite estimate')
         return x
 
