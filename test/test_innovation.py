@@ -55,10 +55,11 @@ def test_chi_square_innovations_are_consistent_and_inflated_ones_not(rng):
 def run_filter(params, plant_params, states=1500):
     """The filter on the nominal model (Q adaptive up to 10⁴ ×) against a plant of
     ``plant_params`` bending from rest under a constant τ, noisy joints. Returns the
-    filter and its q̂ errors (rad)."""
+    filter and its q̂ errors (rad); no scale filter (it would remove the model error)."""
     plant_arm = ArmModel(plant_params)
     plant, sensors = Plant(plant_arm, plant_params), Sensors(plant_arm.n, NOISY, plant_arm, 1e-3)
-    est = StateEstimator(ArmModel(params), {**params, 'estimator.adaptive_q': 1e4}, NOISY)
+    est = StateEstimator(ArmModel(params), {**params, 'estimator.adaptive_q': 1e4,
+                                            'estimator.scale_identify': False}, NOISY)
     tau = 0.004 * np.cos(np.linspace(0.0, 3.0, plant_arm.n))
     err = []
     for k in range(states):
@@ -107,3 +108,35 @@ def test_the_estimator_follows_the_controllers_model(params):
     ref.reset(x[:arm.n], x[arm.n:])
     ref.step(tau)
     np.testing.assert_allclose(prior, np.r_[ref.q, ref.v], rtol=0, atol=1e-12)
+
+
+def test_the_scale_filter_finds_the_plants_stiffness_and_inertia(params):
+    """estimator.scale_identify on a nominal model against a plant with K and link mass
+    +20 %, noisy joints, a bend under a slowly varying τ: within 2 s of its data (from
+    1 s on) the shared model's K is the plant's to 0.5 % and its link scale 1.2 to 1 %, the
+    innovations consistent again; the law's model_changed was called. On the exact plant
+    nothing is applied."""
+    def run(plant_params):
+        plant_arm = ArmModel(plant_params)
+        plant = Plant(plant_arm, plant_params)
+        sensors = Sensors(plant_arm.n, NOISY, plant_arm, 1e-3)
+        arm = ArmModel(params)
+        est = StateEstimator(arm, {**params, 'estimator.scale_identify': True}, NOISY)
+        calls = []
+        est.scales.on_change = lambda: calls.append(1)
+        shape = 0.004 * np.cos(np.linspace(0.0, 3.0, arm.n))
+        held = np.zeros(arm.n)
+        for k in range(3000):
+            for r in sensors.readings(k, plant.q, plant.v):
+                est.add(r)
+            est.step(k * 1_000_000, held)
+            held = shape * (1.0 + 0.5 * np.sin(2 * np.pi * k / 700))
+            plant.step(held)
+        return arm, est, calls
+
+    arm, est, calls = run({**params, 'arm.stiffness': [0.06], 'arm.link_mass': 0.06})
+    np.testing.assert_allclose(np.diag(arm.K), 0.06, rtol=5e-3)
+    assert est.scales.mu == pytest.approx(1.2, rel=1e-2)
+    assert calls and len(calls) == est.scales.applied and est.consistent()
+    arm, est, calls = run(params)
+    assert est.scales.applied == 0 and not calls and np.all(np.diag(arm.K) == 0.05)

@@ -59,9 +59,12 @@ def couple(est: 'StateEstimator | None', law) -> None:
     apply an estimate only while ``est``'s innovations show a model error
     (:meth:`StateEstimator.consistent` false): on a consistent model the estimate follows
     the model the identification fits, and a candidate can only fit the noise
-    (docs/estimation.md). No estimator: nothing changes."""
+    (docs/estimation.md); and let the law follow the scales ``est`` applies to the shared
+    model (:mod:`.scale_filter`). No estimator: nothing changes."""
     if est is not None and getattr(law, 'enabled', False):
         law.evidence = lambda: not est.consistent()
+    if est is not None and est.scales is not None:      # the law follows the scales
+        est.scales.on_change = law.controller.model_changed
 
 
 def estimation_errors(log, q_hat: np.ndarray, v_hat: np.ndarray, arm, after_s: float = 5.0

@@ -40,9 +40,10 @@ from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Pl
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.plant.sim_loop import substeps_of
 
-from soft_arm_control.core.kalman import Covariance
+from soft_arm_control.core.kalman import Covariance, white_acceleration
 from soft_arm_control.core.innovation import INNOVATION_PARAMS, InnovationMonitor
 from soft_arm_control.core.observation import Observations
+from soft_arm_control.core.scale_filter import SCALE_PARAMS, ScaleFilter
 
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
@@ -60,7 +61,7 @@ ESTIMATOR_PARAMS = [
           lo=1, hi=100000),
     Param('estimator.history', 50, 'states kept to apply late samples at their stamps',
           lo=1, hi=100000),
-] + INNOVATION_PARAMS
+] + INNOVATION_PARAMS + SCALE_PARAMS
 
 
 class SharedModel:
@@ -107,9 +108,10 @@ class StateEstimator:
         self.P0 = np.diag(np.r_[np.full(n, p['estimator.initial_std_q'] ** 2),
                                 np.full(n, p['estimator.initial_std_v'] ** 2)])
         self.cov = Covariance(self.P0)                        # P, updated in place
-        self.Q = self._process_noise(period)
+        self.Q = white_acceleration(self.n, self.qa2, period)
         self.monitor = InnovationMonitor(p, period)          # NIS → Q's factor, consistency
         self._nis = (0.0, 0)                                  # of the last update
+        self.scales = ScaleFilter(arm, p, period, n) if p['estimator.scale_identify'] else None
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
         self.stamp: int | None = None                         # of the current estimate
@@ -121,15 +123,6 @@ class StateEstimator:
                       'replayed_states': 0}
         self.nis: dict[str, list] = {}                        # kind → [Σ ν²/s, count, dim]
         self.steps = 0
-
-    def _process_noise(self, T: float) -> np.ndarray:
-        """Q over a period T of white joint acceleration (density ``accel_noise``²)."""
-        n, a = self.n, self.qa2
-        Q = np.zeros((2 * n, 2 * n))
-        i = np.arange(n)
-        Q[i, i], Q[i, n + i], Q[n + i, i], Q[n + i, n + i] = a * T ** 3 / 3, a * T ** 2 / 2, \
-            a * T ** 2 / 2, a * T
-        return Q
 
     # -- inputs ----------------------------------------------------------------------
     def add(self, reading) -> None:
@@ -158,6 +151,8 @@ class StateEstimator:
             self.F = self._jacobian(self.steps, self.x, tau, self.F)
             x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
             self.steps += 1
+            if self.scales is not None:
+                self.scales.predicted(self.F, periods)
         readings = self.pending.pop(stamp, [])
         for s in [s for s in self.pending if s < stamp]:      # between states: never due
             self.count['dropped_old'] += len(self.pending.pop(s))
@@ -165,6 +160,9 @@ class StateEstimator:
                              self.monitor.scale])
         self.x = self._update(x, readings)
         self.monitor.add(*self._nis)
+        if self.scales is not None:                           # the K and inertia scales
+            self.x = self.scales.after(self._H if readings else None, self.cov, self.x,
+                                       self.model_changed)
         self.stamp = stamp
         self.count['states'] += 1
         return self.x[:self.n].copy(), self.x[self.n:].copy()
@@ -212,7 +210,10 @@ class StateEstimator:
             k1 = M @ z
             k2 = M @ (z + (z - 2 * eye) @ k1)
             R = eye + 1.5 * k1 + 0.5 * k2
-        return np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
+        R = np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
+        if self.scales is not None:
+            self.scales.relinearised(A, Minv, R, x, tau)
+        return R
 
     def _update(self, x, readings) -> np.ndarray:
         """The posterior from the prior ``x`` and the state's samples (P in place)."""
@@ -221,6 +222,7 @@ class StateEstimator:
             return x
         nu, H, r, kinds = self.obs.stack(readings, x)
         x, Sinv_nu = self.cov.update(x, nu, H, r)
+        self._H = H
         total, at = float(nu @ Sinv_nu), 0
         for kind, d in kinds:                                  # normalised innovation, per kind
             s = self.nis.setdefault(kind, [0.0, 0, d])
@@ -269,6 +271,8 @@ class StateEstimator:
         self.x = np.concatenate([self.plant.q0, np.zeros(self.n)])
         self.cov.set(self.P0)
         self.monitor.reset()
+        if self.scales is not None:
+            self.scales.restart()
 
     # -- outputs ---------------------------------------------------------------------
     def values(self) -> dict:
@@ -283,6 +287,8 @@ class StateEstimator:
             vals[f'nis_{kind}'] = s / max(c, 1)
             vals[f'nis_{kind}_dim'] = dim
         vals.update(self.monitor.values())
+        if self.scales is not None:
+            vals.update(self.scales.values())
         return vals
 
     def consistent(self) -> bool:

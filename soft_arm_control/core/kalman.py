@@ -71,4 +71,19 @@ class Covariance:
         x = x + W.T @ e
         P -= W.T @ W                                          # a rank-d syrk: symmetric
         Sinv_nu, _ = lapack.dtrtrs(L, e, lower=1, trans=1)    # L⁻ᵀ L⁻¹ ν
+        self.last = (L, W, e)                                 # for a bias filter beside it
         return x, Sinv_nu
+
+    def whiten(self, M: np.ndarray) -> np.ndarray:
+        """L⁻¹ M with the last update's factor S = L Lᵀ."""
+        return lapack.dtrtrs(self.last[0], M, lower=1)[0]
+
+
+def white_acceleration(n: int, density2: float, T: float) -> np.ndarray:
+    """Q (2n × 2n) of (q, q̇) over a period T (s) of white joint acceleration of
+    density² ``density2`` (rad² s⁻³ per joint)."""
+    Q = np.zeros((2 * n, 2 * n))
+    i = np.arange(n)
+    Q[i, i], Q[i, n + i] = density2 * T ** 3 / 3, density2 * T ** 2 / 2
+    Q[n + i, i], Q[n + i, n + i] = density2 * T ** 2 / 2, density2 * T
+    return Q

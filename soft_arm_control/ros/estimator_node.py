@@ -60,7 +60,9 @@ class EstimatorNode(SoftArmNode):
         super().__init__(self.NODE_NAME, **kwargs)
         p = declare_params(self, SPECS)
         self.arm = ArmModel(p)
-        self.est = StateEstimator(self.arm, p, p)
+        # its model is its own, not the controller's: no scale identification (the law
+        # would stay on the nominal model); hosted by the controller it runs (couple)
+        self.est = StateEstimator(self.arm, {**p, 'estimator.scale_identify': False}, p)
         self.period_ns = 1e9 / p['sim.publish_rate_hz']
         self.sync, self.buffer = p['sync'], p['sync_buffer']
         self.joints = p['sensing.suite'] == 'joints'
