@@ -43,7 +43,7 @@ from soft_arm_sim.plant.sim_loop import substeps_of
 from soft_arm_control.core.kalman import Covariance, white_acceleration
 from soft_arm_control.core.innovation import INNOVATION_PARAMS, InnovationMonitor
 from soft_arm_control.core.observation import Observations
-from soft_arm_control.core.scale_filter import SCALE_PARAMS, ScaleFilter
+from soft_arm_control.core.scale_filter import SCALE_PARAMS, ScaleFilter, zoh
 
 ESTIMATOR_PARAMS = [
     Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
@@ -204,15 +204,16 @@ class StateEstimator:
         A[n:, n:] = data.ddq_dv - Minv @ arm.D
         z, eye = self.h * A, np.eye(2 * n)
         if self.plant.method == 'euler':
-            R = np.linalg.inv(eye - z)
+            R = M = k1 = np.linalg.inv(eye - z)
         else:
             M = np.linalg.inv(eye - ROS2_GAMMA * z)
             k1 = M @ z
             k2 = M @ (z + (z - 2 * eye) @ k1)
             R = eye + 1.5 * k1 + 0.5 * k2
-        R = np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
+        R1, R = R, np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
         if self.scales is not None:
-            self.scales.relinearised(A, Minv, R, x, tau)
+            self.scales.relinearised(Minv, x, tau, zoh(A, R, R1, M, k1, self.h,
+                                                       self.plant.method, self.substeps))
         return R
 
     def _update(self, x, readings) -> np.ndarray:

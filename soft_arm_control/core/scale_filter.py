@@ -68,15 +68,16 @@ class ScaleFilter:
         self.Lam, self.r = np.zeros((2, 2)), np.zeros(2)
         self.count = 0
 
-    def relinearised(self, A: np.ndarray, Minv: np.ndarray, F: np.ndarray, x, tau) -> None:
-        """Γ at a new linearisation (A, B⁻¹, F of the filter; x its state, τ held)."""
+    def relinearised(self, Minv: np.ndarray, x, tau, zoh_of) -> None:
+        """Γ at a new linearisation (B⁻¹ of the filter, x its state, τ held; ``zoh_of(b)``
+        = A⁻¹ (F − I) b, :func:`zoh`)."""
         n, arm = self.n, self.arm
         q, v = x[:n], x[n:]
         Kq = arm.K @ q
         b = np.zeros((2 * n, 2))
         b[n:, 0] = -Minv @ Kq
         b[n:, 1] = -Minv @ (tau - Kq - arm.D @ v)
-        self.Gamma = np.linalg.solve(A, (F - np.eye(2 * n)) @ b)
+        self.Gamma = zoh_of(b)
 
     def restart(self) -> None:
         """The estimator started again: wait ``scale_after_s`` again."""
@@ -144,3 +145,15 @@ class ScaleFilter:
     def values(self) -> dict:
         return {'scale_applied': float(self.applied), 'scale_mu': self.mu,
                 'scale_kappa': self.kappa}
+
+
+def zoh(A, R, R1, M, k1, h: float, method: str, substeps: int):
+    """b ↦ A⁻¹ (R − I) b for the filter's transition R = R1^substeps (R1 the stability
+    function at z = hA; M = (I − γz)⁻¹, k1 = M z of ROS2; Euler: M = R1). M commutes with
+    z, so for one step R1 − I = z Ψ: Euler Ψ = M, ROS2 Ψ = 2M + ½ M (z − 2I) M and
+    A⁻¹ (R1 − I) b = h Ψ b — matrix-vector products, no solve; several steps: a solve."""
+    if substeps > 1:
+        return lambda b: np.linalg.solve(A, (R - np.eye(len(R))) @ b)
+    if method == 'euler':
+        return lambda b: h * (M @ b)
+    return lambda b: h * (2.0 * (M @ b) + 0.5 * (M @ (k1 @ b)) - M @ (M @ b))
