@@ -25,7 +25,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Mapping
 
-from soft_arm_sim.config.params import ConfigError, config_dir
+from soft_arm_sim.config.params import ConfigError, config_dir, resolve
 from soft_arm_sim.config.param_files import experiment_files, load_param_files, node_overrides
 
 NODES = {   # name → (console script of setup.py, module run with ``python -m``), start order
@@ -200,8 +200,9 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
             params = {**{k: v for k, v in filt.items() if k != 'estimator.host'}, **params,
                       'estimator.enabled': 'true'}
         elif name == 'controller' and filt is not None:
-            if not filt['estimator.identify']:
-                params['adaptation.enabled'] = False  # core.estimation.controller_params
+            # the identification on the estimate applies an estimate only on the filter's
+            # innovations (core.estimation.couple), which another process does not share
+            params['adaptation.enabled'] = False
             remaps = ESTIMATOR_REMAP
         specs.append(NodeSpec(name, *NODES[name], params_files=files, params=params, env=env,
                               remaps=remaps))
@@ -218,6 +219,7 @@ def estimator_params(files, overrides: Mapping[str, Any]) -> dict | None:
     the simulator's :data:`DATASHEET` keys (its files and ``simulator:`` overrides), the
     ``estimator.*`` keys of its section and its overrides."""
     from soft_arm_control.core.estimation import wants_estimator
+    from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
     sim = {**load_param_files(files, 'simulator'), **node_overrides(overrides, 'simulator')}
     sheet = {k: v for k, v in sim.items() if k.startswith(DATASHEET)}
     mine = {**load_param_files(files, ESTIMATED), **node_overrides(overrides, ESTIMATED)}
@@ -225,5 +227,6 @@ def estimator_params(files, overrides: Mapping[str, Any]) -> dict | None:
         return None
     return {**sheet, **{k: v for k, v in mine.items()
                         if k.startswith('estimator.') and k != 'estimator.enabled'},
-            'estimator.identify': bool(mine.get('estimator.identify', False)),
-            'estimator.host': mine.get('estimator.host', 'controller')}
+            **{k: v for k, v in resolve(ESTIMATOR_PARAMS, {
+                k: v for k, v in mine.items() if k in ('estimator.identify', 'estimator.host')
+            }).items() if k in ('estimator.identify', 'estimator.host')}}

@@ -41,7 +41,7 @@ from soft_arm_control.core.adaptation import ADAPTATION_PARAMS
 from soft_arm_control.core.control_loop import LOOP_PARAMS, ControllerLoop
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.estimate_feed import EstimateFeed
-from soft_arm_control.core.estimation import controller_params, wants_estimator
+from soft_arm_control.core.estimation import controller_params, couple, wants_estimator
 from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
 from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS
@@ -84,6 +84,8 @@ class ControllerNode(SoftArmNode):
         p = controller_params(p, p)                         # the identification on estimates
         self.loop = ControllerLoop(self.arm, p, sync=p['sync_target'],
                                    buffer=p['sync_buffer'], log=self.say, history=0)
+        if self.feed is not None:           # its innovations gate the refits, one model
+            couple(self.feed.est, self.loop.law)
         self.tick_batch = p['tick_batch']
         self.lateness = None if p['sync_target'] else Lateness()
         self.decoder = JointStateDecoder()

@@ -56,7 +56,10 @@ class EstimatorNode(SoftArmNode):
         super().__init__(self.NODE_NAME, **kwargs)
         p = declare_params(self, SPECS)
         self.arm = ArmModel(p)
-        self.feed = EstimateFeed(self.arm, p, p, sync=p['sync'], buffer=p['sync_buffer'])
+        # its model is its own, not the controller's: no scale identification (the law
+        # would stay on the nominal model); hosted by the controller it runs (couple)
+        self.feed = EstimateFeed(self.arm, {**p, 'estimator.scale_identify': False}, p,
+                                 sync=p['sync'], buffer=p['sync_buffer'])
         self.decoder = JointStateDecoder()
         self.encoder = JointStateEncoder(self.arm.joint_names, topics.BASE_FRAME)
         self.dropped = Dropped(self, expected=('states_duplicate',) if p['sync'] else ())
