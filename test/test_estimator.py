@@ -187,8 +187,9 @@ def test_the_runners_report_has_the_estimation_errors_and_figure(tmp_path):
 def test_the_identification_runs_on_the_estimate_unless_told_not_to():
     """Offline the identification runs on the estimate (its estimates gated by the
     innovations, test_innovation.py) unless estimator.identify is false; exact sensing
-    changes nothing. The stack's estimator node is another process, without the gate: its
-    description keeps the identification off unless the estimator's files ask for it."""
+    changes nothing. Hosted by the controller (the stack's default) the same rule; the
+    estimator node is another process, without the gate: the controller's identification
+    is off beside it."""
     from soft_arm_control.bringup.description import describe
     from soft_arm_control.core.estimation import controller_params
     p = load_experiment('planar_circle')
@@ -206,6 +207,6 @@ def test_the_identification_runs_on_the_estimate_unless_told_not_to():
             assert 'estimator' in specs and ctrl['adaptation.enabled'] is False
         else:      # the controller hosts the filter and applies the rule to its parameters
             assert 'estimator' not in specs and ctrl['sensing.noise_q'] == 1e-4
-            assert controller_params({**p, **ctrl}, ctrl)['adaptation.enabled'] is False
+            assert controller_params({**p, **ctrl}, ctrl)['adaptation.enabled'] is True
     exact = {s.name: s for s in describe('planar_circle')}
     assert 'estimator' not in exact and 'adaptation.enabled' not in exact['controller'].params

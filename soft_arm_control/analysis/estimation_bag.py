@@ -25,7 +25,9 @@ def bag_estimation(data: dict, stamps: np.ndarray, x: np.ndarray, arm,
     """Estimation errors of a bag's columns (:func:`~.bag_read.read_bag`): ``stamps`` (ns)
     and ``x`` (m) the run's states and true tips; ``arm`` the model whose h(q̂) is the
     estimated tip. None without ``joint_states/estimated`` and the ground truth's
-    velocities. States without an estimate are left out (counted: ``states_unestimated``)."""
+    velocities. States without an estimate are left out (counted: ``states_unestimated``).
+    The filter's counters: the estimator node's /diagnostics, or the controller's
+    ``estimator.*`` when it hosts the filter."""
     est, truth = data.get(T.ESTIMATED), data.get(T.GROUND_TRUTH)
     if not est or not truth or 'velocity' not in truth:
         return None
@@ -40,7 +42,10 @@ def bag_estimation(data: dict, stamps: np.ndarray, x: np.ndarray, arm,
                           x=x[np.searchsorted(stamps, common)])
     out = estimation_errors(log, est['position'][ei], est['velocity'][ei], arm)
     out['states_unestimated'] = int(len(stamps) - len(common))
-    for key, value in (diagnostics or {}).get('estimator', {}).items():
+    diag = diagnostics or {}
+    own = {k[len('estimator.'):]: v for k, v in diag.get('controller', {}).items()
+           if k.startswith('estimator.')}                 # hosted by the controller
+    for key, value in {**own, **diag.get('estimator', {})}.items():
         try:
             out.setdefault(key, float(value))
         except (TypeError, ValueError):
