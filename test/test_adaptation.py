@@ -283,3 +283,21 @@ def test_rows_with_the_inertia_group_are_exact_at_a_plant_of_another_inertia():
     res = [np.linalg.norm(np.concatenate([A @ x - b for A, _, b, _ in late]))
            for x in (x_true, ad.x0)]
     assert res[0] < 0.05 * res[1]
+
+
+def test_the_windows_running_sums_survive_a_gap_after_their_periodic_resum():
+    """Every 1000th node the running sums are re-added from the ring; a node right after a
+    gap has a ring of one (nothing to add): the sums stay arrays, and the next gap resets
+    them (was: an int 0, and the controller's input thread died at the next gap — a
+    real-time run whose controller fell behind, 2026-12-18)."""
+    p = load_experiment('planar_circle')
+    law = Adaptation(ArmModel(p), p)
+    rows, n = law.rows, law.arm.n
+    shape = rows.total.shape
+    rows.reset()
+    rows.nodes = 999                                 # this node is the 1000th
+    q, v = np.full(n, 0.05), np.full(n, 0.1)
+    assert rows.node(1.0, q, v, None) == (None, None)
+    assert rows.total.shape == shape and rows.total_b.shape == (n,)
+    rows.reset()                                     # the next gap
+    assert not rows.total.any() and not rows.total_b.any()

@@ -154,8 +154,8 @@ class MomentumRows:
             self.total -= ring[0][3]
             self.total_b -= ring[0][4]
         if self.nodes % 1000 == 0:                     # no drift of the running sums
-            self.total = sum(r[3] for r in list(ring)[1:])
-            self.total_b = sum(r[4] for r in list(ring)[1:])
+            self.total = sum((r[3] for r in list(ring)[1:]), np.zeros_like(self.total))
+            self.total_b = sum((r[4] for r in list(ring)[1:]), np.zeros_like(self.total_b))
         self._last = (t, W1)
         if short is None:
             return None, None
