@@ -297,7 +297,35 @@ def test_the_windows_running_sums_survive_a_gap_after_their_periodic_resum():
     rows.reset()
     rows.nodes = 999                                 # this node is the 1000th
     q, v = np.full(n, 0.05), np.full(n, 0.1)
-    assert rows.node(1.0, q, v, None) == (None, None)
+    assert rows.node(1.0, q, v, None, staged=False) == [((None, None), None)]
     assert rows.total.shape == shape and rows.total_b.shape == (n,)
     rows.reset()                                     # the next gap
     assert not rows.total.any() and not rows.total_b.any()
+
+
+def test_a_nodes_work_is_staged_over_states_and_gives_the_same_samples():
+    """The window's regressors (≈ 0.6 ms at n = 40, more than a period leaves after σ) are
+    spread over the node's state and the next ones, one per state; the samples are those of
+    the work done at once, and the refit waits for them."""
+    p = load_experiment('planar_circle')
+    rng = np.random.default_rng(5)
+    laws = [Adaptation(ArmModel(p), p) for _ in range(2)]
+    n = laws[0].arm.n
+    states = [(k * 1e-3, rng.uniform(-0.1, 0.1, n), rng.uniform(-0.2, 0.2, n)) for k in range(4)]
+    got = []
+    for staged, law in zip((False, True), laws):
+        rows, out = law.rows, []
+        for i, (t, q, v) in enumerate(states[:2]):
+            if i:
+                rows.period(states[i - 1], q, np.array([0.1, -0.1]))
+            out += rows.node(t, q, v, states[i - 1] if i else None, i, staged=staged)
+        assert rows.working == staged
+        while rows.working:
+            out += rows.advance()
+        got.append(out)
+    assert [tag for _, tag in got[0]] == [tag for _, tag in got[1]] == [0, 1]
+    (first, _), (second, _) = got[1]
+    assert first == (None, None)
+    for a, b in zip(got[0][1][0], second):               # (sample, short) of node 1
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)

@@ -169,10 +169,10 @@ class Adaptation:
         """Feed one state and the σ held since the previous one (None: not known, no
         sample); True when the controller's model was just updated. Every state integrates
         its period (cheap); a node state closes a window (:class:`MomentumRows`, the
-        sample); besides that a state does at most one of: a refit (decide on the last
-        candidate, solve the next), applying the estimate of the state before (:meth:`take`)
-        — no state carries all of a refit's work. A busy state puts the node and refit
-        work off."""
+        sample; its regressors staged over the next states, :meth:`MomentumRows.node`);
+        besides that a state does at most one of: a refit (decide on the last candidate,
+        solve the next), applying the estimate of the state before (:meth:`take`) — no
+        state carries all of a refit's work. A busy state puts the node and refit work off."""
         if not self.enabled:
             return False
         prev, self._prev = self._prev, (t, q.copy(), v.copy())
@@ -192,17 +192,19 @@ class Adaptation:
             self.yielded += 1
             return False
         self._put_off = 0
+        done = self.rows.advance()                  # a node's work, staged over states
         if not self._open or early or self._count >= self.every:
             self._count = 0
             before = prev if self._open else None
             self._open = True
-            sample, short = self.rows.node(t, q, v, before)
+            done += self.rows.node(t, q, v, before, (t, early), staged=not early)
+        for (sample, short), (t_node, early_node) in done:
             if sample is not None:
-                self._add_sample(sample, short, t, early)
+                self._add_sample(sample, short, t_node, early_node)
         if self._pending is not None:
             x, self._pending = self._pending, None
             return self.take(x)
-        if t + 1e-12 >= self._next_refit:
+        if t + 1e-12 >= self._next_refit and not self.rows.working:   # after its window
             self._next_refit = t + (self.startup_refit if early else self.refit_s)
             self._pending = self.estimate(t)
         return False

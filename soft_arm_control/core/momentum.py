@@ -78,6 +78,7 @@ class MomentumRows:
         self.total_b = np.zeros(n)
         self._last = (None, None)                       # (t, W1) of the last node
         self.nodes = 0
+        self._work = None                               # a node's stages to come, tag
 
     def reset(self) -> None:
         """A gap: the next node starts a new ring (no window spans unknown periods)."""
@@ -88,6 +89,7 @@ class MomentumRows:
         self.total[:] = 0.0
         self.total_b[:] = 0.0
         self._last = (None, None)
+        self._work = None                               # its data spans no gap: dropped
 
     def period(self, prev, q: np.ndarray, sigma: np.ndarray) -> None:
         """One held period ending at a state (q rad; σ held; prev = (t₀, q₀, q̇₀)) into the
@@ -97,17 +99,17 @@ class MomentumRows:
         self._Ssum += S * sigma
         self._periods += 1
 
-    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray) -> tuple:
+    def _increment(self, t: float, q: np.ndarray, W2: np.ndarray, qsum, Ssum) -> tuple:
         """(A, b) of the sub-window closing at this node, N·m·s: K ∫q dt (trapezoid over
         every period), D Δq, the gains' −∫ S diag(σ) N dt, ∫ S σ dt, the links' ∫(G − ∂T/∂q)
         dt (trapezoid between nodes)."""
         tp, q_a, W2p = self.ring[-1][0], self.ring[-1][6], self.ring[-1][5]
         lay, dt, A = self.lay, self.dt, np.zeros((self.n, self.n_x))
-        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (self._qsum - 0.5 * (q - q_a))
+        A[self._diag, self._diag + self._stiff] = lay.k0 * dt * (qsum - 0.5 * (q - q_a))
         A[self._diag, self._diag + self._damp] = lay.d0 * (q - q_a)
-        A[:, self._gain] = -dt * (self._Ssum @ lay.N)
+        A[:, self._gain] = -dt * (Ssum @ lay.N)
         A[:, self._links] = (0.5 * (t - tp)) * (W2p + W2)
-        return A, dt * self._Ssum.sum(axis=1)
+        return A, dt * Ssum.sum(axis=1)
 
     def link_columns(self, Y: np.ndarray) -> np.ndarray:
         """Y @ Pi for a joint-torque regressor Y (rows, 10·n_joints), the maps side by
@@ -119,19 +121,62 @@ class MomentumRows:
     def _momentum(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return pin.computeJointTorqueRegressor(self.free, self.fdata, q, 0 * v, v)
 
-    def node(self, t: float, q: np.ndarray, v: np.ndarray, before) -> tuple | None:
+    def node(self, t: float, q: np.ndarray, v: np.ndarray, before, tag=None,
+             staged: bool = True) -> list:
         """Close the sub-window at this state (t s, q rad, q̇ rad/s); ``before`` = (t, q, q̇)
         of the state one period earlier (the instrument's), or None (instrument 0: no
-        bias, less information). Returns the samples (A, Z, b, T) of the window ending here
-        and of the sub-window since the last node (window-averaged, N·m; length T s), or
-        (None, None) at the ring's first node."""
+        bias, less information). Its work — four joint-torque regressors, ≈ 0.6 ms at
+        n = 40, more than a control period leaves after σ — is ``staged``: one regressor
+        per :meth:`advance`, this state's included, so that no state carries all of it
+        (else all at once). A node still in progress is finished first. Returns the nodes
+        finished: [(samples, ``tag``)] with samples as :meth:`advance` gives them."""
+        done = self._run(self._work) if self._work is not None else []
+        self._work = (self._stages(t, q.copy(), v.copy(), before, self._qsum.copy(),
+                                   self._Ssum.copy()), tag)
+        self._qsum[:] = 0.0
+        self._Ssum[:] = 0.0
+        self._periods = 0
+        return done + (self.advance() if staged else self._run(self._work))
+
+    @property
+    def working(self) -> bool:
+        """A node's work is in progress (its samples are still to come)."""
+        return self._work is not None
+
+    def advance(self) -> list:
+        """One stage of the node in progress; [((A, Z, b, T) of the window ending at it,
+        the same of the sub-window since the node before (window-averaged, N·m; length T
+        s)), tag] once it is finished ((None, None) at the ring's first node), else []."""
+        if self._work is None:
+            return []
+        stages, tag = self._work
+        try:
+            next(stages)
+        except StopIteration as end:
+            self._work = None
+            return [(end.value, tag)]
+        return []
+
+    def _run(self, work) -> list:
+        """Finish ``work`` at once."""
+        self._work = work
+        while self._work is not None:
+            done = self.advance()
+        return done
+
+    def _stages(self, t, q, v, before, qsum, Ssum):
+        """The node's work, a regressor per stage (a generator; its value the samples)."""
         Y1 = self._momentum(q, v)
+        yield
         eps = FD_STEP / max(float(np.max(np.abs(v))), 1e-3)
         Yb = (self._momentum(q + eps * v, v) - Y1) / eps                 # Ḃ q̇
+        yield
         Yc = pin.computeJointTorqueRegressor(self.arm.model, self.arm.data, q, v, 0 * v)
         reuse = before is not None and self._last[0] == before[0]      # a node just before
-        Ys = [Y1, Yc - Yb] + ([self._momentum(before[1], before[2])]
-                              if before is not None and not reuse else [])
+        Ys = [Y1, Yc - Yb]
+        if before is not None and not reuse:
+            yield
+            Ys.append(self._momentum(before[1], before[2]))
         W = self.link_columns(np.vstack(Ys))
         n = self.n
         W1, W2 = W[:n], W[n:2 * n]
@@ -140,15 +185,12 @@ class MomentumRows:
         ring = self.ring
         inc = inc_b = short = None
         if ring:
-            inc, inc_b = self._increment(t, q, W2)
+            inc, inc_b = self._increment(t, q, W2, qsum, Ssum)
             self.total += inc
             self.total_b += inc_b
             tp, W1p, Z1p = ring[-1][:3]
             short = self._sample(inc, inc_b, W1 - W1p, Z1 - Z1p, t - tp)
-        self._qsum[:] = 0.0
-        self._Ssum[:] = 0.0
-        self._periods = 0
-        ring.append((t, W1, Z1, inc, inc_b, W2, q.copy()))
+        ring.append((t, W1, Z1, inc, inc_b, W2, q))
         while len(ring) > 2 and t - ring[1][0] >= self.window - 1e-9:
             ring.popleft()                             # the new start's own increment leaves
             self.total -= ring[0][3]
