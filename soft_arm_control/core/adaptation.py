@@ -180,27 +180,27 @@ class Adaptation:
         self._count += 1
         apart = prev is None or abs(t - prev[0] - self.period) > 1e-3 * self.period
         self.noise.push(self._prev[2], restart=apart)
+        done = []
         if apart or sigma is None:
             if prev is not None:
                 self.gaps += 1                 # σ over the period unknown: no window spans it
-            self.rows.reset()
+            done = self.rows.reset()           # ... the node in progress precedes it
             self._open, self.held.acc = False, None
         else:
             self.rows.period(prev, q, sigma)
         if busy and self._put_off < PUT_OFF_MAX:
             self._put_off += 1
             self.yielded += 1
+            self._deliver(done)
             return False
         self._put_off = 0
-        done = self.rows.advance()                  # a node's work, staged over states
+        done += self.rows.advance()                 # a node's work, staged over states
         if not self._open or early or self._count >= self.every:
             self._count = 0
             before = prev if self._open else None
             self._open = True
             done += self.rows.node(t, q, v, before, (t, early), staged=not early)
-        for (sample, short), (t_node, early_node) in done:
-            if sample is not None:
-                self._add_sample(sample, short, t_node, early_node)
+        self._deliver(done)
         if self._pending is not None:
             x, self._pending = self._pending, None
             return self.take(x)
@@ -208,6 +208,12 @@ class Adaptation:
             self._next_refit = t + (self.startup_refit if early else self.refit_s)
             self._pending = self.estimate(t)
         return False
+
+    def _deliver(self, done: list) -> None:
+        """The samples of the nodes finished (:meth:`MomentumRows.advance`)."""
+        for (sample, short), (t_node, early_node) in done:
+            if sample is not None:
+                self._add_sample(sample, short, t_node, early_node)
 
     def _add_sample(self, sample, short, t, early) -> None:
         """A window's sample: a start-up one as it is (averaged over its T: short windows,

@@ -80,8 +80,11 @@ class MomentumRows:
         self.nodes = 0
         self._work = None                               # a node's stages to come, tag
 
-    def reset(self) -> None:
-        """A gap: the next node starts a new ring (no window spans unknown periods)."""
+    def reset(self) -> list:
+        """A gap: the node in progress is finished (its data precedes the gap; returned as
+        :meth:`advance` returns it), then the next node starts a new ring (no window spans
+        unknown periods)."""
+        done = self._run(self._work) if self._work is not None else []
         self.ring.clear()
         self._qsum[:] = 0.0
         self._Ssum[:] = 0.0
@@ -89,7 +92,7 @@ class MomentumRows:
         self.total[:] = 0.0
         self.total_b[:] = 0.0
         self._last = (None, None)
-        self._work = None                               # its data spans no gap: dropped
+        return done
 
     def period(self, prev, q: np.ndarray, sigma: np.ndarray) -> None:
         """One held period ending at a state (q rad; σ held; prev = (t₀, q₀, q̇₀)) into the
