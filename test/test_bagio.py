@@ -176,6 +176,25 @@ def test_low_disk_space_closes_the_open_segment(tmp_path, monkeypatch):
     assert len(list(bag_reader.iter_raw(tmp_path / 'low'))) == 30
 
 
+def test_a_batch_written_without_a_poll_stops_at_the_margin(tmp_path, monkeypatch):
+    """A batch written after a stall (no poll() in between) checks the free space every
+    eighth of the margin it writes: it stops cleanly, not at the disk's end."""
+    from soft_arm_sim.io import bag_writer
+    written = []
+    monkeypatch.setattr(bag_writer, 'free_bytes', lambda _p: 4 * 2**20 - sum(written))
+    w = bag_writer.SegmentedBagWriter(tmp_path / 'batch', topics=TYPES, min_free_bytes=2**20)
+    raw = joint_state(0)
+    k = 0
+    while w.write(JOINT_STATES, 10**18 + k, raw):
+        written.append(len(raw))
+        k += 1
+        assert k < 4 * 2**20 // len(raw), 'wrote past the disk'
+    assert w.failed.startswith('disk full')
+    assert 3 * 2**20 - 2**17 <= sum(written) <= 3 * 2**20 + 2**17 + len(raw)
+    w.close()
+    assert len(list(bag_reader.iter_raw(tmp_path / 'batch'))) == w.message_count == k
+
+
 def test_message_count_after_close_counts_each_message_once(tmp_path):
     written, w = write_bag(tmp_path / 'count', 'mcap')
     assert w.message_count == len(written)

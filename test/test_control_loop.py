@@ -85,6 +85,19 @@ def test_paper_law_unstable_under_model_error_is_held_not_diverged():
     assert bare.diverged or np.abs(bare.q).max() > bound                  # can fail
 
 
+def test_a_model_error_being_identified_is_no_runaway():
+    """The plant 20 % stiffer than the model, identification on: from rest the error
+    settles on the wrong model's offset (the deviation from (26) grows only as the ideal
+    decays) until the estimate is applied: the supervisor stays normal (it froze the
+    identification before |e| had to grow as well, and a slower identification then
+    ended in the hold: the CI failure of session 9)."""
+    p = load_experiment('planar_circle', {}, {'arm.stiffness': [0.06]})
+    log, _ = experiment.closed_loop(p, 6.0)
+    s = log.supervisor
+    assert s['supervisor.max_deviation_m'] > p['supervisor.error_margin_m']   # the case arises
+    assert s['supervisor.state'] == 'normal' and s['supervisor.tracking_conditions'] == 0, s
+
+
 def test_passive_hold_never_adds_energy():
     """At the hold level σ = σ_s − c d̄ S⁺ q̇: on the plant, the storage
     ½q̇ᵀBq̇ + ½qᵀKq − qᵀSσ_s never grows over a period (passivity), even with the plant's K

@@ -8,9 +8,12 @@ a late period must never drive the arm away. Each state, after the law's command
   ë + K_d ė + K_p e = 0 propagated exactly (Φ = exp(A Δ) per period) from the error at the
   last reset (the first state, a target step, a level change, and every state where the
   law does not promise (26): a limited command, or singularity damping): further apart
-  than ``supervisor.error_margin_m`` for ``supervisor.error_time_s`` and growing by
-  ``supervisor.error_growth`` over that time (a runaway; a wrong model that the
-  identification is correcting, or the paper's law off by a bounded error, is no runaway);
+  than ``supervisor.error_margin_m`` for ``supervisor.error_time_s``, that deviation grown
+  by ``supervisor.error_growth`` over that time and the error |e| itself larger than at
+  its start (a
+  runaway; a wrong model that the identification is correcting, or the paper's law off by
+  a bounded error, is no runaway: there |e| approaches a bounded offset while the ideal
+  decays away from it);
 * ``saturation`` — σ at its limit (``limits.*``) for ``supervisor.saturated_time_s``;
 * ``identification`` — the identification reports an alarm (its ``health()``: the model in
   force explains new data far worse than the nominal one) while the loop is off (26) by
@@ -61,7 +64,7 @@ SUPERVISOR_PARAMS = [
           lo=1e-6, hi=10.0),
     Param('supervisor.error_time_s', 0.5, 'tracking: ... for this long, s', lo=0.0, hi=60.0),
     Param('supervisor.error_growth', 1.5, 'tracking: ... and grown by this factor over that '
-          'time (a bounded or shrinking deviation is no runaway)', lo=1.0, hi=1e6),
+          'time while |e| grew (a bounded or settling error is no runaway)', lo=1.0, hi=1e6),
     Param('supervisor.saturated_time_s', 0.5, 'saturation: σ limited for this long, s',
           lo=0.0, hi=60.0),
     Param('supervisor.bounds_fraction', 0.8, 'bounds: a joint beyond this fraction of '
@@ -174,7 +177,7 @@ class Supervisor:
         if self.late_mean > self.late_fraction and self.level < 3:
             self.late_mean = 0.0
             return self._go(3, 'late', cmd.x, q)
-        found = self._growing(dev, t) or \
+        found = self._growing(dev, float(np.linalg.norm(e)), t) or \
             self._timed('saturation', cmd.saturated, t, self.sat_time) or \
             ('identification' if alarm and dev > self.margin and self.level == 0 else None)
         if self.level == 3:
@@ -196,20 +199,22 @@ class Supervisor:
             return self._go(min(nxt, 3), found, cmd.x, q)
         return None
 
-    def _growing(self, dev: float, t: float) -> str | None:
-        """'tracking' once the deviation from (26) has stayed above the margin for
-        ``error_time_s`` and grown by ``error_growth`` over that window (a loop running
-        away); a large but steady or shrinking deviation — a wrong model being identified,
-        the paper's law off by a bounded error — starts the next window instead."""
+    def _growing(self, dev: float, err: float, t: float) -> str | None:
+        """'tracking' once the deviation ``dev`` (m) from (26) has stayed above the margin
+        for ``error_time_s``, grown by ``error_growth`` over that window and the error
+        ``err`` = |e| (m) larger than at its start (a loop running away); a large but steady or
+        shrinking deviation, or one that grows only because the ideal decays while |e|
+        settles on a bounded offset — a wrong model being identified, the paper's law off
+        by a bounded error — starts the next window instead."""
         since = self._since['tracking']
         if dev <= self.margin:
             self._since['tracking'] = None
         elif since is None:
-            self._since['tracking'] = (t, dev)
+            self._since['tracking'] = (t, dev, err)
         elif t - since[0] >= self.err_time:
-            if dev >= self.growth * since[1]:
+            if dev >= self.growth * since[1] and err > since[2]:
                 return 'tracking'
-            self._since['tracking'] = (t, dev)
+            self._since['tracking'] = (t, dev, err)
         return None
 
     def _timed(self, name: str, active: bool, t: float, limit: float) -> str | None:

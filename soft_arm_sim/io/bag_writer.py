@@ -5,7 +5,8 @@ writer closes what it has (the open segment if the storage can still finish it, 
 is left for the reader to skip), writes the final ``metadata.yaml`` and from then on drops
 and counts messages; ``failed`` holds the one-line reason. ``min_free_bytes`` makes the
 disk-full case clean: when less is free on the bag's file system (checked by
-:meth:`poll`), the open segment is closed while its last chunk (≤ 1 MiB in memory) and
+:meth:`poll` and by :meth:`write` after every eighth of the margin written, so a batch
+written after a stall cannot run past the margin), the open segment is closed while its last chunk (≤ 1 MiB in memory) and
 summary still fit, so every message written until then stays readable.
 """
 from __future__ import annotations
@@ -70,6 +71,7 @@ class SegmentedBagWriter:
         self.metadata = dict(metadata or {})
         self.min_free_bytes = int(min_free_bytes)
         self._clock = clock
+        self._unchecked = 0                   # bytes written since free space was checked
         self._custom = {PROVENANCE_KEY: json.dumps(self.metadata, default=str)}
         self.closed: list[dict] = []          # per closed segment: path, times, counts
         self.totals = {t: 0 for t in self.topics}
@@ -165,19 +167,25 @@ class SegmentedBagWriter:
     def poll(self) -> None:
         """Close the open segment if it is older than ``segment_s``, and stop cleanly when
         less than ``min_free_bytes`` are free (call from a timer)."""
-        if self._writer is None:
+        if self._writer is None or not self._enough_free():
             return
-        if self.min_free_bytes:
-            try:
-                free = free_bytes(self.path)
-            except OSError:
-                free = self.min_free_bytes
-            if free < self.min_free_bytes:
-                self._fail(f'disk full: {free / 2**20:.2f} MiB free on {self.path.parent}, '
-                           f'less than the {self.min_free_bytes / 2**20:.2f} MiB margin')
-                return
         if self._seg_count and self._clock() - self._seg_opened >= self.segment_s:
             self.split()
+
+    def _enough_free(self) -> bool:
+        """False (and writing stopped cleanly) when less than ``min_free_bytes`` are free."""
+        self._unchecked = 0
+        if not self.min_free_bytes:
+            return True
+        try:
+            free = free_bytes(self.path)
+        except OSError:
+            return True
+        if free >= self.min_free_bytes:
+            return True
+        self._fail(f'disk full: {free / 2**20:.2f} MiB free on {self.path.parent}, '
+                   f'less than the {self.min_free_bytes / 2**20:.2f} MiB margin')
+        return False
 
     def write(self, topic: str, log_time_ns: int, raw: bytes | memoryview) -> bool:
         """Append one raw CDR message of ``topic`` (a key of ``topics``) at ``log_time_ns``;
@@ -190,16 +198,19 @@ class SegmentedBagWriter:
             raise ValueError('bag writer is closed')
         if self._seg_count and self._clock() - self._seg_opened >= self.segment_s:
             self.split()
-            w = self._writer
-            if w is None:
-                self.dropped += 1
-                return False
+        if self.min_free_bytes and self._unchecked * 8 >= self.min_free_bytes:
+            self._enough_free()
+        w = self._writer
+        if w is None:
+            self.dropped += 1
+            return False
         try:
             w.write(self._conns[topic], log_time_ns, raw)
         except WRITE_ERRORS as exc:
             self._fail(f'{type(exc).__name__}: {exc}')
             self.dropped += 1
             return False
+        self._unchecked += len(raw)
         self._seg_count += 1
         self._seg_counts[topic] += 1
         if log_time_ns < self._seg_start:
