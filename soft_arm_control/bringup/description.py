@@ -219,7 +219,7 @@ def estimator_params(files, overrides: Mapping[str, Any]) -> dict | None:
     the simulator's :data:`DATASHEET` keys (its files and ``simulator:`` overrides), the
     ``estimator.*`` keys of its section and its overrides."""
     from soft_arm_control.core.estimation import wants_estimator
-    from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
+    from soft_arm_control.core.estimator_params import ESTIMATOR_PARAMS
     sim = {**load_param_files(files, 'simulator'), **node_overrides(overrides, 'simulator')}
     sheet = {k: v for k, v in sim.items() if k.startswith(DATASHEET)}
     mine = {**load_param_files(files, ESTIMATED), **node_overrides(overrides, ESTIMATED)}

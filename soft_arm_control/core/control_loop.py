@@ -202,6 +202,12 @@ class ControllerLoop:
         if entered is not None:
             self._degrade(entered, stamp)
 
+    def held_next(self) -> np.ndarray | None:
+        """τ = S σ (N·m) of the last σ answered: what the plant holds over the next period
+        if that σ comes in time (None: not known, a state-dependent S) — the hosted state
+        estimator's next prediction (:meth:`~.estimator.StateEstimator.prepare`)."""
+        return np.frombuffer(self._sent[-1][0]) if self._sent else None
+
     def _missed(self, q: np.ndarray, effort: np.ndarray | None) -> np.ndarray | None:
         """The mean tip acceleration the last period missed, m/s², when it held an older σ
         than the one answered (a σ that came late: the plant keeps the previous one, and the

@@ -13,7 +13,8 @@ import numpy as np
 from soft_arm_sim.config.params import ConfigError, resolve
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 
-from soft_arm_control.core.estimator import ESTIMATOR_PARAMS, StateEstimator
+from soft_arm_control.core.estimator import StateEstimator
+from soft_arm_control.core.estimator_params import ESTIMATOR_PARAMS
 
 
 def wants_estimator(params: dict, sensing: dict) -> bool:

@@ -13,6 +13,10 @@ fuses every sensor sample with the model and the σ the plant held:
   L-stable) at A = ∂(q̇, q̈)/∂(q, q̇) of eq. (1) (Pinocchio's ABA derivatives minus
   B⁻¹K, B⁻¹D), refreshed every ``estimator.jacobian_every`` periods; Q the white joint
   acceleration the model misses (``estimator.accel_noise``, rad s⁻²/√Hz);
+* **ahead of the state**: once the σ of an estimate is out, :meth:`StateEstimator.prepare`
+  does the next period's step map, F and P⁻ under the τ that σ gives; the next state takes
+  them if it held that τ (else the filter predicts there): the same estimate to the bit,
+  with that work off the time from a state to its σ;
 * **update** with every sample stamped at the state (:mod:`.observation`), stacked.
   Samples stamped later wait for their state; samples stamped earlier (a late tip) are
   put at their own state, and the filter re-runs from there (the last
@@ -33,53 +37,18 @@ import math
 from collections import deque
 
 import numpy as np
-import pinocchio as pin
 
-from soft_arm_sim.config.params import ConfigError, Param, resolve
-from soft_arm_sim.plant.integrator import ROS2_GAMMA, SIM_PARAMS, Divergence, Plant
+from soft_arm_sim.config.params import ConfigError, resolve
+from soft_arm_sim.plant.integrator import SIM_PARAMS, Divergence, Plant
 from soft_arm_sim.plant.sensing import SENSING_PARAMS
 from soft_arm_sim.plant.sim_loop import substeps_of
 
 from soft_arm_control.core.kalman import Covariance, white_acceleration
-from soft_arm_control.core.innovation import INNOVATION_PARAMS, InnovationMonitor
+from soft_arm_control.core.estimator_params import ESTIMATOR_PARAMS
+from soft_arm_control.core.innovation import InnovationMonitor
 from soft_arm_control.core.observation import Observations
-from soft_arm_control.core.scale_filter import SCALE_PARAMS, ScaleFilter, zoh
-
-ESTIMATOR_PARAMS = [
-    Param('estimator.enabled', 'auto', 'feed the controller the estimated state: auto (when '
-          'the sensing is not exact full state), true, false', choices=('auto', 'true', 'false')),
-    Param('estimator.host', 'controller', "where the stack runs the filter: 'controller' (in "
-          "the controller's process, before the law: one model, no extra hop) or 'node' (the "
-          "estimator node; the controller reads its joint_states/estimated)",
-          choices=('controller', 'node')),
-    Param('estimator.identify', True, 'run the online identification on the estimated '
-          'state, its estimates applied only while the innovations show a model error '
-          '(core/innovation.py); false: it is off while the estimator is in the loop'),
-    Param('estimator.accel_noise', 0.003, 'process noise: white joint acceleration the model '
-          'misses, rad/s²/√Hz (per joint)', lo=0.0, hi=1e4),
-    Param('estimator.initial_std_q', 0.01, 'std of the initial joint angles (at rest, '
-          'sim.initial_q of the model), rad', lo=1e-9, hi=10.0),
-    Param('estimator.initial_std_v', 0.01, 'std of the initial joint velocities, rad/s',
-          lo=1e-9, hi=100.0),
-    Param('estimator.jacobian_every', 10, 'relinearise F every this many control periods',
-          lo=1, hi=100000),
-    Param('estimator.history', 50, 'states kept to apply late samples at their stamps',
-          lo=1, hi=100000),
-] + INNOVATION_PARAMS + SCALE_PARAMS
-
-
-class SharedModel:
-    """The controller's arm as the :class:`Plant` integrator sees it, with Pinocchio data
-    of its own (the controller's data keeps its factorisation): K, D and the inertias are
-    the arm's, read live."""
-
-    def __init__(self, arm):
-        self.arm, self.model, self.n = arm, arm.model, arm.n
-        self.data = arm.model.createData()
-        self.elastic = arm.elastic                 # K q + D q̇ of the arm (its K, D live)
-
-    K = property(lambda self: self.arm.K)
-    D = property(lambda self: self.arm.D)
+from soft_arm_control.core.scale_filter import ScaleFilter
+from soft_arm_control.core.step_map import SharedModel, periods_apart, transition
 
 
 class StateEstimator:
@@ -118,13 +87,14 @@ class StateEstimator:
         self.scales = ScaleFilter(arm, p, period, n) if p['estimator.scale_identify'] else None
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
+        self._ahead = None                                    # the next period, prepared
         self.stamp: int | None = None                         # of the current estimate
         # [stamp, x⁻, P⁻, τ, readings, F, j, Q's factor]: each state's prior and samples
         self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
         self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,
-                      'replayed_states': 0}
+                      'replayed_states': 0, 'prepared': 0}
         self.nis: dict[str, list] = {}                        # kind → [Σ ν²/s, count, dim]
         self.steps = 0
 
@@ -144,6 +114,7 @@ class StateEstimator:
         the last state predicted under ``effort`` (τ held, N·m; None: zero), the samples
         stamped ``stamp`` applied. Returns (q̂ rad, q̂̇ rad/s), copies."""
         tau = np.zeros(self.n) if effort is None else np.asarray(effort, dtype=float)
+        ahead = self._prepared_for(stamp, tau)
         if self.stamp is not None and stamp < self.stamp:
             self._restart()
         if self.late:
@@ -151,9 +122,13 @@ class StateEstimator:
         if self.stamp is None:
             x = self.x
         else:
-            periods = max(1, int(round((stamp - self.stamp) / self.period_ns)))
-            self.F = self._jacobian(self.steps, self.x, tau, self.F)
-            x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
+            periods = periods_apart(stamp, self.stamp, self.period_ns)
+            if ahead is not None:                             # prepared: F, x⁻ and P⁻
+                self.F, x = ahead[4], ahead[5]
+                self.count['prepared'] += 1
+            else:
+                self.F = self._jacobian(self.steps, self.x, tau, self.F)
+                x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
             self.steps += 1
             if self.scales is not None:
                 self.scales.predicted(self.F, periods)
@@ -171,6 +146,44 @@ class StateEstimator:
         self.count['states'] += 1
         return self.x[:self.n].copy(), self.x[self.n:].copy()
 
+    def prepare(self, effort: np.ndarray | None) -> None:
+        """Off the state path, once the σ of the current estimate is out: the next
+        period's step map, P's prediction and, when due, F under τ = ``effort`` (N·m: S σ, what the plant
+        holds if that σ comes in time). :meth:`step` takes them when the next state is one
+        period on, held exactly that τ and nothing changed meanwhile (no late sample, the
+        model's K and D the same); else it predicts itself. The estimate is the same
+        either way, bit for bit; only the work moves out of the time from a state to its σ."""
+        self._ahead = None
+        if self.stamp is None or self.late or effort is None:
+            return
+        tau = np.asarray(effort, dtype=float)
+        try:
+            F = self._jacobian(self.steps, self.x, tau, self.F)
+            x = self._map(self.x, tau, 1)
+        except (Divergence, np.linalg.LinAlgError):
+            return                                            # step() meets it itself
+        posterior = self.cov.copy()
+        self.cov.predict(F, self.Q, self.monitor.scale, 1)    # P⁻, in place
+        self._ahead = (self.x, tau.tobytes(), self.arm.K, self.arm.D, F, x, posterior)
+
+    def _prepared_for(self, stamp: int, tau: np.ndarray) -> tuple | None:
+        """The prepared period if it is the one to ``stamp`` under ``tau`` with nothing
+        changed since (else P back to the posterior, None); cleared either way."""
+        a = self._ahead
+        if a is not None and (self.late or a[0] is not self.x or stamp < self.stamp or
+                              periods_apart(stamp, self.stamp, self.period_ns) != 1 or
+                              a[1] != tau.tobytes() or a[2] is not self.arm.K or
+                              a[3] is not self.arm.D):
+            self._unprepare()
+        a, self._ahead = self._ahead, None
+        return a
+
+    def _unprepare(self) -> None:
+        """Drop a prepared period: P back to the posterior it was predicted from."""
+        if self._ahead is not None:
+            self.cov.set(self._ahead[6])
+            self._ahead = None
+
     # -- the filter ------------------------------------------------------------------
     def _jacobian(self, j: int, x, tau, F):
         """F for the j-th prediction (from the posterior x under τ): relinearised every
@@ -180,12 +193,19 @@ class StateEstimator:
 
     @property
     def P(self) -> np.ndarray:
-        """The covariance of the current estimate (2n × 2n; the filter's own array)."""
-        return self.cov.P
+        """The covariance of the current estimate (2n × 2n; the filter's own array, or
+        its copy while the next period is prepared)."""
+        return self.cov.P if self._ahead is None else self._ahead[6]
 
     def _predict(self, x, tau, periods: int, F, q_scale: float = 1.0) -> np.ndarray:
         """The prior state after ``periods`` periods under τ from ``x``; P predicted in
         place."""
+        x = self._map(x, tau, periods)
+        self.cov.predict(F, self.Q, q_scale, periods)         # q_scale: covariance matching
+        return x
+
+    def _map(self, x, tau, periods: int) -> np.ndarray:
+        """The plant's step map over ``periods`` periods under τ from ``x``."""
         if self._kd is None or self._kd[0] is not self.arm.K or self._kd[1] is not self.arm.D:
             self.plant.model_changed()                        # the identification moved K, D
             self._kd = (self.arm.K, self.arm.D)
@@ -193,32 +213,12 @@ class StateEstimator:
         plant.reset(x[:self.n], x[self.n:])
         for _ in range(periods * self.substeps):
             plant.step(tau)
-        self.cov.predict(F, self.Q, q_scale, periods)         # q_scale: covariance matching
         return np.concatenate([plant.q, plant.v])
 
     def _transition(self, x, tau) -> np.ndarray:
-        """F over one control period: R(hA)^substeps, R the ROS2 stability function."""
-        n, arm, model, data = self.n, self.arm, self.view.model, self.view.data
-        q, v = x[:n], x[n:]
-        pin.computeABADerivatives(model, data, q, v, tau - arm.elastic(q, v))
-        Minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
-        A = np.zeros((2 * n, 2 * n))
-        A[:n, n:] = np.eye(n)
-        A[n:, :n] = data.ddq_dq - Minv @ arm.K
-        A[n:, n:] = data.ddq_dv - Minv @ arm.D
-        z, eye = self.h * A, np.eye(2 * n)
-        if self.plant.method == 'euler':
-            R = M = k1 = np.linalg.inv(eye - z)
-        else:
-            M = np.linalg.inv(eye - ROS2_GAMMA * z)
-            k1 = M @ z
-            k2 = M @ (z + (z - 2 * eye) @ k1)
-            R = eye + 1.5 * k1 + 0.5 * k2
-        R1, R = R, np.linalg.matrix_power(R, self.substeps) if self.substeps > 1 else R
-        if self.scales is not None:
-            self.scales.relinearised(Minv, x, tau, zoh(A, R, R1, M, k1, self.h,
-                                                       self.plant.method, self.substeps))
-        return R
+        """F over one control period at the posterior ``x`` under τ (:func:`.step_map.transition`)."""
+        return transition(self.view, self.plant.method, self.h, self.substeps, x, tau,
+                          self.scales)
 
     def _update(self, x, readings) -> np.ndarray:
         """The posterior from the prior ``x`` and the state's samples (P in place)."""
@@ -259,7 +259,7 @@ class StateEstimator:
         entries = list(self.history)
         F = entries[first][5]
         for before, e in zip(entries[first:], entries[first + 1:]):
-            periods = max(1, int(round((e[0] - before[0]) / self.period_ns)))
+            periods = periods_apart(e[0], before[0], self.period_ns)
             F = e[5] = self._jacobian(e[6] - 1, x, e[3], F)
             e[1] = self._predict(x, e[3], periods, F, e[7])
             e[2] = self.cov.copy()
@@ -272,7 +272,7 @@ class StateEstimator:
         self.history.clear()
         self.pending.clear()
         self.late = []
-        self.stamp = None
+        self.stamp = self._ahead = None
         self.x = np.concatenate([self.plant.q0, np.zeros(self.n)])
         self.cov.set(self.P0)
         self.monitor.reset()
@@ -306,6 +306,7 @@ class StateEstimator:
         place): the step map re-reads K, D and F is relinearised at the next state. (A
         change of K, D by ``set_dynamics`` is also found by itself: it replaces the
         arrays.)"""
+        self._unprepare()
         self.plant.model_changed()
         self._kd = (self.arm.K, self.arm.D)
         self.F = None

@@ -42,7 +42,7 @@ from soft_arm_control.core.control_loop import LOOP_PARAMS, ControllerLoop
 from soft_arm_control.core.controller import CONTROL_PARAMS, SynergyController
 from soft_arm_control.core.estimate_feed import EstimateFeed
 from soft_arm_control.core.estimation import controller_params, couple, wants_estimator
-from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
+from soft_arm_control.core.estimator_params import ESTIMATOR_PARAMS
 from soft_arm_control.core.lateness import Lateness
 from soft_arm_control.core.state_check import REASONS
 from soft_arm_control.ros.messages import SigmaEncoder, tick_msg, tick_row
@@ -163,6 +163,7 @@ class ControllerNode(SoftArmNode):
             s = stamp_of(stamp)
             self.pub_est.publish(self.encoder.encode(
                 s.sec, s.nanosec, q, v, np.zeros(self.arm.n) if effort is None else effort))
+            self.feed.prepare(self.loop.held_next())      # the next prediction, σ being out
 
     def answer(self, names, q, v, stamp: int, effort, skipped: int) -> None:
         bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag, skipped)

@@ -32,7 +32,7 @@ from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import STATE_QOS, steady_clock
 
 from soft_arm_control.core.estimate_feed import EstimateFeed
-from soft_arm_control.core.estimator import ESTIMATOR_PARAMS
+from soft_arm_control.core.estimator_params import ESTIMATOR_PARAMS
 from soft_arm_control.ros.sensor_inputs import sensor_subscriptions
 
 NODE_PARAMS = [
