@@ -5,8 +5,13 @@ import os
 
 import pytest
 
+from soft_arm_sim.blas import BLAS_VARIABLES, one_blas_thread
+
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+if not any(k in os.environ for k in BLAS_VARIABLES):     # as the nodes and the tools run:
+    os.environ.update({k: '1' for k in BLAS_VARIABLES})  # a spinning multi-threaded BLAS
+    one_blas_thread({})                                  # made a filter test 57 s, not 3
 
 _ids = itertools.count()
 

@@ -211,7 +211,7 @@ def test_a_node_started_by_hand_uses_one_blas_thread():
             'for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):\n'
             '    os.environ.pop(k, None)\n'
             'import numpy, threadpoolctl\n'
-            'from soft_arm_sim.ros.realtime import one_blas_thread\n'
+            'from soft_arm_sim.blas import one_blas_thread\n'
             'assert one_blas_thread() is None\n'
             'print(max(i["num_threads"] for i in threadpoolctl.threadpool_info()'
             ' if i["user_api"] == "blas"))\n')
@@ -219,5 +219,5 @@ def test_a_node_started_by_hand_uses_one_blas_thread():
                          timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == '1'
-    from soft_arm_sim.ros.realtime import one_blas_thread
+    from soft_arm_sim.blas import one_blas_thread
     assert one_blas_thread({'OPENBLAS_NUM_THREADS': '4'}) is None       # the user's choice

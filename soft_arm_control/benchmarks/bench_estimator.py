@@ -7,7 +7,8 @@ with each next period prepared after the step as the controller does once σ is 
 (``prepared_*``: what stays between a state and its σ; ``prepare_*``: the work moved), and
 the parts of a step (the plant's step map, the relinearisation, the update). A benchmark, not
 a test: the figures depend on the machine and its load (docs/estimation.md). One BLAS
-thread, as the nodes run (:func:`~soft_arm_sim.ros.realtime.one_blas_thread`).
+thread, as the nodes run (:func:`~soft_arm_sim.blas.one_blas_thread`; else on a busy machine its spinning workers are
+what is timed).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import time
 import numpy as np
 
 from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_sim.plant.integrator import Plant
 from soft_arm_sim.plant.sensing import Sensors
@@ -83,10 +85,7 @@ def main(argv=None) -> int:
     ap.add_argument('--states', type=int, default=2000, help='states per case')
     ap.add_argument('--case', action='append', choices=list(CASES), help='default: all')
     args = ap.parse_args(argv)
-    from soft_arm_sim.ros.realtime import one_blas_thread
-    why = one_blas_thread()                    # as in the nodes: else a busy machine's
-    if why:                                    # spinning BLAS workers are what is timed
-        print(why)
+    one_blas_thread_or_say()        # as in the nodes: else a busy machine's spinning BLAS
     out = {name: bench(*CASES[name], args.states) for name in args.case or CASES}
     print(json.dumps(out, indent=2))
     return 0

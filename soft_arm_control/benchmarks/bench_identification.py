@@ -15,6 +15,7 @@ import time
 
 from soft_arm_control.core import adaptation, controller, momentum
 from soft_arm_control.studies import experiment
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.config.experiments import load_experiment
 
 
@@ -32,6 +33,7 @@ def timed(cls, name: str, acc: list) -> None:
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     argv = sys.argv[1:] if argv is None else argv
     name, duration = argv[0], float(argv[1]) if len(argv) > 1 else 10.0
     acc = {'observe': [0.0, 0], 'node': [0.0, 0], 'command': [0.0, 0]}

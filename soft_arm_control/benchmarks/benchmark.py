@@ -27,6 +27,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.integrate import solve_ivp
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.arm.arm_model import ArmModel
 from soft_arm_sim.plant.integrator import Plant
 
@@ -228,6 +229,7 @@ def format_row(m: dict) -> str:
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(prog='soft-arm-benchmark', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--tables', action='store_true', help='also run the experiment tables')

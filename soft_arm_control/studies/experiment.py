@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.plant.engines import without_engine
 from soft_arm_sim.plant.integrator import Divergence
@@ -181,6 +182,7 @@ def write_history(law: Adaptation, path: Path) -> None:
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(prog='soft-arm-experiment', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('name', help='experiment: a config/<name>.yaml or a path')

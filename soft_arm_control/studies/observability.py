@@ -21,6 +21,7 @@ import argparse
 import numpy as np
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.arm.arm_model import ArmModel
 from soft_arm_sim.config.experiments import load_experiment
 from soft_arm_sim.config.params import parse_overrides, resolve
@@ -89,6 +90,7 @@ def report(name: str, sensing: dict, modes: int = 8) -> None:
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('experiment', nargs='?', default='planar_circle')

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.config.params import ConfigError, parse_overrides
 
 from soft_arm_control.core.metrics import CONVERGENCE_TOL_M, error_norms
@@ -156,6 +157,7 @@ def study(params: dict, points: np.ndarray, synergies, crit: Criterion, jobs: in
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(prog='soft-arm-reach', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--experiment', default='planar_circle', help='base experiment config')

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.arm.arm_model import PLANT_KEY
 from soft_arm_sim.config.params import ConfigError, parse_overrides
 from soft_arm_sim.plant.engines import ENGINES
@@ -239,6 +240,7 @@ def parse_max(text: str) -> dict:
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(prog='soft-arm-robustness', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('name', help='experiment: a config/<name>.yaml or a path')

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from soft_arm_sim.blas import one_blas_thread_or_say
 from soft_arm_sim.config.params import ConfigError
 
 from soft_arm_control.studies import experiment, sweep
@@ -229,6 +230,7 @@ def run_matrix(duration: float, modes=MODES, experiments=EXPERIMENTS, conditions
 
 
 def main(argv=None) -> int:
+    one_blas_thread_or_say()                 # small matrices: one BLAS thread
     ap = argparse.ArgumentParser(prog='soft-arm-scenarios', description=__doc__.split('\n')[0])
     ap.add_argument('--out', type=Path, required=True)
     ap.add_argument('--duration', type=float, default=60.0, help='s per run')

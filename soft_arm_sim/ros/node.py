@@ -30,8 +30,9 @@ from soft_arm_sim.config.params import ConfigError
 from soft_arm_sim.ros.executors import default_executor
 from soft_arm_sim.ros.parameters import declare_params
 from soft_arm_sim.ros.qos import steady_clock
+from soft_arm_sim.blas import one_blas_thread
 from soft_arm_sim.ros.realtime import SCHED_PARAMS, freeze_startup_objects, hold_cpu_latency, \
-    one_blas_thread, set_cpu_affinity, set_fifo_priority
+    set_cpu_affinity, set_fifo_priority
 
 
 class Dropped:

@@ -103,23 +103,3 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
-#: The variables that set the BLAS thread count when the user sets them.
-BLAS_VARIABLES = ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS')
-
-
-def one_blas_thread(environ=os.environ) -> bool:
-    """One BLAS thread in this process, unless the environment sets a count itself: the
-    nodes' matrices are small (n ≤ 40) and a multi-threaded BLAS spins its workers, at the
-    node's SCHED_FIFO priority, against the other real-time nodes (docs/realtime.md). The
-    launchers also set the variables (``BLAS_ENV``); this covers a node started by hand
-    (``ros2 run``), whose numpy is loaded already. Returns None, or why no limit was
-    applied when one was due (threadpoolctl missing: the caller warns)."""
-    if any(k in environ for k in BLAS_VARIABLES):
-        return None
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return ('threadpoolctl is not installed: BLAS threads not limited (pip install '
-                'threadpoolctl, or export OPENBLAS_NUM_THREADS=1)')
-    threadpool_limits(limits=1, user_api='blas')
-    return None
