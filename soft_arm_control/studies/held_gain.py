@@ -1,7 +1,11 @@
 """How much another plant engine answers a held σ, against the PRB model the controller uses.
 
-``python -m soft_arm_control.studies.held_gain NAME [--plant-set KEY=VALUE ...]
-[--holds 0.001,0.005,0.02,0.1]``
+``python -m soft_arm_control.studies.held_gain NAME [--set KEY=VALUE ...]
+[--plant-set KEY=VALUE ...] [--holds 0.001,0.005,0.02,0.1]``
+
+``--set`` changes the arm of both (e.g. ``arm.bodies_per_link=5 arm.link_inertia=6``: the
+controller's model of higher order against the rod of the same sub-bodies),
+``--plant-set`` the plant only.
 
 From rest at the synergy pose q̄ (``synergy.q_bar``; the straight arm for other families) σ = e_i is held for T; the tip
 velocity J(q̄) q̇(T) of each unit σ makes the m×m map G(T) (m/s per σ unit). The law
@@ -54,12 +58,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='held_gain', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('name', help='experiment: a config/<name>.yaml or a path')
+    ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                    help='the model and the plant (e.g. arm.bodies_per_link=5), repeatable')
     ap.add_argument('--plant-set', action='append', default=[], metavar='KEY=VALUE',
                     help='the plant (e.g. sim.engine=elastica), repeatable')
     ap.add_argument('--holds', default='0.001,0.005,0.02,0.1', help='hold times T, s')
     args = ap.parse_args(argv)
     try:
-        params = load_experiment(args.name, None, parse_overrides(args.plant_set))
+        params = load_experiment(args.name, parse_overrides(args.set) or None,
+                                 parse_overrides(args.plant_set))
         holds = [float(t) for t in args.holds.split(',') if t.strip()]
         for T in holds:
             ratio, eig = gain_ratio(params, T)

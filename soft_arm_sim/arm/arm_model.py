@@ -27,6 +27,14 @@ ARM_PARAMS = [
     Param('arm.joint_order', 'pitch_first', 'spatial arm: which joint of a segment comes first',
           choices=('pitch_first', 'yaw_first')),
     Param('arm.link_radius', 0.01, 'link radius for visualisation only, m', lo=0.0, hi=1.0),
+    Param('arm.bodies_per_link', 1, 'b: every link modelled as b rigid sub-bodies of l/b and '
+          'm/b joined by b − 1 sub-joints (a PRB model of higher order: N b joints, each of '
+          'stiffness b K_jj and damping b D_jj, in series K, D per link; τ_j of the synergies '
+          'acts at every sub-joint of link j, a moment along the link)', lo=1, hi=50),
+    Param('arm.link_inertia', 1.0, 'ι: each (sub-)body\'s rotational inertia about its centre '
+          'in units of m l²/12 (1: a uniform thin rod; 3: half the mass at either end, a rod '
+          'element lumped on its nodes; 3 (1 + r²/l²) with a circular section of radius r)',
+          lo=1e-3, hi=1e3),
 ]
 
 #: ``params[PLANT_KEY]``: ``{key: value}`` the simulated arm (plant) gets on top of the shared
@@ -53,6 +61,13 @@ def _diagonal(values, n: int, name: str, above: float) -> np.ndarray:
     return np.diag(v)
 
 
+def _sub_joints(X: np.ndarray, coarse: np.ndarray, b: int, key: str) -> np.ndarray:
+    """b X_jj on every sub-joint of joint j (b in series give X_jj): diagonal X only."""
+    if np.count_nonzero(X - np.diag(np.diag(X))):
+        raise ConfigError(f'{key}: arm.bodies_per_link > 1 needs a diagonal (1 or n values)')
+    return np.diag(b * np.diag(X)[coarse])
+
+
 @dataclass
 class TaskTerms:
     """Everything one control tick needs at (q, q̇); B is factorised in ``arm.data``."""
@@ -71,22 +86,30 @@ class ArmModel:
         p = resolve(ARM_PARAMS, params)
         self.params = p
         self.type = p['arm.type']
-        self.n_links = p['arm.n_links']
-        self.link_length = p['arm.link_length']
-        self.length = self.n_links * self.link_length
+        b = self.bodies_per_link = p['arm.bodies_per_link']
+        self.n_links = p['arm.n_links'] * b          # rigid bodies of the chain (N b)
+        self.link_length = p['arm.link_length'] / b  # of each body, m
+        self.length = p['arm.n_links'] * p['arm.link_length']
         self.joint_order = p['arm.joint_order']
-        self.urdf = arm_urdf(self.type, self.n_links, self.link_length, p['arm.link_mass'],
-                             self.joint_order, p['arm.link_radius'])
+        self.urdf = arm_urdf(self.type, self.n_links, self.link_length, p['arm.link_mass'] / b,
+                             self.joint_order, p['arm.link_radius'], p['arm.link_inertia'])
         self.model = pin.buildModelFromXML(self.urdf)
         self.data = self.model.createData()
         self.n = self.model.nv
         self.m = 2 if self.type == 'planar' else 3
         self.joint_names = joint_names(self.type, self.n_links, self.joint_order)
         assert list(self.model.names)[1:] == self.joint_names, 'URDF joint order changed'
-        self._set_kd(check_spd(matrix_param(p['arm.stiffness'], self.n, 'arm.stiffness'),
-                               'arm.stiffness'),
-                     check_spd(matrix_param(p['arm.damping'], self.n, 'arm.damping'),
-                               'arm.damping', allow_zero=True))
+        per = 1 if self.type == 'planar' else 2                  # joints per body
+        #: the PRB joint (of the N-link arm) each joint belongs to: its sub-joints share it
+        self.coarse_joint = (np.arange(self.n) // (per * b)) * per + np.arange(self.n) % per
+        nc = self.n // b
+        K = check_spd(matrix_param(p['arm.stiffness'], nc, 'arm.stiffness'), 'arm.stiffness')
+        D = check_spd(matrix_param(p['arm.damping'], nc, 'arm.damping'), 'arm.damping',
+                      allow_zero=True)
+        if b > 1:
+            K, D = (_sub_joints(X, self.coarse_joint, b, key)
+                    for X, key in ((K, 'arm.stiffness'), (D, 'arm.damping')))
+        self._set_kd(K, D)
         g = np.asarray(p['arm.gravity'])
         if self.type == 'planar' and abs(g[2]) > 0:
             raise ConfigError('arm.gravity: the planar arm moves in the x-y plane; a z '

@@ -65,7 +65,9 @@ class Synergy:
         self.n, self.k = arm.n, arm.m
         self.state_dependent = self.family == 'identity'
         self.S = None
-        if self.family == 'jacobian':
+        if arm.bodies_per_link > 1 and not self.state_dependent:
+            self._sub_bodies(arm, params)
+        elif self.family == 'jacobian':
             pattern = np.asarray(p['synergy.q_bar'], dtype=float)
             self.q_bar = np.resize(pattern, arm.n)
             self.S = arm.jacobian(self.q_bar).T.copy()
@@ -81,6 +83,19 @@ class Synergy:
             check_rank(self.S, 'synergy.' + ('matrix' if self.family == 'matrix' else 'family'))
         self._S1 = self.S                 # S with unit gains
         self.gain: np.ndarray | None = None
+
+    def _sub_bodies(self, arm: ArmModel, params: dict | None) -> None:
+        """S of the N-link arm with τ_j on every sub-joint of link j (``arm.bodies_per_link``
+        b > 1: a moment along the link, as a rod's couples over the link's span); the
+        jacobian family's pose q̄ on the first sub-joint of each link, 0 on the others (the
+        N-link arm's shape)."""
+        coarse = ArmModel({**arm.params, 'arm.bodies_per_link': 1})
+        base = Synergy(coarse, params)
+        self.S = base.S[arm.coarse_joint].copy()
+        if self.family == 'jacobian':
+            first = np.zeros(arm.n, dtype=bool)
+            first[np.unique(arm.coarse_joint, return_index=True)[1]] = True
+            self.q_bar = np.where(first, base.q_bar[arm.coarse_joint], 0.0)
 
     def set_gain(self, gain: np.ndarray | None) -> None:
         """Column gains g (k,): from now on S diag(g) (None or all ones: S itself)."""

@@ -30,8 +30,10 @@ def joint_names(arm_type: str, n_links: int, joint_order: str = 'pitch_first') -
     return [f'joint_{i}_{a}' for i in range(n_links) for a in axes]
 
 
-def _inertial(mass: float, length: float) -> str:
+def _inertial(mass: float, length: float, iota: float = 1.0) -> str:
     i_rod = mass * length ** 2 / 12.0
+    if iota != 1.0:                      # ι m l²/12 about the centre (arm.link_inertia)
+        i_rod *= iota
     return (f'<inertial><origin xyz="{length / 2!r} 0 0" rpy="0 0 0"/><mass value="{mass!r}"/>'
             f'<inertia ixx="0" ixy="0" ixz="0" iyy="{i_rod!r}" iyz="0" izz="{i_rod!r}"/>'
             '</inertial>')
@@ -45,8 +47,9 @@ def _visual(length: float, radius: float) -> str:
 
 
 def arm_urdf(arm_type: str, n_links: int, link_length: float, link_mass: float,
-             joint_order: str = 'pitch_first', radius: float = 0.01) -> str:
-    """URDF string of the arm; the tip is the fixed frame ``tip`` at the end of the last link."""
+             joint_order: str = 'pitch_first', radius: float = 0.01, iota: float = 1.0) -> str:
+    """URDF string of the arm; the tip is the fixed frame ``tip`` at the end of the last link;
+    ``iota``: the links' inertia about their centre in units of m l²/12."""
     axes = joint_axes(arm_type, joint_order)
     names = joint_names(arm_type, n_links, joint_order)
     # the root link is the 'base' frame of the topic contract (soft_arm_sim.io.topics.BASE_FRAME)
@@ -64,7 +67,7 @@ def arm_urdf(arm_type: str, n_links: int, link_length: float, link_mass: float,
                 f'<axis xyz="{AXES[axes[a_idx]]}"/>'
                 '<limit lower="-3.141592653589793" upper="3.141592653589793" effort="1000" '
                 'velocity="1000"/></joint>')
-            body = (_inertial(link_mass, link_length) + _visual(link_length, radius)) if last else ''
+            body = (_inertial(link_mass, link_length, iota) + _visual(link_length, radius)) if last else ''
             parts.append(f'<link name="{child}">{body}</link>')
             parent = child
             j += 1

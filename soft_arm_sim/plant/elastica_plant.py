@@ -24,7 +24,10 @@ joint j, the last node the tip). Material from the arm's parameters:
 The PRB-equivalent state (what a shape-sensing estimator would report): φ_j the angle of
 the chord of link j's span (joint node j to joint node j + 1), q_j = φ_j − φ_{j−1}
 (φ_{−1} = 0, the stub); rates from the node velocities, φ̇_j = (c × ċ)_z / |c|² of the chord
-c and its rate ċ. With one element per link the chord is the element's tangent. The tip is
+c and its rate ċ. With one element per link the chord is the element's tangent. An arm of
+``arm.bodies_per_link`` b > 1 is a chain of N b bodies: its rod is the same rod as
+e b elements per link of the N-link arm (EI, density, damping and the span couples agree),
+and its state is the N b element tangents (the exact shape of a shape-sensing fibre). The tip is
 the rod's last node (not h(q): a bent span is shorter than its arc).
 PyElastica 1.0's ``do_step`` path fails (ModuleNotFoundError); ``PositionVerlet().step``
 is used.
@@ -83,8 +86,8 @@ class ElasticaPlant(Plant):
         if arm._kd is None:
             raise ConfigError('sim.engine: elastica needs diagonal arm.stiffness and arm.damping')
         self.e = engine['sim.rod_elements_per_link']
-        self.dt = engine['sim.rod_step_s'] or auto_step(
-            resolve(SIM_PARAMS, params)['sim.step_s'], self.e)
+        self.dt = engine['sim.rod_step_s'] or auto_step(      # elements per N-arm link
+            resolve(SIM_PARAMS, params)['sim.step_s'], self.e * arm.bodies_per_link)
         self.radius = engine['sim.rod_radius']
         self.shear_stretch = engine['sim.rod_shear_stretch']
         self.spread = engine['sim.rod_couples'] == 'span'

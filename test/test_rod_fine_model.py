@@ -1,0 +1,63 @@
+"""A PRB model of higher order: ``arm.bodies_per_link`` sub-bodies per link (issue 18, the
+rods; docs/plants.md "A controller model of the rod's structure")."""
+from __future__ import annotations
+
+import numpy as np
+
+from soft_arm_sim.arm.arm_model import ArmModel
+from soft_arm_sim.arm.synergies import Synergy
+
+FINE = {'arm.bodies_per_link': 5}
+
+
+def test_sub_bodies_keep_the_links_stiffness_mass_and_synergy():
+    """Five sub-bodies per link: 100 joints of 5 K in series (K per link), the same total
+    mass and second moment about the base (uniform sub-bodies tile the uniform link
+    exactly), τ_j on every sub-joint of link j, and the synergy pose q̄ bends the fine chain
+    into the N-link arm's shape (the same tip)."""
+    arm, fine = ArmModel({}), ArmModel(FINE)
+    assert (fine.n, fine.n_links, fine.length) == (100, 100, arm.length)
+    assert np.allclose(np.diag(fine.K), 5 * np.diag(arm.K)[fine.coarse_joint])
+    assert np.allclose(1.0 / np.bincount(fine.coarse_joint, 1.0 / np.diag(fine.K)),
+                       np.diag(arm.K))
+    B, Bf = arm.mass_matrix(np.zeros(arm.n)), fine.mass_matrix(np.zeros(fine.n))
+    assert abs(Bf[0, 0] - B[0, 0]) < 1e-12 * B[0, 0]
+    assert abs(sum(i.mass for i in fine.model.inertias) -
+               sum(i.mass for i in arm.model.inertias)) < 1e-12
+    S, Sf = Synergy(arm, {}), Synergy(fine, {})
+    assert np.array_equal(Sf.S, S.S[fine.coarse_joint])
+    assert np.allclose(fine.tip(Sf.q_bar), arm.tip(S.q_bar), atol=1e-12)
+    assert not np.allclose(Sf.S, fine.jacobian(Sf.q_bar).T)   # not the fine chain's own J̄ᵀ
+
+
+def test_link_inertia_scales_the_inertia_about_the_centre_only():
+    """ι = 3 (half the mass at either end): the link's I_c is three times m l²/12, its mass
+    and centre unchanged; ι = 1 is the URDF of before (the default model identical)."""
+    m, l = 0.05, 0.05
+    lumped = ArmModel({'arm.link_inertia': 3.0})
+    inertia = lumped.model.inertias[lumped.link_joints[3]]
+    assert abs(inertia.inertia[2, 2] - 3.0 * m * l * l / 12.0) < 1e-15
+    assert abs(inertia.mass - m) < 1e-15 and abs(inertia.lever[0] - l / 2) < 1e-15
+    assert ArmModel({'arm.link_inertia': 1.0}).urdf == ArmModel({}).urdf
+
+
+def test_the_fine_models_held_gain_is_nearer_the_rods():
+    """The 1-ms tip-velocity answer to a held σ (held_gain): the rod of five elements per
+    link against the 20-joint PRB is beyond the one-period margin by > 14 in one σ
+    direction (test_engines); against the model of five sub-bodies per link with the rod's
+    inertia about each element's centre (ι = 3 (1 + r²/l²) = 6: nodes and section) it is
+    below 6 — nearer, not within the margin of ≈ 2 (the rest is the rod's shear, below);
+    the same rod with shear 100 times stiffer is within 2. After 20 ms both agree to 10 %."""
+    from soft_arm_control.studies.held_gain import gain_ratio
+    from soft_arm_sim.config.experiments import load_experiment
+    model = {**FINE, 'arm.link_inertia': 6.0}
+    rod = load_experiment('planar_circle', model, {'sim.engine': 'elastica'})
+    coarse = load_experiment('planar_circle', None, {'sim.engine': 'elastica',
+                                                     'sim.rod_elements_per_link': 5})
+    stiff = load_experiment('planar_circle', model, {'sim.engine': 'elastica',
+                                                     'sim.rod_shear_stretch': 1e4,
+                                                     'sim.rod_step_s': 1e-5})
+    fine1, fine20 = (gain_ratio(rod, T)[1] for T in (1e-3, 2e-2))
+    assert 1.0 < fine1.max() < 6.0 < 14.0 < gain_ratio(coarse, 1e-3)[1].max()
+    assert np.all(np.abs(fine20 - 1.0) < 0.1)
+    assert gain_ratio(stiff, 1e-3)[1].max() < 2.0
