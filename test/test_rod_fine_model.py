@@ -61,3 +61,52 @@ def test_the_fine_models_held_gain_is_nearer_the_rods():
     assert 1.0 < fine1.max() < 6.0 < 14.0 < gain_ratio(coarse, 1e-3)[1].max()
     assert np.all(np.abs(fine20 - 1.0) < 0.1)
     assert gain_ratio(stiff, 1e-3)[1].max() < 2.0
+
+
+# q of the own-plant planar circle at t = 19.75 s (the shipped controller; rad)
+CIRCLE_Q = [0.1067, 0.0817, 0.0564, 0.0332, 0.014, -0.0001, -0.0084, -0.0109, -0.0085, -0.0028,
+            0.0047, 0.0124, 0.0196, 0.0267, 0.0346, 0.0443, 0.0551, 0.0637, 0.0635, 0.0454]
+
+
+def _zero_dynamics(arm: ArmModel, S: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Eigenvalues (1/s) of the tip output's zero dynamics linearised at q (C, G, J̇
+    neglected): J q ≡ 0 under τ = S σ, q = N z in null(J),
+    z̈ = −Nᵀ P B⁻¹ (K N z + D N ż), P = I − B⁻¹ S (J B⁻¹ S)⁻¹ J."""
+    import scipy.linalg as sl
+    B, J = arm.mass_matrix(q), arm.jacobian(q)
+    Bi = np.linalg.inv(B)
+    P = np.eye(arm.n) - Bi @ S @ np.linalg.solve(J @ Bi @ S, J)
+    N = sl.null_space(J)
+    k = N.shape[1]
+    A = np.block([[np.zeros((k, k)), np.eye(k)],
+                  [-N.T @ P @ Bi @ arm.K @ N, -N.T @ P @ Bi @ arm.D @ N]])
+    return np.linalg.eigvals(A)
+
+
+def test_the_fine_structures_one_period_map_changes_sign_on_the_circle():
+    """Issue 18 (c): at a pose of the circle the PRB's 1-ms held map J P/Δ and its J B⁻¹ S
+    are regular, the tip's zero dynamics stable; with five sub-bodies per link (the rod's
+    structure: couples at the span ends, light end elements) det J B⁻¹ S and det J P/Δ
+    are negative there — a zero has passed through infinity into the right half-plane
+    (≈ 10³ s⁻¹): the tip output is non-minimum-phase and no one-period inversion is
+    well posed. The 5-ms map of the same model is regular again."""
+    from soft_arm_control.core.controller import SynergyController
+    from soft_arm_sim.config.experiments import load_experiment
+    qc = np.array(CIRCLE_Q)
+    det, zeros = {}, {}
+    for name, b, iota, H in (('prb', 1, 1.0, 1e-3), ('fine', 5, 6.0, 1e-3),
+                             ('fine5ms', 5, 6.0, 5e-3)):
+        p = load_experiment('planar_circle', {'arm.bodies_per_link': b,
+                                              'arm.link_inertia': iota,
+                                              'sampling.horizon_s': H})
+        arm = ArmModel(p)
+        ctrl = SynergyController(arm, p)
+        q = qc if b == 1 else (qc / b)[arm.coarse_joint]      # each link an arc
+        ctrl.command(q, np.zeros(arm.n), arm.tip(q))
+        S = ctrl.synergy.S
+        det[name] = (np.linalg.det(ctrl.last_A),
+                     np.linalg.det(arm.jacobian(q) @ np.linalg.solve(arm.mass_matrix(q), S)))
+        zeros[name] = _zero_dynamics(arm, S, q).real.max()
+    assert det['prb'][0] > 0 and det['prb'][1] > 0 and zeros['prb'] < 0
+    assert det['fine'][0] < 0 and det['fine'][1] < 0 and 100.0 < zeros['fine'] < 1e5
+    assert det['fine5ms'][0] > 0
