@@ -40,11 +40,10 @@ def truth_and_readings(params, sensing, n_states):
     return states, tau, readings
 
 
-def estimate(params, sensing, states, tau, readings, x0=None, deliver=None, ahead=None):
+def estimate(params, sensing, states, tau, readings, x0=None, deliver=None):
     """Run the filter over the states; ``deliver(k, readings) -> [(at_state, reading)]``
-    decides when each reading reaches it (default: at its own state); ``ahead(k, est)``,
-    after state k's step, does what the controller does once σ is out (prepare the next
-    period). Returns the estimates (q̂, q̂̇) per state and the filter."""
+    decides when each reading reaches it (default: at its own state). Returns the
+    estimates (q̂, q̂̇) per state and the filter."""
     est = StateEstimator(ArmModel(params), params, sensing, x0)
     later: dict[int, list] = {}
     out = []
@@ -55,34 +54,7 @@ def estimate(params, sensing, states, tau, readings, x0=None, deliver=None, ahea
         for r in later.pop(k, []):
             est.add(r)
         out.append(est.step(k * 1_000_000, np.zeros(est.n) if k == 0 else tau))
-        if ahead is not None:
-            ahead(k, est)
     return out, est
-
-
-def test_a_prepared_period_changes_no_bit(params):
-    """The next period prepared once σ is out (:meth:`StateEstimator.prepare`: the step
-    map, F and P⁻ off the state path) gives the same estimates and covariance to the bit
-    as the filter predicting at the state — also where the preparation must be dropped: a
-    late tip sample (the filter re-runs), a τ other than the one held, the model changed
-    meanwhile — and it is taken wherever it holds."""
-    states, tau, readings = truth_and_readings(params, SPARSE, 300)
-
-    def late(k, r):
-        return [(k + 3, r)] if r.kind == 'tip' and k % 50 == 0 else [(k, r)]
-
-    def ahead(k, est):
-        est.prepare(0.5 * tau if k % 7 == 0 else tau)        # every 7th: another τ
-        if k % 40 == 20:
-            est.model_changed()                               # e.g. a link scale applied
-    plain, est0 = estimate(params, SPARSE, states, tau, readings, deliver=late)
-    got, est = estimate(params, SPARSE, states, tau, readings, deliver=late, ahead=ahead)
-    for a, b in zip(plain, got):
-        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
-    assert np.array_equal(est0.P, est.P) and est.count['late'] == est0.count['late'] > 0
-    refused = {k for k in range(1, 300) if (k - 1) % 7 == 0 or (k - 1) % 40 == 20 or
-               (k - 3) % 50 == 0}
-    assert est.count['prepared'] == 299 - len(refused)
 
 
 def rms(a):

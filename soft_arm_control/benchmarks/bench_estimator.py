@@ -2,13 +2,11 @@
 
 One :meth:`~soft_arm_control.core.estimator.StateEstimator.step` per state (the samples of
 the state added first, as the offline runner and the node do) along a driven bend of the
-arm, timed with ``perf_counter``; prints median, p90 and max per suite and arm, the same
-with each next period prepared after the step as the controller does once σ is out
-(``prepared_*``: what stays between a state and its σ; ``prepare_*``: the work moved), and
-the parts of a step (the plant's step map, the relinearisation, the update). A benchmark, not
+arm, timed with ``perf_counter``; prints median, p90 and max per suite and arm, and the
+parts of a step (the plant's step map, the relinearisation, the update). A benchmark, not
 a test: the figures depend on the machine and its load (docs/estimation.md). One BLAS
-thread, as the nodes run (:func:`~soft_arm_sim.blas.one_blas_thread`; else on a busy machine its spinning workers are
-what is timed).
+thread, as the nodes run (:func:`~soft_arm_sim.blas.one_blas_thread`; else, on a busy
+machine, its spinning workers are what is timed).
 """
 from __future__ import annotations
 
@@ -39,31 +37,19 @@ def bench(experiment: str, sensing: dict, states: int) -> dict:
     """Step times (µs) of the filter on ``experiment``'s arm with ``sensing``."""
     params = load_experiment(experiment)
     arm = ArmModel(params)
+    plant, sensors = Plant(arm, params), Sensors(arm.n, sensing, arm, 1e-3)
+    est = StateEstimator(ArmModel(params), params, sensing)
     tau = 0.1 * arm.K[0, 0] * np.cos(np.linspace(0.0, 3.0, arm.n))
-    out = {'n': arm.n}
-    for prepared in (False, True):
-        est = StateEstimator(ArmModel(params), params, sensing)
-        plant, sensors = Plant(arm, params), Sensors(arm.n, sensing, arm, 1e-3)
-        times, ahead = [], []
-        for k in range(states):
-            readings = sensors.readings(k, plant.q, plant.v)
-            t0 = time.perf_counter()
-            for r in readings:
-                est.add(r)
-            est.step(k * 1_000_000, tau)
-            times.append(time.perf_counter() - t0)
-            if prepared:                      # after σ, off the state path (the controller)
-                t0 = time.perf_counter()
-                est.prepare(tau)
-                ahead.append(time.perf_counter() - t0)
-            plant.step(tau)
-        us = np.array(times[10:]) * 1e6
-        key = 'prepared_' if prepared else ''
-        out.update({f'{key}median_us': float(np.median(us)),
-                    f'{key}p90_us': float(np.percentile(us, 90)), f'{key}max_us': float(us.max())})
-        if prepared:
-            out['prepare_median_us'] = float(np.median(ahead[10:]) * 1e6)
-            out['prepare_p90_us'] = float(np.percentile(ahead[10:], 90) * 1e6)
+    times = []
+    for k in range(states):
+        readings = sensors.readings(k, plant.q, plant.v)
+        t0 = time.perf_counter()
+        for r in readings:
+            est.add(r)
+        est.step(k * 1_000_000, tau)
+        times.append(time.perf_counter() - t0)
+        plant.step(tau)
+    us = np.array(times[10:]) * 1e6
     parts = {}
     x, P = est.x.copy(), est.P.copy()
     for name, fn in (('step map', lambda: est._predict(x, tau, 1, est.F)),
@@ -76,7 +62,8 @@ def bench(experiment: str, sensing: dict, states: int) -> dict:
             fn()
             t.append(time.perf_counter() - t0)
         parts[name] = float(np.median(t) * 1e6)
-    return {**out, 'parts_median_us': parts}
+    return {'n': arm.n, 'median_us': float(np.median(us)), 'p90_us': float(np.percentile(us, 90)),
+            'max_us': float(us.max()), 'parts_median_us': parts}
 
 
 def main(argv=None) -> int:
@@ -85,7 +72,7 @@ def main(argv=None) -> int:
     ap.add_argument('--states', type=int, default=2000, help='states per case')
     ap.add_argument('--case', action='append', choices=list(CASES), help='default: all')
     args = ap.parse_args(argv)
-    one_blas_thread_or_say()        # as in the nodes: else a busy machine's spinning BLAS
+    one_blas_thread_or_say()
     out = {name: bench(*CASES[name], args.states) for name in args.case or CASES}
     print(json.dumps(out, indent=2))
     return 0

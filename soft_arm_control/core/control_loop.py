@@ -97,7 +97,6 @@ class ControllerLoop:
         self._last_target = None                     # (t s, x_d, ẋ_d, ẍ_d) of the last state
         self._sent: deque = deque(maxlen=8)          # (S σ bytes, σ) of the latest answered
         self.behind = False                          # the caller skipped states before this one
-        self._late_answer = False                    # the last state answered late (real time)
 
     # -- inputs ----------------------------------------------------------------------
     def on_target(self, kind: str, stamp: int, frame: str, vec: np.ndarray, what: str,
@@ -197,21 +196,11 @@ class ControllerLoop:
         emit(Answer(stamp, cmd, xd, vd, how, compute, sup.level))
         behind = float(lag(stamp)) if lag is not None else 0.0
         refits, late = law.refits, self.behind
-        self._late_answer = late or behind > self.identify_late_s
         law.observe(stamp * 1e-9, q, v, cmd.sigma, effort, behind > self.identify_late_s)
         entered = sup.check(stamp * 1e-9, q, v, cmd, law.enabled and law.health()['alarm'],
                             law.refits > refits, late)
         if entered is not None:
             self._degrade(entered, stamp)
-
-    def held_next(self) -> np.ndarray | None:
-        """τ = S σ (N·m) of the last σ answered: what the plant holds over the next period
-        if that σ comes in time — the hosted state estimator's next prediction
-        (:meth:`~.estimator.StateEstimator.prepare`). None: not known (a state-dependent
-        S), or that σ was answered late (real time, as the identification's ``busy``): the
-        plant likely holds the one before, and the loop has no time to spare."""
-        return np.frombuffer(self._sent[-1][0]) if self._sent and not self._late_answer \
-            else None
 
     def _missed(self, q: np.ndarray, effort: np.ndarray | None) -> np.ndarray | None:
         """The mean tip acceleration the last period missed, m/s², when it held an older σ

@@ -109,11 +109,6 @@ class EstimateFeed:
                 self.seen = {key for key in self.seen if key[1] >= old}
             yield stamp, q, v, effort
 
-    def prepare(self, effort: np.ndarray | None) -> None:
-        """Once the σ of the last estimate is out: the filter's next prediction under the
-        τ it holds if in time (:meth:`StateEstimator.prepare`), off the state path."""
-        self.est.prepare(effort)
-
     def values(self) -> dict:
         """The filter's statistics (/diagnostics)."""
         return self.est.values()

@@ -13,10 +13,6 @@ fuses every sensor sample with the model and the σ the plant held:
   L-stable) at A = ∂(q̇, q̈)/∂(q, q̇) of eq. (1) (Pinocchio's ABA derivatives minus
   B⁻¹K, B⁻¹D), refreshed every ``estimator.jacobian_every`` periods; Q the white joint
   acceleration the model misses (``estimator.accel_noise``, rad s⁻²/√Hz);
-* **ahead of the state**: once the σ of an estimate is out, :meth:`StateEstimator.prepare`
-  does the next period's step map, F and P⁻ under the τ that σ gives; the next state takes
-  them if it held that τ (else the filter predicts there): the same estimate to the bit,
-  with that work off the time from a state to its σ;
 * **update** with every sample stamped at the state (:mod:`.observation`), stacked.
   Samples stamped later wait for their state; samples stamped earlier (a late tip) are
   put at their own state, and the filter re-runs from there (the last
@@ -87,14 +83,13 @@ class StateEstimator:
         self.scales = ScaleFilter(arm, p, period, n) if p['estimator.scale_identify'] else None
         self.F: np.ndarray | None = None
         self._kd = None                                       # (K, D) the Plant was built on
-        self._ahead = None                                    # the next period, prepared
         self.stamp: int | None = None                         # of the current estimate
         # [stamp, x⁻, P⁻, τ, readings, F, j, Q's factor]: each state's prior and samples
         self.history: deque = deque(maxlen=p['estimator.history'])
         self.pending: dict[int, list] = {}                    # samples of states to come
         self.late: list = []                                  # samples of states gone by
         self.count = {'states': 0, 'readings': 0, 'late': 0, 'dropped_old': 0,
-                      'replayed_states': 0, 'prepared': 0}
+                      'replayed_states': 0}
         self.nis: dict[str, list] = {}                        # kind → [Σ ν²/s, count, dim]
         self.steps = 0
 
@@ -114,7 +109,6 @@ class StateEstimator:
         the last state predicted under ``effort`` (τ held, N·m; None: zero), the samples
         stamped ``stamp`` applied. Returns (q̂ rad, q̂̇ rad/s), copies."""
         tau = np.zeros(self.n) if effort is None else np.asarray(effort, dtype=float)
-        ahead = self._prepared_for(stamp, tau)
         if self.stamp is not None and stamp < self.stamp:
             self._restart()
         if self.late:
@@ -123,12 +117,8 @@ class StateEstimator:
             x = self.x
         else:
             periods = periods_apart(stamp, self.stamp, self.period_ns)
-            if ahead is not None:                             # prepared: F, x⁻ and P⁻
-                self.F, x = ahead[4], ahead[5]
-                self.count['prepared'] += 1
-            else:
-                self.F = self._jacobian(self.steps, self.x, tau, self.F)
-                x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
+            self.F = self._jacobian(self.steps, self.x, tau, self.F)
+            x = self._predict(self.x, tau, periods, self.F, self.monitor.scale)
             self.steps += 1
             if self.scales is not None:
                 self.scales.predicted(self.F, periods)
@@ -146,44 +136,6 @@ class StateEstimator:
         self.count['states'] += 1
         return self.x[:self.n].copy(), self.x[self.n:].copy()
 
-    def prepare(self, effort: np.ndarray | None) -> None:
-        """Off the state path, once the σ of the current estimate is out: the next
-        period's step map, P's prediction and, when due, F under τ = ``effort`` (N·m: S σ, what the plant
-        holds if that σ comes in time). :meth:`step` takes them when the next state is one
-        period on, held exactly that τ and nothing changed meanwhile (no late sample, the
-        model's K and D the same); else it predicts itself. The estimate is the same
-        either way, bit for bit; only the work moves out of the time from a state to its σ."""
-        self._ahead = None
-        if self.stamp is None or self.late or effort is None:
-            return
-        tau = np.asarray(effort, dtype=float)
-        try:
-            F = self._jacobian(self.steps, self.x, tau, self.F)
-            x = self._map(self.x, tau, 1)
-        except (Divergence, np.linalg.LinAlgError):
-            return                                            # step() meets it itself
-        posterior = self.cov.copy()
-        self.cov.predict(F, self.Q, self.monitor.scale, 1)    # P⁻, in place
-        self._ahead = (self.x, tau.tobytes(), self.arm.K, self.arm.D, F, x, posterior)
-
-    def _prepared_for(self, stamp: int, tau: np.ndarray) -> tuple | None:
-        """The prepared period if it is the one to ``stamp`` under ``tau`` with nothing
-        changed since (else P back to the posterior, None); cleared either way."""
-        a = self._ahead
-        if a is not None and (self.late or a[0] is not self.x or stamp < self.stamp or
-                              periods_apart(stamp, self.stamp, self.period_ns) != 1 or
-                              a[1] != tau.tobytes() or a[2] is not self.arm.K or
-                              a[3] is not self.arm.D):
-            self._unprepare()
-        a, self._ahead = self._ahead, None
-        return a
-
-    def _unprepare(self) -> None:
-        """Drop a prepared period: P back to the posterior it was predicted from."""
-        if self._ahead is not None:
-            self.cov.set(self._ahead[6])
-            self._ahead = None
-
     # -- the filter ------------------------------------------------------------------
     def _jacobian(self, j: int, x, tau, F):
         """F for the j-th prediction (from the posterior x under τ): relinearised every
@@ -193,9 +145,8 @@ class StateEstimator:
 
     @property
     def P(self) -> np.ndarray:
-        """The covariance of the current estimate (2n × 2n; the filter's own array, or
-        its copy while the next period is prepared)."""
-        return self.cov.P if self._ahead is None else self._ahead[6]
+        """The covariance of the current estimate (2n × 2n; the filter's own array)."""
+        return self.cov.P
 
     def _predict(self, x, tau, periods: int, F, q_scale: float = 1.0) -> np.ndarray:
         """The prior state after ``periods`` periods under τ from ``x``; P predicted in
@@ -272,7 +223,7 @@ class StateEstimator:
         self.history.clear()
         self.pending.clear()
         self.late = []
-        self.stamp = self._ahead = None
+        self.stamp = None
         self.x = np.concatenate([self.plant.q0, np.zeros(self.n)])
         self.cov.set(self.P0)
         self.monitor.reset()
@@ -306,7 +257,6 @@ class StateEstimator:
         place): the step map re-reads K, D and F is relinearised at the next state. (A
         change of K, D by ``set_dynamics`` is also found by itself: it replaces the
         arrays.)"""
-        self._unprepare()
         self.plant.model_changed()
         self._kd = (self.arm.K, self.arm.D)
         self.F = None

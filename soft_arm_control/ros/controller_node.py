@@ -163,7 +163,6 @@ class ControllerNode(SoftArmNode):
             s = stamp_of(stamp)
             self.pub_est.publish(self.encoder.encode(
                 s.sec, s.nanosec, q, v, np.zeros(self.arm.n) if effort is None else effort))
-            self.feed.prepare(self.loop.held_next())      # the next prediction, σ being out
 
     def answer(self, names, q, v, stamp: int, effort, skipped: int) -> None:
         bad = self.loop.on_state(names, q, v, stamp, effort, self.emit, self.lag, skipped)

@@ -97,8 +97,6 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
                 raise Divergence(f'controller produced a non-finite σ at t = {t[i]:.4f} s')
             x = sim.tip() if own_tip else cmd.x                    # the plant's own tip
             sim.command(cmd.sigma)
-            if est is not None:                                    # as the controller node
-                est.prepare(loop.held_next())
             log['q'][i], log['v'][i], log['x'][i] = q, v, x
             log['xd'][i], log['sigma'][i], log['tau'][i] = ans.xd, cmd.sigma, sim.tau
             log['vd'][i] = 0.0 if ans.vd is None else ans.vd
