@@ -1,6 +1,8 @@
 """Bare-rclpy floors for the stack's loop figures (used by ``soft-arm-bench-stack``).
 
 * :func:`rclpy_floor` — the round trip of a JointState to an echo process and back.
+* :func:`responder_cpu` — the CPU a bare rclpy process uses per state to take a
+  JointState and publish an answer (the controller's own floor, without any law).
 * :func:`paced_floor` — the real-time loop without any physics: a 1-kHz paced
   JointState to a responder that busy-waits ``compute_s`` (the controller's arithmetic)
   and answers with a 2-value Float64MultiArray, a third process taking both topics every
@@ -167,3 +169,45 @@ def paced_floor(count: int = 20000, period: float = 1e-3, compute_s: float = 150
     in_time = int(np.sum(got_s[:-1] < sent_s[1:n])) + (n == len(sent))
     return {'in_time': in_time / len(sent), 'answered': n, 'sent': len(sent),
             'latency_median_ms': float(np.median(ms)), 'latency_p99_ms': float(np.percentile(ms, 99))}
+
+
+def _cpu_s(pid: int) -> float:
+    """user + sys CPU time of process ``pid``, s (Linux /proc)."""
+    fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def responder_cpu(count: int = 10000, joints: int = 20, period: float = 1e-3) -> float:
+    """CPU per state, ms, of a bare rclpy responder (the :func:`paced_floor` answerer with
+    no busy work, the stack's executor) answering ``count`` ``joints``-joint JointStates
+    sent every ``period`` s: what any rclpy controller pays per state before its law."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from soft_arm_sim.ros.qos import STATE_QOS
+    helper = _helper(0.0, 0, 'answer')
+    rclpy.init()
+    node = Node('bench_cpu')
+    pub = node.create_publisher(JointState, 'bench/ping', STATE_QOS)
+    got = []
+    node.create_subscription(Float64MultiArray, 'bench/pong', lambda _m: got.append(1),
+                             STATE_QOS, raw=True)
+    msg = JointState(name=[f'joint_{i}' for i in range(joints)], position=[0.0] * joints,
+                     velocity=[0.0] * joints, effort=[0.0] * joints)
+    try:
+        _wait_matched(node, pub, 'bench/pong')
+        c0 = _cpu_s(helper.pid)
+        for _ in range(count):
+            pub.publish(msg)
+            end = time.monotonic() + period
+            while time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=max(0.0, end - time.monotonic()))
+        cpu = _cpu_s(helper.pid) - c0
+    finally:
+        helper.terminate()
+        helper.wait(timeout=10)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 1e3 * cpu / count

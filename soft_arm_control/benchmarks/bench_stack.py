@@ -17,13 +17,13 @@ import sys
 import tempfile
 import time
 
-from soft_arm_control.benchmarks.bench_floor import paced_floor, rclpy_floor
+from soft_arm_control.benchmarks.bench_floor import paced_floor, rclpy_floor, responder_cpu
 from soft_arm_control.bringup.bringup import launch
 from soft_arm_control.bringup.description import STACK_TARGETS
 from soft_arm_sim.config.experiments import load_experiment
 
 
-def report(label: str, res, duration: float, offline_rms: float | None = None) -> None:
+def report(label: str, res, duration: float, offline_rms: float | None = None) -> float | None:
     m = res.metrics or {}
     loop = m.get('loop') or {}
     states = loop.get('states') or 0
@@ -52,11 +52,12 @@ def report(label: str, res, duration: float, offline_rms: float | None = None) -
              if offline_rms and m.get('rms_error_m') is not None else '') + ')')
     print(f'  CPU of the stack: {cpu:.0f} % of one core, {cpu / cores:.0f} % of {cores} cores; '
           'per node (s): ' + ', '.join(f'{n} {c:.1f}' for n, c in res.node_cpu_s.items()))
-    ratios(m, res, states)
+    return ratios(m, res, states)
 
 
-def ratios(m: dict, res, states: int) -> None:
-    """The figures issue "Real-time headroom" sets targets for, measured in this run."""
+def ratios(m: dict, res, states: int) -> float | None:
+    """The figures issue "Real-time headroom" sets targets for, measured in this run;
+    returns the law's median compute, ms."""
     ctrl = ((m.get('loop') or {}).get('diagnostics') or {}).get('controller') or {}
     law_ms = ctrl.get('median_compute_ms')
     cpu_ms = 1e3 * res.node_cpu_s.get('controller', float('nan')) / max(states, 1)
@@ -67,6 +68,7 @@ def ratios(m: dict, res, states: int) -> None:
     print(f'  the stack: {100 * stack:.0f} % of one core per second of simulation (target ≤ 70 %); '
           f'steady median / p95 {m.get("steady_error_median_m")} / '
           f'{m.get("steady_error_p95_m")} m')
+    return law_ms
 
 
 def main(argv=None) -> int:
@@ -84,7 +86,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     bag_dir = a.bag_dir or tempfile.mkdtemp(prefix='soft_arm_bench_')
     stamp = time.strftime('%Y%m%d_%H%M%S')
-    code = 0
+    code, law_ms = 0, None
     from soft_arm_control.studies import experiment         # the same config offline
     offline_rms = experiment.run({**load_experiment(a.experiment), **STACK_TARGETS},
                                  a.duration).metrics()['rms_error_m']
@@ -93,7 +95,8 @@ def main(argv=None) -> int:
                      realtime=not a.no_realtime,
                      run_name=f'bench_{"lockstep" if lockstep else "realtime"}_{stamp}',
                      out=open(os.devnull, 'w'))
-        report(label, res, a.duration, offline_rms)
+        got = report(label, res, a.duration, offline_rms)
+        law_ms = law_ms if lockstep else got                 # the real-time run's
         code = code or res.code
     med, p99 = rclpy_floor(a.floor_count)
     print(f'bare rclpy floor, 40-joint JointState round trip between two processes: '
@@ -104,6 +107,12 @@ def main(argv=None) -> int:
               f'after {a.floor_compute_us:g} µs of busy work, a 10-ms taker of both, SCHED_FIFO,'
               f' no physics): answered before the next state {100 * f["in_time"]:.1f} %, '
               f'latency median {f["latency_median_ms"]:.3f} ms, p99 {f["latency_p99_ms"]:.3f} ms')
+    cpu = responder_cpu(min(int(a.duration * 1000), 10000))
+    print(f'bare rclpy floor of the controller\'s CPU: a responder taking a 20-joint '
+          f'JointState and publishing a 2-float answer, no law, uses {cpu:.3f} ms per state'
+          + (f' = {cpu / law_ms:.2f} × the law\'s median compute of the real-time run '
+             f'({law_ms:.3f} ms): the target of 1.5 × leaves {1.5 * law_ms - law_ms:.3f} ms '
+             'beside the law' if law_ms else ''))
     print('(shared machine: timings are noisy)')
     return code
 
