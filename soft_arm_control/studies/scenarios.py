@@ -154,11 +154,12 @@ def _spin() -> None:
 
 def hand_target(duration: float, target=(0.5, 0.6), bag_dir: Path = Path('bags'),
                 run_name: str = 'hand_target', domain_id: int | None = None, busy: int = 0,
-                out=None):
+                out=None, overrides: dict | None = None):
     """The real-time stack without a trajectory node, one target by hand as
     ``ros2 topic pub --once -w 2 /target`` sends it (once the controller and the recorder
-    listen), ``busy`` busy loops beside it. Returns (LaunchResult, RunLog, metrics, error
-    of the tip to the target over time, m)."""
+    listen), ``busy`` busy loops beside it; ``overrides`` as ``soft-arm-launch --set``
+    (``node:key`` → value). Returns (LaunchResult, RunLog, metrics, error of the tip to the
+    target over time, m)."""
     import io
     import threading
 
@@ -174,7 +175,7 @@ def hand_target(duration: float, target=(0.5, 0.6), bag_dir: Path = Path('bags')
     hogs = busy_loops(busy)
     run = threading.Thread(target=lambda: result.update(res=launch(
         'planar_circle', duration, bag_dir=str(bag_dir), run_name=run_name,
-        domain_id=domain_id, analyze=False, out=out, trajectory=False)))
+        domain_id=domain_id, analyze=False, out=out, trajectory=False, overrides=overrides)))
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     node = rclpy.create_node('hand_target', context=ctx)
