@@ -135,3 +135,7 @@ def main(argv=None) -> int:
               f'({met["analysis_cpu_s"]:.2f} s CPU)')
     print(f'total with outputs {time.perf_counter() - t0:.2f} s wall; written to {args.out}')
     return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
