@@ -33,7 +33,7 @@ offline: $(STAMP)
 	$(BIN)/soft-arm-experiment planar_circle --out out/planar_circle
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto test
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup test
 
 bench: $(STAMP)
 	$(BIN)/soft-arm-benchmark --accuracy --tables

@@ -18,6 +18,10 @@ from soft_arm_control.bringup.description import STACK_TARGETS
 from soft_arm_sim.io.topics import JOINT_STATES, SIGMA, TIP
 from soft_arm_sim.config.experiments import load_experiment
 
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
+
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 1000.0          # sim.publish_rate_hz of planar_circle
 analyze = pytest.importorskip('soft_arm_control.analysis.analyze', reason='helper C analysis missing')

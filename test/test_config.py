@@ -77,6 +77,16 @@ def _experiment(tmp_path, *args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.parametrize('plant_set', ['arm.bodies_per_link=5', 'arm.n_links=10'])
+def test_a_plant_with_other_joints_than_the_model_is_a_configuration_error(tmp_path, plant_set):
+    """A key that sets the joints given to the plant only: one line, exit 2 (it was
+    reported as a run that diverged at t = 0, the controller refusing every state)."""
+    out = _experiment(tmp_path, 'planar_circle', '--plant-set', plant_set)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2 and len(lines) == 1, out.stderr
+    assert 'joints' in lines[0] and '--set' in lines[0] and 'diverged' not in lines[0]
+
+
 @pytest.mark.parametrize('override,key', [
     ('gains.kp=["abc"]', 'gains.kp[0]'),          # a string where a number belongs
     ('gains.kd=[nan]', 'gains.kd[0]'),            # YAML reads nan as the string 'nan'
@@ -125,3 +135,15 @@ def test_a_section_for_no_node_of_the_stack_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"typo.yaml: unknown top-level key 'simulatr'"):
         check_sections([ok, typo])
     check_sections([typo], known=('simulatr',))          # a renamed node, when known
+
+
+def test_the_stack_refuses_a_simulator_with_other_joints_than_the_controller():
+    """soft-arm-launch --set simulator:arm.bodies_per_link=5: one line at start-up (a
+    lockstep run waited 100 s for a σ that never came); for both nodes it is a run."""
+    from soft_arm_control.bringup.description import describe
+    with pytest.raises(ConfigError, match=r'same joints \(arm.bodies_per_link: simulator 5, '
+                                          r'controller 1\)'):
+        describe('planar_circle', overrides={'simulator:arm.bodies_per_link': 5})
+    with pytest.raises(ConfigError, match=r'arm.n_links: simulator 20, controller 10'):
+        describe('planar_circle', overrides={'controller:arm.n_links': 10})
+    assert len(describe('planar_circle', overrides={'arm.bodies_per_link': 2})) == 4

@@ -15,6 +15,10 @@ import pytest
 from soft_arm_control.bringup.description import DDS_PROFILE, DDS_PROFILE_ENV, DDS_RANGE_ENV, \
     NODES, dds_env
 
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config'
 LOOPBACK = ipaddress.ip_address('127.0.0.1')

@@ -8,6 +8,11 @@ import io
 import numpy as np
 
 from soft_arm_control.studies.scenarios import hand_target
+import pytest
+
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
 
 
 def test_a_hand_target_is_held_in_real_time(tmp_path, ros_domain):

@@ -20,6 +20,11 @@ from soft_arm_sim.config.param_files import experiment_params
 from soft_arm_sim.io import topics
 from soft_arm_sim.ros.qos import STATE_QOS
 from soft_arm_control.analysis import analyze
+import pytest
+
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
 
 
 def hostile_messages(names):

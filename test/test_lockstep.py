@@ -21,6 +21,10 @@ from soft_arm_sim.ros.simulator_node import SimulatorNode
 
 from ros_harness import Harness
 
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
+
 N_STATES = 300          # 0.3 s of simulation at 1 kHz
 
 

@@ -10,6 +10,10 @@ from soft_arm_control.studies import scenarios
 from soft_arm_control.studies.experiment import closed_loop
 from soft_arm_sim.config.experiments import load_experiment
 
+# ROS stacks run one at a time (make test: --dist loadgroup): two real-time stacks at
+# once on two cores answer ~10 % of their states in time (docs/realtime.md, Test time)
+pytestmark = pytest.mark.xdist_group('stack')
+
 MODEL_ERRORS = [c for c in scenarios.CONDITIONS if not c.startswith('noise')]
 
 

@@ -177,6 +177,7 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
         raise ConfigError(f'duration must be >= 0 s, got {duration}')
     check_overrides(overrides)
     overrides = dict(overrides or {})
+    check_same_joints(files, overrides)
     stem = Path(str(experiment)).stem
     run_name = run_name or datetime.now().strftime(f'{stem}_%Y%m%d_%H%M%S')
     environ = os.environ if environ is None else environ
@@ -210,6 +211,24 @@ def describe(experiment: str | os.PathLike, *, lockstep: bool = False,
             specs.append(NodeSpec(ESTIMATED, *NODES[ESTIMATED], params_files=files, env=env,
                                   params={**filt, **own[ESTIMATED]}))
     return specs
+
+
+def check_same_joints(files, overrides: Mapping[str, Any]) -> None:
+    """ConfigError unless the simulator and the controller agree on the keys that set
+    the joints (a plant of 100 joints would have every state refused, and a lockstep run
+    would wait for a σ that never comes)."""
+    from soft_arm_sim.arm.arm_model import ARM_PARAMS, JOINT_KEYS
+    specs = [s for s in ARM_PARAMS if s.key in JOINT_KEYS]
+    got = {name: resolve(specs, {k: v for k, v in {**load_param_files(files, name),
+                                                    **node_overrides(overrides, name)}.items()
+                                 if k in JOINT_KEYS})
+           for name in ('simulator', 'controller')}
+    if got['simulator'] != got['controller']:
+        diff = ', '.join(f'{k}: simulator {got["simulator"][k]!r}, controller '
+                         f'{got["controller"][k]!r}' for k in JOINT_KEYS
+                         if got['simulator'][k] != got['controller'][k])
+        raise ConfigError(f'the simulator and the controller must have the same joints ({diff}): '
+                          'set these keys for both (--set KEY=VALUE)')
 
 
 def estimator_params(files, overrides: Mapping[str, Any]) -> dict | None:

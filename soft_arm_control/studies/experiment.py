@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from soft_arm_sim.blas import one_blas_thread_or_say
-from soft_arm_sim.arm.arm_model import PLANT_KEY, ArmModel, plant_params
+from soft_arm_sim.arm.arm_model import JOINT_KEYS, PLANT_KEY, ArmModel, plant_params
 from soft_arm_sim.plant.engines import without_engine
 from soft_arm_sim.plant.integrator import Divergence
 from soft_arm_sim.plant.sim_loop import plant_loop
@@ -59,6 +59,10 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     sim = plant_loop({k: v for k, v in pp.items() if k not in ('max_steps', 'duration_s')})
     plant, arm = sim.plant, sim.arm                     # the plant's arm, τ = S diag(g) σ
     loop = ControllerLoop(ArmModel(params), controller_params(without_engine(params), pp))
+    if set(arm.joint_names) != set(loop.arm.joint_names):       # (their order may differ)
+        raise ConfigError(f'the plant has {arm.n} joints, the controller\'s model '
+                          f'{loop.arm.n}: the keys that set the joints ({", ".join(JOINT_KEYS)}) '
+                          'go to both (--set), not to the plant only')
     est = estimator_for(loop.arm, params, pp)           # None: the law reads the sensors
     couple(est, loop.law)                               # its innovations gate the refits
     own_tip = plant.own_tip or not sim.sensors.exact or \

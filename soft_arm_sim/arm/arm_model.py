@@ -15,6 +15,10 @@ import pinocchio as pin
 from soft_arm_sim.config.params import ConfigError, Param, check_spd, matrix_param, resolve
 from soft_arm_sim.arm.urdf import arm_urdf, joint_names
 
+#: The keys that set the chain's joints (their number and names): the plant and the
+#: controller's model must agree on them (a plant-only value is a configuration error).
+JOINT_KEYS = ('arm.type', 'arm.n_links', 'arm.bodies_per_link')
+
 ARM_PARAMS = [
     Param('arm.type', 'planar', 'planar (Sec. IV) or spatial (Sec. V)', choices=('planar', 'spatial')),
     Param('arm.n_links', 20, 'number of rigid links N', lo=1, hi=500),
