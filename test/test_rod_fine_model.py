@@ -68,12 +68,14 @@ CIRCLE_Q = [0.1067, 0.0817, 0.0564, 0.0332, 0.014, -0.0001, -0.0084, -0.0109, -0
             0.0047, 0.0124, 0.0196, 0.0267, 0.0346, 0.0443, 0.0551, 0.0637, 0.0635, 0.0454]
 
 
-def _zero_dynamics(arm: ArmModel, S: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Eigenvalues (1/s) of the tip output's zero dynamics linearised at q (C, G, J̇
-    neglected): J q ≡ 0 under τ = S σ, q = N z in null(J),
+def _zero_dynamics(arm: ArmModel, S: np.ndarray, q: np.ndarray,
+                   J: np.ndarray | None = None) -> np.ndarray:
+    """Eigenvalues (1/s) of the zero dynamics of the output of Jacobian J (the tip's if
+    None) linearised at q (C, G, J̇ neglected): J q ≡ 0 under τ = S σ, q = N z in null(J),
     z̈ = −Nᵀ P B⁻¹ (K N z + D N ż), P = I − B⁻¹ S (J B⁻¹ S)⁻¹ J."""
     import scipy.linalg as sl
-    B, J = arm.mass_matrix(q), arm.jacobian(q)
+    B = arm.mass_matrix(q)
+    J = arm.jacobian(q) if J is None else J
     Bi = np.linalg.inv(B)
     P = np.eye(arm.n) - Bi @ S @ np.linalg.solve(J @ Bi @ S, J)
     N = sl.null_space(J)
@@ -110,3 +112,47 @@ def test_the_fine_structures_one_period_map_changes_sign_on_the_circle():
     assert det['prb'][0] > 0 and det['prb'][1] > 0 and zeros['prb'] < 0
     assert det['fine'][0] < 0 and det['fine'][1] < 0 and 100.0 < zeros['fine'] < 1e5
     assert det['fine5ms'][0] > 0
+
+
+def test_the_chord_output_keeps_the_sign_and_stable_zero_dynamics():
+    """``task.output: chords`` (the N-link tip along each link's mean sub-body direction)
+    on the rod's structure, at the pose of t = 19.75 s where the tip's det J B⁻¹ S and
+    det J P/Δ are negative (above): both are positive for the chord output, its zero
+    dynamics are stable, and it is the tip to < 2 mm there; with one body per link it is
+    the tip itself."""
+    from soft_arm_control.core.controller import SynergyController
+    from soft_arm_control.core.task_output import ChordOutput
+    from soft_arm_sim.config.experiments import load_experiment
+    p = load_experiment('planar_circle', {**FINE, 'arm.link_inertia': 6.0,
+                                          'task.output': 'chords'})
+    arm = ArmModel(p)
+    ctrl = SynergyController(arm, p)
+    q, v = (np.array(CIRCLE_Q) / 5)[arm.coarse_joint], np.zeros(arm.n)
+    y = ctrl.output.terms(arm.task_terms(q, v), q, v)
+    ctrl.command(q, v, y.x)
+    S = ctrl.synergy.S
+    assert np.linalg.det(ctrl.last_A) > 0
+    assert np.linalg.det(y.J @ np.linalg.solve(arm.mass_matrix(q), S)) > 0
+    assert _zero_dynamics(arm, S, q, y.J).real.max() < 0
+    assert 1e-5 < np.linalg.norm(y.x - arm.tip(q)) < 2e-3
+    coarse = ArmModel({})
+    qc = np.array(CIRCLE_Q)
+    yc = ChordOutput(coarse).terms(coarse.task_terms(qc, v[:20]), qc, v[:20])
+    assert np.array_equal(yc.x, coarse.tip(qc)) and np.allclose(yc.J, coarse.jacobian(qc))
+
+
+def test_the_five_element_rod_survives_the_start_with_the_chord_output():
+    """Issue 18's 5-element rod under the fine model (b = 5, ι = 6, paper's law, the 5-ms
+    horizon where the fine model's map is regular): tracking the tip, the controller's
+    state check refuses the run at ≈ 0.72 s; tracking the chord output the same start
+    runs 1.2 s with every joint rate below 0.5 rad/s (measured 0.13)."""
+    from soft_arm_control.studies.experiment import run
+    from soft_arm_sim.config.experiments import load_experiment
+    over = {**FINE, 'arm.link_inertia': 6.0, 'adaptation.enabled': False,
+            'sampling.horizon_s': 0.005}
+    logs = {out: run(load_experiment('planar_circle', {**over, 'task.output': out},
+                                     {'sim.engine': 'elastica'}), 1.2)
+            for out in ('tip', 'chords')}
+    assert logs['tip'].diverged and 'refused' in logs['tip'].message
+    assert not logs['chords'].diverged
+    assert np.abs(logs['chords'].v).max() < 0.5

@@ -56,6 +56,7 @@ from soft_arm_sim.arm.synergies import SYNERGY_PARAMS, Synergy
 
 from soft_arm_control.core.hold import HeldPeriod, check_hold, check_horizon
 from soft_arm_control.core.limits import LIMIT_PARAMS, Limits
+from soft_arm_control.core.task_output import OUTPUT_PARAMS, task_output
 
 CONTROL_PARAMS = [
     Param('gains.kp', [1.0], 'K_p, N/m per unit task mass (1/s²): 1, m or m·m values; must be '
@@ -86,6 +87,7 @@ CONTROL_PARAMS = [
           '-1: the hold Δ (the one-period inversion); a whole number of plant steps ≥ Δ',
           lo=-1.0, hi=1.0),
     *LIMIT_PARAMS,
+    *OUTPUT_PARAMS,
 ]
 
 # The plant timing the held-period prediction needs (the simulator's own specs).
@@ -100,7 +102,7 @@ class Command:
 
     sigma: np.ndarray
     tau: np.ndarray
-    x: np.ndarray
+    x: np.ndarray            # the controlled output at the state (task.output: the tip h(q)), m
     x_target: np.ndarray     # the (possibly clamped) target used, m
     clamped: bool
     saturated: bool
@@ -159,6 +161,7 @@ class SynergyController:
         self._c = None                                                 # W·B factor of the tick
         self.last_A: np.ndarray | None = None                          # the law's matrix, last tick
         self.min_radius = p['reach.min_radius_m']
+        self.output = task_output(arm, p['task.output'])               # None: the tip
         self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
                        **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
@@ -209,6 +212,8 @@ class SynergyController:
         ad = self._zero if ad is None else ad
         xd, vd, ad, clamped = self.clamp(xd, vd, ad)
         t = arm.task_terms(q, v, factorise=self.held is None)
+        if self.output is not None:                      # another output than the tip
+            t = self.output.terms(t, q, v)
         S = self.synergy.matrix(t.J)
         if self.held is None:                            # the continuous law (20)/(25)
             h = t.nle + arm.elastic(q, v)                # C q̇ + G + K q + D q̇
