@@ -156,3 +156,46 @@ def test_the_five_element_rod_survives_the_start_with_the_chord_output():
     assert logs['tip'].diverged and 'refused' in logs['tip'].message
     assert not logs['chords'].diverged
     assert np.abs(logs['chords'].v).max() < 0.5
+
+
+# q of the fine model's own plant at t = 6.0 s of its planar circle under task.output =
+# chords (sampling.horizon_s = 5 ms; rad, five sub-joints per row): not arcs, each link's
+# bend varies along it
+FINE_Q = [
+    0.0806, 0.0769, 0.0730, 0.0690, 0.0647,
+    0.0700, 0.0655, 0.0609, 0.0562, 0.0515,
+    0.0570, 0.0522, 0.0473, 0.0425, 0.0377,
+    0.0437, 0.0389, 0.0342, 0.0294, 0.0247,
+    0.0314, 0.0268, 0.0222, 0.0176, 0.0131,
+    0.0205, 0.0160, 0.0116, 0.0072, 0.0028,
+    0.0106, 0.0063, 0.0019, -0.0024, -0.0067,
+    0.0016, -0.0028, -0.0071, -0.0114, -0.0157,
+    -0.0072, -0.0115, -0.0158, -0.0202, -0.0245,
+    -0.0158, -0.0202, -0.0245, -0.0288, -0.0331,
+    -0.0242, -0.0285, -0.0327, -0.0368, -0.0410,
+    -0.0319, -0.0359, -0.0399, -0.0437, -0.0475,
+    -0.0381, -0.0417, -0.0451, -0.0484, -0.0516,
+    -0.0418, -0.0448, -0.0476, -0.0502, -0.0528,
+    -0.0425, -0.0447, -0.0468, -0.0488, -0.0506,
+    -0.0399, -0.0415, -0.0429, -0.0442, -0.0454,
+    -0.0346, -0.0355, -0.0364, -0.0372, -0.0380,
+    -0.0271, -0.0277, -0.0282, -0.0287, -0.0291,
+    -0.0185, -0.0188, -0.0191, -0.0193, -0.0195,
+    -0.0093, -0.0094, -0.0095, -0.0096, -0.0096]
+
+
+def test_a_share_of_the_links_end_tangents_removes_the_fast_zero_at_a_pose_off_the_arcs():
+    """Off the arcs (FINE_Q, a pose the chords output's own closed loop reaches near the
+    reach boundary) the tip's and the chords output's zero dynamics both have a zero far
+    in the right half-plane (> 10³ s⁻¹); blending 1 % of the tip along the links' end
+    tangents (``task.tangent_share`` = 0.01, the output collocated with the span couples)
+    leaves none: the rightmost is slow and stable."""
+    from soft_arm_control.core.task_output import ChordOutput
+    arm = ArmModel({**FINE, 'arm.link_inertia': 6.0})
+    S, q, v = Synergy(arm, {}).S, np.array(FINE_Q), np.zeros(arm.n)
+
+    def zero(share):
+        y = ChordOutput(arm, share).terms(arm.task_terms(q, v), q, v)
+        return _zero_dynamics(arm, S, q, y.J).real.max()
+    assert _zero_dynamics(arm, S, q).real.max() > 1e3 and zero(0.0) > 1e3
+    assert -1.0 < zero(0.01) < 0.0

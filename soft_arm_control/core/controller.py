@@ -161,7 +161,7 @@ class SynergyController:
         self._c = None                                                 # W·B factor of the tick
         self.last_A: np.ndarray | None = None                          # the law's matrix, last tick
         self.min_radius = p['reach.min_radius_m']
-        self.output = task_output(arm, p['task.output'])               # None: the tip
+        self.output = task_output(arm, p)                            # None: the tip
         self._zero = np.zeros(m)
         self.params = {**p, **resolve(SYNERGY_PARAMS, params),
                        **{s.key: sim[s.key] for s in SIM_TIMING_PARAMS}}
