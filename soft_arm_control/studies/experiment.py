@@ -66,7 +66,8 @@ def closed_loop(params: dict, duration: float | None = None, stop=None,
     est = estimator_for(loop.arm, params, pp)           # None: the law reads the sensors
     couple(est, loop.law)                               # its innovations gate the refits
     own_tip = plant.own_tip or not sim.sensors.exact or \
-        any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS)
+        any(pp.get(k) != params.get(k) for k in KINEMATIC_KEYS) or \
+        loop.law.controller.output is not None         # the law's x is another output
     traj = Trajectory(arm.m, params)
     if duration is None:
         duration = resolve(EXPERIMENT_PARAMS, params)['experiment.duration_s']
