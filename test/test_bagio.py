@@ -189,8 +189,8 @@ def test_a_batch_written_without_a_poll_stops_at_the_margin(tmp_path, monkeypatc
         written.append(len(raw))
         k += 1
         assert k < 4 * 2**20 // len(raw), 'wrote past the disk'
-    assert w.failed.startswith('disk full')
-    assert 3 * 2**20 - 2**17 <= sum(written) <= 3 * 2**20 + 2**17 + len(raw)
+    assert w.failed.startswith('disk full')        # margin + the open chunk (≤ 1 MiB) kept
+    assert 2 * 2**20 - 2**17 <= sum(written) <= 3 * 2**20 + 2**17 + len(raw)
     w.close()
     assert len(list(bag_reader.iter_raw(tmp_path / 'batch'))) == w.message_count == k
 

@@ -4,10 +4,11 @@ A write that fails (a full disk, an I/O error) never raises out of :meth:`write`
 writer closes what it has (the open segment if the storage can still finish it, else it
 is left for the reader to skip), writes the final ``metadata.yaml`` and from then on drops
 and counts messages; ``failed`` holds the one-line reason. ``min_free_bytes`` makes the
-disk-full case clean: when less is free on the bag's file system (checked by
-:meth:`poll` and by :meth:`write` after every eighth of the margin written, so a batch
-written after a stall cannot run past the margin), the open segment is closed while its last chunk (≤ 1 MiB in memory) and
-summary still fit, so every message written until then stays readable.
+disk-full case clean: when less is free on the bag's file system than the margin plus the
+open MCAP chunk still in memory (≤ 1 MiB; checked by :meth:`poll` and by :meth:`write`
+after every eighth of the margin written, so a batch written after a stall cannot run past
+the margin), the open segment is closed while its last chunk and summary still fit, so
+every message written until then stays readable.
 """
 from __future__ import annotations
 
@@ -28,7 +29,11 @@ from soft_arm_sim.io.provenance import PROVENANCE_FILE, PROVENANCE_KEY
 
 STORAGES = {'mcap': ('.mcap', StoragePlugin.MCAP), 'sqlite3': ('.db3', StoragePlugin.SQLITE3)}
 VERSION = 9
-MIN_FREE_BYTES = 3 * 2**20   # default margin: a 1-MiB MCAP chunk, its summary, metadata.yaml
+MIN_FREE_BYTES = 3 * 2**20   # default margin: a segment's summary, metadata.yaml, slack
+#: rosbags' MCAP writer keeps a chunk in memory until it holds more than this (bytes of its
+#: records: a message's is its CDR + 31), then writes it: free space is counted without it
+MCAP_CHUNK_BYTES = 2**20
+MCAP_RECORD_BYTES = 31
 WRITE_ERRORS = (OSError, sqlite3.Error)    # what a full or failing disk raises
 
 
@@ -72,6 +77,7 @@ class SegmentedBagWriter:
         self.min_free_bytes = int(min_free_bytes)
         self._clock = clock
         self._unchecked = 0                   # bytes written since free space was checked
+        self._in_memory = 0                   # MCAP: bytes of the open chunk, not on disk yet
         self._custom = {PROVENANCE_KEY: json.dumps(self.metadata, default=str)}
         self.closed: list[dict] = []          # per closed segment: path, times, counts
         self.totals = {t: 0 for t in self.topics}
@@ -106,6 +112,7 @@ class SegmentedBagWriter:
                        for t, ty in self.topics.items()}
         self._writer = w
         self._seg_opened = self._clock()
+        self._in_memory = 0
         self._seg_count = 0
         self._seg_counts = {t: 0 for t in self.topics}
         self._seg_start, self._seg_end = 2**63 - 1, 0
@@ -181,10 +188,12 @@ class SegmentedBagWriter:
             free = free_bytes(self.path)
         except OSError:
             return True
-        if free >= self.min_free_bytes:
+        if free - self._in_memory >= self.min_free_bytes:
             return True
         self._fail(f'disk full: {free / 2**20:.2f} MiB free on {self.path.parent}, '
-                   f'less than the {self.min_free_bytes / 2**20:.2f} MiB margin')
+                   f'less than the {self.min_free_bytes / 2**20:.2f} MiB margin'
+                   + (f' and the {self._in_memory / 2**20:.2f} MiB of the open chunk'
+                      if self._in_memory else ''))
         return False
 
     def write(self, topic: str, log_time_ns: int, raw: bytes | memoryview) -> bool:
@@ -211,6 +220,10 @@ class SegmentedBagWriter:
             self.dropped += 1
             return False
         self._unchecked += len(raw)
+        if self.storage == 'mcap':                       # the chunk rosbags keeps, then writes
+            self._in_memory += len(raw) + MCAP_RECORD_BYTES
+            if self._in_memory > MCAP_CHUNK_BYTES:
+                self._in_memory = 0
         self._seg_count += 1
         self._seg_counts[topic] += 1
         if log_time_ns < self._seg_start:

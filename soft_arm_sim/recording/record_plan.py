@@ -29,8 +29,8 @@ RECORDER_PARAMS = [
     Param('drain_s', 3.0, 'on SIGINT/SIGTERM keep taking queued messages until none came '
           'for 50 ms, at most this long, s', lo=0.0, hi=60.0),
     Param('min_free_mb', 3.0, 'stop recording (cleanly: the open segment closed) when less '
-          'than this is free on the bag\'s disk, MiB; 0: only on a write error', lo=0.0,
-          hi=1e6),
+          'than this (and the open MCAP chunk, ≤ 1 MiB in memory) is free on the bag\'s disk, '
+          'MiB; 0: only on a write error', lo=0.0, hi=1e6),
     Param('diagnostics_rate_hz', 1.0, '/diagnostics rate (wall), Hz', lo=0.01, hi=100.0),
 ]
 EXIT_WRITE_FAILED = 4    # exit status after the bag could not be written to its end
